@@ -1,0 +1,17 @@
+"""Library exceptions. All subclass :class:`ValueError`, so ``except ValueError`` catches them."""
+
+
+class TorchFmapsError(ValueError):
+    """Base class: bad input that the library refuses, with a message naming the fix."""
+
+
+class MeshError(TorchFmapsError):
+    """A mesh file or mesh array that cannot be used (unreadable, empty, degenerate, ...)."""
+
+
+class BasisError(TorchFmapsError):
+    """A spectral basis that cannot be computed or does not fit the data it is used with."""
+
+
+class CheckpointError(TorchFmapsError):
+    """A model checkpoint that is corrupt, truncated or of an unknown format version."""
