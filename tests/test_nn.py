@@ -1,0 +1,91 @@
+"""DiffusionNet: gradients operator, invariances, parameter reachability, operator cache."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torch_fmaps as tf
+from torch_fmaps.nn import DiffusionNet, prepare_operators, tangent_frames
+
+from conftest import bumpy_sphere, icosphere, random_rotation
+
+
+@pytest.fixture(scope="module")
+def mesh():
+    return bumpy_sphere(3)
+
+
+@pytest.fixture(scope="module")
+def ops(mesh):
+    return prepare_operators(mesh, 48)
+
+
+def test_gradient_of_linear_function_on_flat_grid():
+    # on a planar mesh the least-squares gradient of a linear function is exact
+    import numpy as np
+
+    xs, ys = np.meshgrid(np.linspace(0, 1, 12), np.linspace(0, 1, 10), indexing="ij")
+    verts = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], 1)
+    idx = np.arange(xs.size).reshape(xs.shape)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:], idx[1:, 1:]
+    faces = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+    mesh = tf.TriangleMesh(torch.from_numpy(verts), torch.from_numpy(faces))
+    basis = tf.SpectralBasis.from_mesh(mesh, 5)
+    ops = prepare_operators(mesh, basis=basis)
+    grad = torch.tensor([0.7, -1.3, 0.0], dtype=torch.float64)
+    f = mesh.verts @ grad
+    frames = torch.from_numpy(tangent_frames(verts, faces))
+    gx = torch.sparse.mm(ops.grad_x, f[:, None])[:, 0]
+    gy = torch.sparse.mm(ops.grad_y, f[:, None])[:, 0]
+    assert torch.allclose(gx, frames[:, 0] @ grad, atol=1e-6)
+    assert torch.allclose(gy, frames[:, 1] @ grad, atol=1e-6)
+
+
+def test_invariant_to_rigid_motion_and_permutation(mesh, ops):
+    torch.manual_seed(0)
+    net = DiffusionNet(16, 8, width=24, n_blocks=2).double()
+    out = net(tf.wks(ops.basis, 16), ops)
+    perm = torch.randperm(mesh.n_verts, generator=torch.Generator().manual_seed(3))
+    R = random_rotation(5)
+    moved = tf.TriangleMesh(mesh.verts @ R.T + 1.0, mesh.faces).permuted(perm)
+    ops2 = prepare_operators(moved, 48)
+    out2 = net(tf.wks(ops2.basis, 16), ops2)
+    assert torch.allclose(out2, out[perm], atol=1e-8)
+
+
+def test_gradients_reach_every_parameter(ops):
+    torch.manual_seed(0)
+    net = DiffusionNet(16, 8, width=24, n_blocks=2).double()
+    out = net(tf.wks(ops.basis, 16), ops)
+    (out**2).sum().backward()
+    for name, p in net.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_float32(ops):
+    net = DiffusionNet(16, 8, width=24, n_blocks=1)
+    ops32 = ops.to(dtype=torch.float32)
+    out = net(tf.wks(ops32.basis, 16), ops32)
+    assert out.dtype == torch.float32 and torch.isfinite(out).all()
+
+
+def test_bad_input_shape(ops):
+    net = DiffusionNet(16, 8, width=8, n_blocks=1).double()
+    with pytest.raises(ValueError, match=r"input must be \(n="):
+        net(torch.zeros(ops.n + 1, 16, dtype=torch.float64), ops)
+
+
+def test_operator_cache_round_trip(tmp_path):
+    mesh = icosphere(2)
+    a = prepare_operators(mesh, 10, cache_dir=tmp_path)
+    files = sorted(p.name.split("-")[0] for p in tmp_path.glob("*.npz"))
+    assert files == ["gradients", "spectral"]
+    b = prepare_operators(mesh, 10, cache_dir=tmp_path)
+    assert torch.equal(a.grad_x.to_dense(), b.grad_x.to_dense())
+    assert torch.equal(a.grad_y.to_dense(), b.grad_y.to_dense())
+    (grad_file,) = tmp_path.glob("gradients-*.npz")
+    grad_file.write_bytes(b"corrupt")
+    with pytest.warns(UserWarning, match="corrupt"):
+        c = prepare_operators(mesh, 10, cache_dir=tmp_path)
+    assert torch.allclose(a.grad_x.to_dense(), c.grad_x.to_dense())

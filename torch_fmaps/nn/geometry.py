@@ -1,0 +1,150 @@
+"""Operators a DiffusionNet needs besides the eigenbasis: tangent frames and vertex gradients.
+
+Per vertex ``i`` a tangent frame ``(e1_i, e2_i, n_i)`` is built from the area-weighted vertex
+normal; the gradient of a function ``f`` at ``i`` is the least-squares fit of
+``f_j - f_i ≈ ⟨g_i, π_i(x_j - x_i)⟩`` over the one-ring neighbours ``j`` (edges projected on the
+tangent plane and written in the frame), giving two sparse ``(n, n)`` matrices ``grad_x``,
+``grad_y`` (the frame components). Everything downstream uses only rotation-invariant
+combinations of these components, so the arbitrary choice of ``e1`` does not matter.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from .._io import atomic_write
+from ..mesh import TriangleMesh
+from ..spectral import CACHE_VERSION, SpectralBasis, _resolve_cache_dir
+
+
+def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` unit vertex normals, area-weighted average of the incident face normals."""
+    cross = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
+    normals = np.zeros_like(verts)
+    for c in range(3):
+        np.add.at(normals, faces[:, c], cross)
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals / np.maximum(norm, 1e-300)
+
+
+def tangent_frames(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(n, 3, 3)`` orthonormal frames, rows ``(e1, e2, normal)``."""
+    normals = vertex_normals(verts, faces)
+    # e1: the coordinate axis least aligned with the normal, projected on the tangent plane
+    axis = np.eye(3)[np.argmin(np.abs(normals), axis=1)]
+    e1 = axis - (axis * normals).sum(1, keepdims=True) * normals
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(normals, e1)
+    return np.stack([e1, e2, normals], axis=1)
+
+
+def gradient_matrices(verts: np.ndarray, faces: np.ndarray, frames: np.ndarray,
+                      ridge: float = 1e-8) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Least-squares vertex gradients in the tangent frames.
+
+    Args:
+        verts: ``(n, 3)``; faces: ``(m, 3)``; frames: ``(n, 3, 3)`` from :func:`tangent_frames`.
+        ridge: Tikhonov term relative to the mean squared edge length (keeps 2×2 solves regular).
+
+    Returns:
+        ``(grad_x, grad_y)``, each ``(n, n)`` sparse: ``grad_x @ f`` is the ``e1`` component of the
+        gradient of ``f`` at every vertex.
+    """
+    n = verts.shape[0]
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e = np.unique(np.concatenate([e, e[:, ::-1]]), axis=0)  # directed one-ring edges
+    i, j = e[:, 0], e[:, 1]
+    d = verts[j] - verts[i]
+    local = np.einsum("eab,eb->ea", frames[i, :2], d)  # (E, 2) edge in the frame of i
+    S = np.zeros((n, 2, 2))
+    np.add.at(S, i, local[:, :, None] * local[:, None, :])
+    S += ridge * np.mean((local**2).sum(1)) * np.eye(2)
+    w = np.einsum("eab,eb->ea", np.linalg.inv(S)[i], local)  # (E, 2): row weights of (f_j - f_i)
+    mats = []
+    for c in range(2):
+        rows = np.concatenate([i, i])
+        cols = np.concatenate([j, i])
+        vals = np.concatenate([w[:, c], -w[:, c]])
+        mats.append(sp.csr_matrix((vals, (rows, cols)), shape=(n, n)))
+    return mats[0], mats[1]
+
+
+def _sparse_to_torch(m: sp.spmatrix) -> torch.Tensor:
+    coo = m.tocoo()
+    idx = torch.from_numpy(np.vstack([coo.row, coo.col]).astype(np.int64))
+    return torch.sparse_coo_tensor(idx, torch.from_numpy(coo.data), m.shape, check_invariants=False).coalesce()
+
+
+@dataclass(frozen=True)
+class DiffusionOperators:
+    """What :class:`~torch_fmaps.nn.DiffusionNet` needs for one shape.
+
+    Attributes:
+        basis: eigenbasis (``evecs (n, k)``, ``evals (k,)``, ``mass (n,)``).
+        grad_x, grad_y: ``(n, n)`` sparse torch tensors, frame components of vertex gradients.
+    """
+
+    basis: SpectralBasis
+    grad_x: torch.Tensor
+    grad_y: torch.Tensor
+
+    @property
+    def n(self) -> int:
+        return self.basis.n
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "DiffusionOperators":
+        return DiffusionOperators(self.basis.to(device, dtype), self.grad_x.to(device=device, dtype=dtype),
+                                  self.grad_y.to(device=device, dtype=dtype))
+
+
+def prepare_operators(mesh: TriangleMesh, k: int = 128, *, basis: SpectralBasis | None = None,
+                      cache_dir: str | os.PathLike | None = None) -> DiffusionOperators:
+    """Eigenbasis plus gradient operators of a mesh, cached on disk beside the basis.
+
+    Args:
+        mesh: the shape.
+        k: basis size for the spectral diffusion (ignored when ``basis`` is given).
+        basis: a precomputed basis to reuse.
+        cache_dir: as in :meth:`SpectralBasis.from_mesh` (default ``$TORCH_FMAPS_CACHE``).
+    """
+    if basis is None:
+        basis = SpectralBasis.from_mesh(mesh, k, cache_dir=cache_dir)
+    verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
+    directory = _resolve_cache_dir(cache_dir)
+    path = None
+    if directory is not None:
+        h = hashlib.sha256(f"grad-v{CACHE_VERSION}|".encode())
+        h.update(np.ascontiguousarray(verts).tobytes())
+        h.update(np.ascontiguousarray(faces).tobytes())
+        path = directory / f"gradients-{h.hexdigest()[:32]}.npz"
+    grads = None
+    if path is not None and path.exists():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                rows, cols, vx, vy = z["rows"], z["cols"], z["vx"], z["vy"]
+            shape = (mesh.n_verts, mesh.n_verts)
+            grads = (sp.csr_matrix((vx, (rows, cols)), shape=shape), sp.csr_matrix((vy, (rows, cols)), shape=shape))
+        except Exception as exc:  # corrupt or foreign entry: recompute, never trust it
+            warnings.warn(f"gradient cache entry {path} is corrupt ({exc}); recomputing it.", stacklevel=2)
+            grads = None
+    if grads is None:
+        grads = gradient_matrices(verts, faces, tangent_frames(verts, faces))
+        if path is not None:
+            gx, gy = grads[0].tocoo(), grads[1].tocsr()
+            vy = np.asarray(gy[gx.row, gx.col]).ravel()
+
+            def write(fh):
+                out = io.BytesIO()
+                np.savez(out, rows=gx.row, cols=gx.col, vx=gx.data, vy=vy)
+                fh.write(out.getvalue())
+
+            atomic_write(path, write)
+    return DiffusionOperators(basis, _sparse_to_torch(grads[0]), _sparse_to_torch(grads[1]))
