@@ -1,0 +1,146 @@
+"""Unsupervised losses on functional maps, each a small weighted ``nn.Module``.
+
+They use no ground truth, only the maps, the bases and the features, and so can train a
+descriptor network on any pair of shapes. The Laplacian mask and the multiplicative operators
+are the layer's own (:func:`torch_fmaps.fmap.energy.laplacian_mask`,
+:func:`torch_fmaps.operators.multiplicative_operators`), so loss and solver measure the same thing.
+
+Conventions: ``C_xy`` is ``(k_y, k_x)`` or batched ``(B, k_y, k_x)``; every loss returns a
+scalar, the batch mean of the weighted term.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.utils.checkpoint import checkpoint
+
+from .fmap.energy import laplacian_mask
+from .operators import multiplicative_operators
+from .spectral import SpectralBasis
+
+
+def _batched(C: torch.Tensor) -> torch.Tensor:
+    if C.ndim == 2:
+        return C[None]
+    if C.ndim != 3:
+        raise ValueError(f"a functional map must be (k_y, k_x) or (B, k_y, k_x), got {tuple(C.shape)}.")
+    return C
+
+
+def _eye_like(C: torch.Tensor, size: int) -> torch.Tensor:
+    return torch.eye(size, dtype=C.dtype, device=C.device)
+
+
+class OrthogonalityLoss(nn.Module):
+    """``w ‖C_xyᵀ C_xy − I‖²``: near-isometries give orthogonal maps (area-preserving)."""
+
+    def __init__(self, weight: float = 1.0):
+        super().__init__()
+        self.weight = weight
+
+    def forward(self, C_xy: torch.Tensor) -> torch.Tensor:
+        C = _batched(C_xy)
+        gram = C.transpose(-1, -2) @ C
+        return self.weight * (gram - _eye_like(C, C.shape[-1])).square().sum((-1, -2)).mean()
+
+
+class BijectivityLoss(nn.Module):
+    """``w (‖C_yx C_xy − I‖² + ‖C_xy C_yx − I‖²)`` for the two maps of a bidirectional layer."""
+
+    def __init__(self, weight: float = 1.0):
+        super().__init__()
+        self.weight = weight
+
+    def forward(self, C_xy: torch.Tensor, C_yx: torch.Tensor) -> torch.Tensor:
+        A, B = _batched(C_xy), _batched(C_yx)
+        loop_x = B @ A - _eye_like(A, A.shape[-1])
+        loop_y = A @ B - _eye_like(A, A.shape[-2])
+        return self.weight * (loop_x.square().sum((-1, -2)) + loop_y.square().sum((-1, -2))).mean()
+
+
+class LaplacianCommutativityLoss(nn.Module):
+    """``w Σ_ij M_ij C_ij²``: the layer's Laplacian term (``"squared"``: ``‖Δ_y C − C Δ_x‖²``).
+
+    Eigenvalues are multiplied by the shapes' areas so the loss does not depend on scale, and for
+    ``"squared"`` divided by the largest such value, as in the deep functional map literature.
+    """
+
+    def __init__(self, weight: float = 1e-3, kind: str = "squared"):
+        super().__init__()
+        self.weight = weight
+        self.kind = kind
+
+    def forward(self, C_xy: torch.Tensor, basis_x: SpectralBasis, basis_y: SpectralBasis) -> torch.Tensor:
+        C = _batched(C_xy)
+        k_y, k_x = C.shape[-2:]
+        lam_x = basis_x.evals[:k_x] * basis_x.mass.sum()
+        lam_y = basis_y.evals[:k_y] * basis_y.mass.sum()
+        if self.kind == "squared":
+            scale = torch.maximum(lam_x.max(), lam_y.max())
+            lam_x, lam_y = lam_x / scale, lam_y / scale
+        mask = laplacian_mask(lam_x[None].to(C.dtype), lam_y[None].to(C.dtype), self.kind)  # (1, k_y, k_x)
+        return self.weight * (mask * C.square()).sum((-1, -2)).mean()
+
+
+class DescriptorCommutativityLoss(nn.Module):
+    """``w / P Σ_p ‖C X_p − Y_p C‖²`` with the multiplicative operators of the features.
+
+    Features are L²(area)-normalised per channel first so the loss is scale-free.
+    """
+
+    def __init__(self, weight: float = 1.0):
+        super().__init__()
+        self.weight = weight
+
+    def forward(self, C_xy: torch.Tensor, feat_x: torch.Tensor, feat_y: torch.Tensor,
+                basis_x: SpectralBasis, basis_y: SpectralBasis) -> torch.Tensor:
+        from .descriptors import l2_normalise
+
+        k_y, k_x = C_xy.shape[-2:]
+        X = multiplicative_operators(l2_normalise(feat_x, basis_x.mass), basis_x.truncate(k_x))  # (P, k_x, k_x)
+        Y = multiplicative_operators(l2_normalise(feat_y, basis_y.mass), basis_y.truncate(k_y))
+        residual = C_xy @ X - Y @ C_xy
+        return self.weight * residual.square().sum((-1, -2)).mean()
+
+
+class SoftMapCouplingLoss(nn.Module):
+    """``w ‖C_xy − Φ_y⁺ Π_yx Φ_x‖²`` with the soft point map of the features (Cao et al. 2023).
+
+    ``Π_yx = softmax_x(⟨g_j, f_i⟩ / τ)`` over the cosine similarities of the per-vertex features
+    of y (rows) and x. Computed over chunks of rows of y with activation checkpointing, so memory
+    stays ``O(chunk · n_x)`` even in the backward pass.
+    """
+
+    def __init__(self, weight: float = 1.0, tau: float = 0.07, chunk: int = 2048):
+        super().__init__()
+        self.weight = weight
+        self.tau = tau
+        self.chunk = chunk
+
+    def soft_fmap(self, feat_x: torch.Tensor, feat_y: torch.Tensor, basis_x: SpectralBasis,
+                  basis_y: SpectralBasis, k_x: int, k_y: int) -> torch.Tensor:
+        """``(k_y, k_x)`` the functional map of the soft point map."""
+        fx = torch.nn.functional.normalize(feat_x, dim=-1)
+        fy = torch.nn.functional.normalize(feat_y, dim=-1)
+        phi_x = basis_x.evecs[:, :k_x].to(fx.dtype)
+        pinv_y = (basis_y.evecs[:, :k_y] * basis_y.mass[:, None]).to(fx.dtype)  # (n_y, k_y)
+
+        def block(fy_rows: torch.Tensor, pinv_rows: torch.Tensor) -> torch.Tensor:
+            soft = torch.softmax(fy_rows @ fx.T / self.tau, dim=-1)  # (c, n_x)
+            return pinv_rows.T @ (soft @ phi_x)  # (k_y, k_x)
+
+        out = fx.new_zeros(k_y, k_x)
+        for start in range(0, fy.shape[0], self.chunk):
+            rows = slice(start, start + self.chunk)
+            if torch.is_grad_enabled():
+                out = out + checkpoint(block, fy[rows], pinv_y[rows], use_reentrant=False)
+            else:
+                out = out + block(fy[rows], pinv_y[rows])
+        return out
+
+    def forward(self, C_xy: torch.Tensor, feat_x: torch.Tensor, feat_y: torch.Tensor,
+                basis_x: SpectralBasis, basis_y: SpectralBasis) -> torch.Tensor:
+        k_y, k_x = C_xy.shape[-2:]
+        C_soft = self.soft_fmap(feat_x, feat_y, basis_x, basis_y, k_x, k_y)
+        return self.weight * (C_xy - C_soft).square().sum()
