@@ -1,0 +1,22 @@
+"""Procedural near-isometric shape pairs with ground truth (no real data involved).
+
+A seed gives a random articulated creature (humanoid, quadruped or free form) made of implicit
+primitives on a skeleton; each shape of it is an independent remeshing of the rest surface at a
+chosen vertex count, re-posed by dual-quaternion skinning (plus optional non-isometric noise).
+Ground truth comes from closest points in the rest frame.
+
+    >>> from torch_fmaps.synthetic import make_pair, PairConfig
+    >>> pair = make_pair(seed=3, config=PairConfig(n_verts=5000))
+    >>> pair.p2p_yx.shape == (pair.y.n_verts,)
+    True
+"""
+
+from .creatures import CREATURE_KINDS, Creature, random_creature
+from .distortion import GeodesicDistortion, edge_length_change, geodesic_distortion
+from .pairs import PairConfig, PosedShape, SyntheticPair, make_pair, make_shapes
+
+__all__ = [
+    "CREATURE_KINDS", "Creature", "random_creature",
+    "PairConfig", "PosedShape", "SyntheticPair", "make_pair", "make_shapes",
+    "GeodesicDistortion", "edge_length_change", "geodesic_distortion",
+]

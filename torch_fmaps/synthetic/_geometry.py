@@ -1,0 +1,31 @@
+"""Small numpy helpers on triangle meshes given as ``(verts, faces)`` arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def face_cross(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(m, 3)`` cross products of two edges of each face (twice the area times the normal)."""
+    tri = verts[faces]
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
+    """Total area of a mesh ``(n, 3)``, ``(m, 3)``."""
+    return 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
+
+
+def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` area-weighted unit vertex normals."""
+    face_n = face_cross(verts, faces)
+    normals = np.zeros_like(verts)
+    for c in range(3):
+        np.add.at(normals, faces[:, c], face_n)
+    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+
+
+def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undirected edges ``(e, 2)`` (sorted pairs) and the number of faces using each ``(e,)``."""
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return np.unique(e, axis=0, return_counts=True)

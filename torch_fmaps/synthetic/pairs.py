@@ -1,0 +1,169 @@
+"""Synthetic near-isometric shapes and pairs from a seed: the orchestration of the pieces.
+
+For one seed: draw a creature (:mod:`.creatures`), then for each shape of it draw an
+independent remeshing of the rest surface (:mod:`.remesh`), optional non-isometric noise and a
+pose (:mod:`.deform`). Ground truth between two shapes is found in the rest frame, where both
+meshes sample the same surface (:mod:`.groundtruth`).
+
+Random streams: ``numpy.random.default_rng([seed, stream, attempt])`` with stream 0 for the
+creature and ``1 + s`` for shape ``s``, so changing the pose strength or noise of a
+configuration keeps the body and the meshes; ``attempt`` counts redraws of a creature whose
+surface was not a sphere.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from ..mesh import TriangleMesh
+from .creatures import CREATURE_KINDS, Creature, random_creature
+from .deform import non_isometric_noise, pose_points, random_pose
+from .distortion import edge_length_change
+from .groundtruth import transfer_points
+from .remesh import NotASphereError, estimate_area, remesh_creature
+
+#: Redraws of a creature before giving up (a redraw is needed for well under 5 % of seeds).
+MAX_ATTEMPTS = 10
+#: Grids tried per mesh before the creature is redrawn.
+GRID_ATTEMPTS = 3
+
+
+@dataclass(frozen=True)
+class PairConfig:
+    """How synthetic shapes are made.
+
+    Attributes:
+        n_verts: nominal vertex count of each mesh (2k-20k is the intended range).
+        n_verts_jitter: each mesh's count is drawn uniformly in ``n_verts · (1 ± jitter)``, so
+            the two shapes of a pair differ in size as well as connectivity.
+        pose_strength: multiplies every joint's rotation limit (0: rest pose).
+        noise: non-isometric noise level (0: near-isometric; 0.05 mild; 0.2 strong).
+        kinds: creature families to draw from.
+        fine_factor: marching mesh size over the target before decimation.
+        relax_iterations: rounds of tangential relaxation after decimation.
+        skin_smoothness: skinning-weight temperature, in part radii.
+    """
+
+    n_verts: int = 5000
+    n_verts_jitter: float = 0.1
+    pose_strength: float = 1.0
+    noise: float = 0.0
+    kinds: tuple[str, ...] = CREATURE_KINDS
+    fine_factor: float = 3.0
+    relax_iterations: int = 3
+    skin_smoothness: float = 0.5
+
+    def key(self) -> str:
+        """Short content hash of the configuration (cache directory names)."""
+        text = json.dumps(asdict(self), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+@dataclass(frozen=True)
+class PosedShape:
+    """One remeshed, posed shape of a creature.
+
+    Attributes:
+        rest_verts: ``(n, 3)`` positions on the rest surface (before noise and pose).
+        verts: ``(n, 3)`` final positions.
+        faces: ``(m, 3)`` faces.
+        edge_change: mean relative edge-length change from rest to final.
+    """
+
+    rest_verts: np.ndarray
+    verts: np.ndarray
+    faces: np.ndarray
+    edge_change: float
+
+
+@dataclass(frozen=True)
+class SyntheticPair:
+    """Two shapes of one creature with ground truth from y to x.
+
+    Attributes:
+        x, y: the meshes (independent connectivity and vertex counts).
+        p2p_yx: ``(n_y,)`` int64, the vertex of x corresponding to each vertex of y.
+        face_yx: ``(n_y,)`` int64, the face of x holding the corresponding point.
+        bary_yx: ``(n_y, 3)`` float64, its barycentric coordinates in that face.
+        seed: the seed that made the pair.
+        kind: creature family.
+        edge_change_x, edge_change_y: mean relative edge-length change of each shape from the
+            rest pose (a per-shape isometry distortion).
+    """
+
+    x: TriangleMesh
+    y: TriangleMesh
+    p2p_yx: torch.Tensor
+    face_yx: torch.Tensor
+    bary_yx: torch.Tensor
+    seed: int
+    kind: str
+    edge_change_x: float
+    edge_change_y: float
+
+    def points_yx(self) -> torch.Tensor:
+        """``(n_y, 3)`` the corresponding surface points on x (posed)."""
+        return torch.einsum("qc,qcd->qd", self.bary_yx, self.x.verts[self.x.faces[self.face_yx]])
+
+
+def _shape(creature: Creature, area: float, config: PairConfig, rng: np.random.Generator) -> PosedShape:
+    """Remesh, perturb and pose one shape; raises :class:`NotASphereError` after failed grids."""
+    n = int(round(config.n_verts * rng.uniform(1 - config.n_verts_jitter, 1 + config.n_verts_jitter)))
+    pose_rng, noise_rng, grid_rng = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(3))
+    for attempt in range(GRID_ATTEMPTS):
+        try:
+            rest, faces = remesh_creature(creature, n, grid_rng, area=area, fine_factor=config.fine_factor,
+                                          relax_iterations=config.relax_iterations)
+            break
+        except NotASphereError:
+            if attempt == GRID_ATTEMPTS - 1:
+                raise
+    perturbed = non_isometric_noise(creature, rest, noise_rng, config.noise)
+    rotations = random_pose(creature.skeleton, pose_rng, config.pose_strength)
+    posed = pose_points(creature, perturbed, rotations, config.skin_smoothness)
+    return PosedShape(rest, posed, faces, edge_length_change(rest, posed, faces))
+
+
+def make_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairConfig()
+                ) -> tuple[Creature, list[PosedShape]]:
+    """One creature and ``n_shapes`` independently remeshed and posed shapes of it.
+
+    Deterministic in ``seed`` (and the configuration).
+
+    Raises:
+        RuntimeError: no creature with a spherical surface in :data:`MAX_ATTEMPTS` draws.
+    """
+    for attempt in range(MAX_ATTEMPTS):
+        rng = np.random.default_rng([seed, 0, attempt])
+        creature = random_creature(rng, config.kinds)
+        area = estimate_area(creature, rng)
+        try:
+            shapes = [_shape(creature, area, config, np.random.default_rng([seed, 1 + s, attempt]))
+                      for s in range(n_shapes)]
+        except NotASphereError:
+            continue
+        return creature, shapes
+    raise RuntimeError(f"seed {seed}: no creature with a closed genus-0 surface in {MAX_ATTEMPTS} draws")
+
+
+def ground_truth(x: PosedShape, y: PosedShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(p2p_yx (n_y,), face_yx (n_y,), bary_yx (n_y, 3))`` between two shapes of a creature,
+    found by closest points in the rest frame (see :func:`.groundtruth.transfer_points`)."""
+    return transfer_points(x.rest_verts, x.faces, y.rest_verts)
+
+
+def make_pair(seed: int, config: PairConfig = PairConfig()) -> SyntheticPair:
+    """A near-isometric pair ``(x, y)`` with ground truth, deterministic in ``seed``."""
+    creature, (x, y) = make_shapes(seed, 2, config)
+    p2p_yx, face_yx, bary_yx = ground_truth(x, y)
+    return SyntheticPair(
+        x=TriangleMesh(torch.from_numpy(x.verts), torch.from_numpy(x.faces), name=f"synth{seed}_x"),
+        y=TriangleMesh(torch.from_numpy(y.verts), torch.from_numpy(y.faces), name=f"synth{seed}_y"),
+        p2p_yx=torch.from_numpy(p2p_yx), face_yx=torch.from_numpy(face_yx),
+        bary_yx=torch.from_numpy(bary_yx), seed=seed, kind=creature.kind,
+        edge_change_x=x.edge_change, edge_change_y=y.edge_change)
