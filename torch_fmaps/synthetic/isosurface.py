@@ -24,7 +24,7 @@ _CORNER_OFFSETS = np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8
 
 
 def marching_tetrahedra(values: np.ndarray, spacing: float, origin: np.ndarray,
-                        eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+                        eps: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """Triangulate the zero level set of ``values``.
 
     Args:
@@ -32,13 +32,15 @@ def marching_tetrahedra(values: np.ndarray, spacing: float, origin: np.ndarray,
             negative inside; the boundary layer of nodes must be positive.
         spacing: grid step ``h``.
         origin: ``(3,)`` position of node ``(0, 0, 0)``.
-        eps: samples with ``|value| < eps`` are moved to ``+eps`` so no vertex sits on a node.
+        eps: samples with ``|value| < eps · spacing`` are moved to ``+eps · spacing``, so no
+            vertex sits on a node (which would give zero-area triangles).
 
     Returns:
         ``(verts, faces)``: ``(n, 3)`` float64 positions (grid frame) and ``(m, 3)`` int64 faces,
         outward oriented; one vertex per grid edge crossing the surface.
     """
-    f = np.where(np.abs(values) < eps, eps, values).astype(np.float64)
+    tol = eps * spacing
+    f = np.where(np.abs(values) < tol, tol, values).astype(np.float64)
     nx, ny, nz = f.shape
     strides = np.array([ny * nz, nz, 1], dtype=np.int64)
     flat = f.ravel()

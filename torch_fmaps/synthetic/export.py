@@ -1,0 +1,150 @@
+"""Export synthetic shapes in the TOSCA_r layout, and the ``torch-fmaps synth`` command.
+
+Layout (that of the TOSCA_r benchmark, so every reader of it understands)::
+
+    OUT_DIR/off/<class><i>.off     meshes, i = 0 .. poses-1
+    OUT_DIR/corres/<class><i>.vts  ground truth: one 1-based vertex index per line; row r of
+                                   two shapes of a class is the same point of the creature
+    OUT_DIR/test_pairs.txt         tab-separated pairs of shape names, all pairs of each class
+    OUT_DIR/synthetic.json         configuration, seeds, kinds and per-shape distortion
+    OUT_DIR/contact_sheet.png      up to 16 shapes (optional)
+
+A class is one creature (one seed); its name is the family and the seed in letters
+(``humanoid_bd``: digits would run into the shape index). The rows of every ``.vts`` are the
+vertices of shape 0 of the class: shape 0's file is ``1 .. n_0`` and shape ``i``'s holds the
+vertex of shape ``i`` at each of those points (closest points in the rest frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .._io import atomic_write
+from ..mesh import TriangleMesh
+from .pairs import PairConfig, ground_truth, make_shapes
+from .render import contact_sheet
+
+
+def class_name(seed: int, kind: str) -> str:
+    """``"<kind>_<letters>"``: the seed written in base 26 with letters (0 -> ``a``, 27 -> ``bb``)."""
+    letters = ""
+    n = seed
+    while True:
+        letters = chr(ord("a") + n % 26) + letters
+        n //= 26
+        if n == 0:
+            break
+    return f"{kind}_{letters}"
+
+
+def _write_text(path: Path, text: str) -> None:
+    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def export_creature(out_dir: str | os.PathLike, seed: int, config: PairConfig, poses: int = 2) -> dict[str, Any]:
+    """Write the ``poses`` shapes of one creature (meshes and ``.vts``); return its metadata."""
+    out = Path(out_dir)
+    creature, shapes = make_shapes(seed, poses, config)
+    name = class_name(seed, creature.kind)
+    reference = shapes[0]
+    names = []
+    for i, shape in enumerate(shapes):
+        shape_name = f"{name}{i}"
+        TriangleMesh(torch.from_numpy(shape.verts), torch.from_numpy(shape.faces),
+                     name=shape_name).save(out / "off" / f"{shape_name}.off")
+        rows = np.arange(len(reference.verts)) if i == 0 else ground_truth(shape, reference)[0]
+        _write_text(out / "corres" / f"{shape_name}.vts", "".join(f"{r + 1}\n" for r in rows))
+        names.append(shape_name)
+    return {"seed": seed, "class": name, "kind": creature.kind, "shapes": names,
+            "n_verts": [int(len(s.verts)) for s in shapes],
+            "edge_change": [round(s.edge_change, 5) for s in shapes]}
+
+
+def _export_job(args: tuple[str, int, PairConfig, int]) -> dict[str, Any]:
+    return export_creature(*args)
+
+
+def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: int = 5000, *,
+                   poses: int = 2, pose_strength: float = 1.0, noise: float = 0.0,
+                   config: PairConfig | None = None, workers: int = 1, sheet: bool = True,
+                   progress: bool = True) -> Path:
+    """Write ``n`` synthetic creatures (seeds ``seed .. seed + n - 1``) in the TOSCA_r layout.
+
+    Args:
+        out_dir: output directory (created).
+        n: number of creatures (classes).
+        seed: first seed.
+        n_verts: nominal vertex count per mesh.
+        poses: shapes per creature (>= 2); ``test_pairs.txt`` lists all pairs of each class.
+        pose_strength, noise: see :class:`~torch_fmaps.synthetic.PairConfig`.
+        config: a full configuration; overrides ``n_verts``, ``pose_strength`` and ``noise``.
+        workers: processes generating creatures in parallel.
+        sheet: also write ``contact_sheet.png`` (the first shape of up to 16 creatures).
+        progress: show a tqdm progress bar.
+
+    Returns:
+        ``out_dir`` as a :class:`~pathlib.Path`.
+    """
+    from tqdm.auto import tqdm
+
+    if n < 1 or poses < 2:
+        raise ValueError(f"need n >= 1 creatures and poses >= 2 shapes each, got n={n}, poses={poses}")
+    if config is None:
+        config = replace(PairConfig(), n_verts=n_verts, pose_strength=pose_strength, noise=noise)
+    out = Path(out_dir)
+    jobs = [(str(out), s, config, poses) for s in range(seed, seed + n)]
+    bar = dict(total=n, desc="synth", unit="creature", disable=not progress)
+    if workers <= 1:
+        meta = [_export_job(j) for j in tqdm(jobs, **bar)]
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            meta = list(tqdm(pool.map(_export_job, jobs), **bar))
+    lines = [f"{c['shapes'][i]}\t{c['shapes'][j]}\n" for c in meta
+             for i in range(poses) for j in range(i + 1, poses)]
+    _write_text(out / "test_pairs.txt", "".join(lines))
+    _write_text(out / "synthetic.json", json.dumps({"config": asdict(config), "poses": poses,
+                                                   "creatures": meta}, indent=1))
+    if sheet:
+        shown = meta[:16]
+        meshes = []
+        for c in shown:
+            mesh = TriangleMesh.load(out / "off" / f"{c['shapes'][0]}.off")
+            meshes.append((mesh.verts.numpy(), mesh.faces.numpy()))
+        contact_sheet(meshes, out / "contact_sheet.png", titles=[c["class"] for c in shown])
+    return out
+
+
+def add_synth_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``synth`` to a ``torch-fmaps`` subparser set; it sets ``func`` to :func:`run_synth`."""
+    p = subparsers.add_parser("synth", help="write procedural near-isometric shapes in the TOSCA_r layout",
+                              description=export_dataset.__doc__.split("\n")[0])
+    p.add_argument("out_dir", type=Path, help="output directory")
+    p.add_argument("--n", type=int, default=100, help="number of creatures (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--n-verts", type=int, default=5000, help="vertices per mesh, nominal (default 5000)")
+    p.add_argument("--poses", type=int, default=2, help="shapes per creature (default 2)")
+    p.add_argument("--pose-strength", type=float, default=1.0, help="joint rotation scale (default 1)")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="non-isometric noise: 0 none, 0.05 mild, 0.2 strong (default 0)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--no-sheet", action="store_true", help="skip contact_sheet.png")
+    p.set_defaults(func=run_synth)
+    return p
+
+
+def run_synth(args: argparse.Namespace) -> int:
+    """Entry point of ``torch-fmaps synth``; returns the exit status."""
+    out = export_dataset(args.out_dir, args.n, seed=args.seed, n_verts=args.n_verts, poses=args.poses,
+                         pose_strength=args.pose_strength, noise=args.noise, workers=args.workers,
+                         sheet=not args.no_sheet)
+    print(f"wrote {args.n} creatures x {args.poses} shapes to {out}")
+    return 0
