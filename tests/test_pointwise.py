@@ -1,0 +1,222 @@
+"""Point maps <-> functional maps, nearest neighbours, ICP and ZoomOut."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torch_fmaps import BasisError, SpectralBasis, TriangleMesh
+from torch_fmaps.metrics import GeodesicCache, geodesic_errors
+from torch_fmaps.pointwise import (
+    MapError,
+    farthest_point_sampling,
+    fmap_to_p2p,
+    icp_refine,
+    nearest_neighbour,
+    nearest_orthogonal,
+    p2p_to_fmap,
+    zoomout,
+    zoomout_from_p2p,
+    zoomout_sizes,
+)
+
+from conftest import bumpy_sphere, random_rotation
+
+K = 40
+
+
+@pytest.fixture(scope="module")
+def iso_pair():
+    """A bumpy sphere x and a vertex-permuted, rotated, translated copy y; ``perm`` is p2p_yx."""
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
+    moved = mesh_x.permuted(perm)
+    mesh_y = TriangleMesh(moved.verts @ random_rotation(1).T + torch.tensor([0.3, -1.0, 2.0], dtype=torch.float64),
+                          moved.faces, name="moved")
+    basis_x = SpectralBasis.from_mesh(mesh_x, K)
+    basis_y = SpectralBasis.from_mesh(mesh_y, K)
+    return mesh_x, mesh_y, basis_x, basis_y, perm
+
+
+def noisy(C: torch.Tensor, scale: float, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return C + scale * torch.randn(C.shape, generator=g, dtype=C.dtype)
+
+
+# ------------------------------------------------------------------ nearest neighbours
+@pytest.mark.parametrize("block_size", [1, 7, 64, None, 10_000])
+def test_blocked_nearest_neighbour_matches_brute_force(block_size):
+    g = torch.Generator().manual_seed(3)
+    query = torch.randn(300, 5, generator=g, dtype=torch.float64)
+    ref = torch.randn(211, 5, generator=g, dtype=torch.float64)
+    expected = torch.cdist(query, ref).argmin(dim=1)
+    assert torch.equal(nearest_neighbour(query, ref, block_size=block_size), expected)
+
+
+def test_nearest_neighbour_finds_exact_copies():
+    ref = torch.randn(50, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    order = torch.randperm(50, generator=torch.Generator().manual_seed(1))
+    assert torch.equal(nearest_neighbour(ref[order], ref, block_size=8), order)
+
+
+def test_nearest_neighbour_rejects_mismatched_dims():
+    with pytest.raises(MapError, match="same d"):
+        nearest_neighbour(torch.zeros(4, 3), torch.zeros(5, 2))
+
+
+# ------------------------------------------------------------------ conversions
+def test_identity_map_gives_identity_fmap(iso_pair):
+    _, _, basis_x, _, _ = iso_pair
+    C = p2p_to_fmap(torch.arange(basis_x.n), basis_x, basis_x, k_x=20, k_y=15)
+    assert C.shape == (15, 20)
+    assert torch.allclose(C, torch.eye(15, 20, dtype=C.dtype), atol=1e-10)
+
+
+@pytest.mark.parametrize("adjoint", [False, True])
+def test_ground_truth_fmap_recovers_exact_permutation(iso_pair, adjoint):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C_gt = p2p_to_fmap(perm, basis_x, basis_y, k_x=30, k_y=30)
+    assert torch.equal(fmap_to_p2p(C_gt, basis_x, basis_y, adjoint=adjoint), perm)
+
+
+def test_round_trip_p2p_fmap_p2p_and_back(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C_gt = p2p_to_fmap(perm, basis_x, basis_y)
+    p2p = fmap_to_p2p(C_gt, basis_x, basis_y, block_size=50)
+    assert torch.equal(p2p, perm)
+    assert torch.allclose(p2p_to_fmap(p2p, basis_x, basis_y), C_gt, atol=1e-12)
+
+
+def test_fmap_to_p2p_blocking_does_not_change_the_result(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=20, k_y=20), 0.2, seed=0)
+    full = fmap_to_p2p(C, basis_x, basis_y, block_size=basis_y.n)
+    assert torch.equal(fmap_to_p2p(C, basis_x, basis_y, block_size=13), full)
+
+
+def test_non_square_maps_use_the_leading_eigenvectors(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C = p2p_to_fmap(perm, basis_x, basis_y, k_x=25, k_y=30)
+    assert C.shape == (30, 25)
+    assert fmap_to_p2p(C, basis_x, basis_y).shape == (basis_y.n,)
+
+
+def test_bad_point_maps_are_refused(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    with pytest.raises(MapError, match="entries"):
+        p2p_to_fmap(perm[:-1], basis_x, basis_y)
+    with pytest.raises(MapError, match="0-based"):
+        p2p_to_fmap(perm + 1, basis_x, basis_y)
+    with pytest.raises(MapError, match="integer"):
+        p2p_to_fmap(perm.double(), basis_x, basis_y)
+
+
+def test_too_small_basis_is_refused(iso_pair):
+    _, _, basis_x, basis_y, _ = iso_pair
+    with pytest.raises(BasisError, match="k>=50"):
+        fmap_to_p2p(torch.eye(50, dtype=torch.float64), basis_x, basis_y)
+    with pytest.raises(BasisError):
+        zoomout(torch.eye(10, dtype=torch.float64), basis_x, basis_y, k_final=K + 1)
+    with pytest.raises(MapError, match="matrix"):
+        fmap_to_p2p(torch.zeros(3), basis_x, basis_y)
+
+
+# ------------------------------------------------------------------ refinement
+def test_nearest_orthogonal_is_orthogonal_and_fixes_orthogonal_matrices():
+    g = torch.Generator().manual_seed(0)
+    Q = torch.linalg.qr(torch.randn(6, 6, generator=g, dtype=torch.float64)).Q
+    assert torch.allclose(nearest_orthogonal(Q), Q, atol=1e-12)
+    R = nearest_orthogonal(torch.randn(4, 6, generator=g, dtype=torch.float64))
+    assert torch.allclose(R @ R.T, torch.eye(4, dtype=torch.float64), atol=1e-12)
+
+
+def test_icp_recovers_permutation_from_perturbed_map(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=20, k_y=20), 0.15, seed=1)
+    assert (fmap_to_p2p(C0, basis_x, basis_y) != perm).float().mean() > 0.5
+    C, p2p = icp_refine(C0, basis_x, basis_y, n_iter=20)
+    assert C.shape == (20, 20)
+    assert torch.equal(p2p, perm)
+
+
+def test_zoomout_sizes():
+    assert zoomout_sizes(20, 30, 4) == [24, 28, 30]
+    assert zoomout_sizes(20, 20, 1) == []
+    with pytest.raises(MapError):
+        zoomout_sizes(30, 20, 1)
+    with pytest.raises(MapError):
+        zoomout_sizes(10, 20, 0)
+
+
+def test_zoomout_recovers_permutation_from_perturbed_small_map(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
+    assert (fmap_to_p2p(C0, basis_x, basis_y) != perm).float().mean() > 0.2
+    C, p2p = zoomout(C0, basis_x, basis_y, k_final=K, step=2)
+    assert C.shape == (K, K)
+    assert torch.equal(p2p, perm)
+
+
+def test_zoomout_with_corresponding_samples_recovers_permutation(iso_pair):
+    _, mesh_y, basis_x, basis_y, perm = iso_pair
+    sub_y = farthest_point_sampling(mesh_y.verts, 200)
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
+    _, p2p = zoomout(C0, basis_x, basis_y, k_final=K, step=1, subsample=(perm[sub_y], sub_y))
+    assert torch.equal(p2p, perm)
+    with pytest.raises(MapError, match="fewer than k_final"):
+        zoomout(C0, basis_x, basis_y, k_final=K, subsample=(sub_y[:20], sub_y[:20]))
+
+
+def test_zoomout_with_independent_samples_is_close_to_full_zoomout(iso_pair):
+    mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
+    sub = (farthest_point_sampling(mesh_x.verts, 300), farthest_point_sampling(mesh_y.verts, 300))
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
+    gt_y = torch.arange(basis_y.n)
+    err0 = geodesic_errors(fmap_to_p2p(C0, basis_x, basis_y), mesh_x, perm, gt_y).mean()
+    _, p2p = zoomout(C0, basis_x, basis_y, k_final=K, step=1, subsample=sub)
+    err = geodesic_errors(p2p, mesh_x, perm, gt_y).mean()
+    # Samples of x and y are different points, so neighbours may swap; the map stays accurate.
+    assert err < 0.5 * err0
+    assert err < 0.01
+
+
+def test_zoomout_from_non_square_map(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C0 = p2p_to_fmap(perm, basis_x, basis_y, k_x=12, k_y=16)
+    C, p2p = zoomout(C0, basis_x, basis_y, k_final=30, step=5)
+    assert C.shape == (30, 30)
+    assert torch.equal(p2p, perm)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_zoomout_never_increases_geodesic_error(iso_pair, seed):
+    mesh_x, _, basis_x, basis_y, perm = iso_pair
+    g = torch.Generator().manual_seed(seed)
+    # Noisy initial point map: 40 % of the vertices of y matched to a random vertex of x.
+    p2p0 = perm.clone()
+    wrong = torch.rand(perm.numel(), generator=g) < 0.4
+    p2p0[wrong] = torch.randint(0, basis_x.n, (int(wrong.sum()),), generator=g)
+    gt_y = torch.arange(basis_y.n)
+    geodesics = GeodesicCache()
+    err0 = geodesic_errors(p2p0, mesh_x, perm, gt_y, geodesics=geodesics).mean()
+    _, p2p = zoomout_from_p2p(p2p0, basis_x, basis_y, k_init=10, k_final=K, step=2)
+    err = geodesic_errors(p2p, mesh_x, perm, gt_y, geodesics=geodesics).mean()
+    assert err <= err0
+    assert err < 0.5 * err0
+
+
+def test_farthest_point_sampling_is_distinct_and_spread():
+    mesh = bumpy_sphere(3)
+    sample = farthest_point_sampling(mesh.verts, 50)
+    assert sample.unique().numel() == 50
+    assert torch.equal(sample, farthest_point_sampling(mesh.verts, 50))
+    with pytest.raises(MapError):
+        farthest_point_sampling(mesh.verts, 0)
+
+
+def test_float32_bases_work(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    bx, by = basis_x.to(dtype=torch.float32), basis_y.to(dtype=torch.float32)
+    C = p2p_to_fmap(perm, bx, by, k_x=20, k_y=20)
+    assert C.dtype == torch.float32
+    assert (fmap_to_p2p(C, bx, by) == perm).float().mean() > 0.99
