@@ -1,0 +1,333 @@
+"""Evaluation of point maps: geodesic error, its symmetric-allowed variant, PCK curves.
+
+Protocol (DESIGN.md §5). For a map ``p2p_yx`` (vertex of x for each vertex of y) and ground truth
+``gt_x, gt_y`` (row i is the same physical point on both shapes), the error of row i is
+
+    e_i = D_x[gt_x[i], p2p_yx[gt_y[i]]] / sqrt(area_x)
+
+where ``D_x`` is the geodesic distance on x. **Units**: every function here returns errors as
+fractions of ``sqrt(area_x)``; the number the field reports is the mean ×100
+(:attr:`MapErrors.strict_x100`). The symmetric-allowed error of row i is
+``min(e_i, D_x[sym_gt_x[i], p2p_yx[gt_y[i]]] / sqrt(area_x))`` with ``sym_gt_x`` the mirrored
+ground truth (``.sym.vts``).
+
+Geodesics: the heat method (Crane, Weischedel & Wardetzky 2013) as implemented by potpourri3d's
+``MeshHeatMethodDistanceSolver`` with its intrinsic-Delaunay ("robust") Laplacian. potpourri3d
+has no exact (MMP) solver; its fast marching is first-order and measured no more accurate here
+(on a 41×41 unit flat grid both are within 0.026 of the exact distance), while the heat method
+factors once per shape and then costs ~1.5 ms per source on a 5k-vertex mesh. Only the rows of the
+ground-truth vertices of x are computed (duplicates once), and kept per shape in a
+:class:`GeodesicCache` (memory, LRU) and optionally on disk (atomic ``.npz`` files keyed by a
+hash of the mesh).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from ._io import atomic_write
+from .errors import TorchFmapsError
+from .mesh import TriangleMesh
+
+#: PCK thresholds used by default: 101 points in [0, 0.25] (fractions of sqrt(area)).
+PCK_MAX_THRESHOLD = 0.25
+PCK_N_THRESHOLDS = 101
+
+GEODESIC_CACHE_VERSION = 1
+
+
+class EvaluationError(TorchFmapsError):
+    """Ground truth or maps that do not fit the shapes they are evaluated on."""
+
+
+class GeodesicRows(Protocol):
+    """Anything that returns geodesic distances from some source vertices to all vertices."""
+
+    def rows(self, mesh: TriangleMesh, sources: torch.Tensor) -> torch.Tensor:
+        """``(s, n)`` distances from each of the ``(s,)`` sources to every vertex of ``mesh``."""
+        ...
+
+
+# --------------------------------------------------------------------- geodesics
+def heat_geodesic_rows(mesh: TriangleMesh, sources: torch.Tensor, *, t_coef: float = 1.0) -> np.ndarray:
+    """Heat-method geodesic distances from each source vertex (no caching).
+
+    Args:
+        mesh: the surface (``n`` vertices).
+        sources: ``(s,)`` vertex indices.
+        t_coef: heat-method time step factor (potpourri3d's; 1 is the method's default).
+
+    Returns:
+        ``(s, n)`` float64 distances.
+    """
+    import potpourri3d as pp3d
+
+    solver = pp3d.MeshHeatMethodDistanceSolver(mesh.verts.numpy(), mesh.faces.numpy(), t_coef=t_coef,
+                                               use_robust=True)
+    out = np.empty((len(sources), mesh.n_verts), dtype=np.float64)
+    for row, source in enumerate(torch.as_tensor(sources).tolist()):
+        out[row] = solver.compute_distance(int(source))
+    return out
+
+
+def mesh_hash(mesh: TriangleMesh) -> str:
+    """Content hash of a mesh's vertices and faces (the geodesic cache key)."""
+    h = hashlib.sha256(f"geodesic-v{GEODESIC_CACHE_VERSION}|".encode())
+    h.update(np.ascontiguousarray(mesh.verts.numpy()).tobytes())
+    h.update(b"|faces|")
+    h.update(np.ascontiguousarray(mesh.faces.numpy()).tobytes())
+    return h.hexdigest()[:32]
+
+
+@dataclass
+class _ShapeRows:
+    """Geodesic rows known for one shape: ``sources (s,)`` sorted, ``dist (s, n)`` float32."""
+
+    sources: np.ndarray
+    dist: np.ndarray
+
+    def missing(self, wanted: np.ndarray) -> np.ndarray:
+        return np.setdiff1d(wanted, self.sources, assume_unique=False)
+
+    def merged(self, sources: np.ndarray, dist: np.ndarray) -> "_ShapeRows":
+        all_sources = np.concatenate([self.sources, sources])
+        order = np.argsort(all_sources, kind="stable")
+        return _ShapeRows(all_sources[order], np.concatenate([self.dist, dist])[order])
+
+    def lookup(self, wanted: np.ndarray) -> np.ndarray:
+        return self.dist[np.searchsorted(self.sources, wanted)]
+
+
+class GeodesicCache:
+    """Heat-method geodesic rows per shape, computed on demand and cached.
+
+    Rows are stored as float32 (relative precision 1e-7, far below the heat method's error).
+
+    Args:
+        cache_dir: folder for on-disk entries (``geodesic-<mesh hash>.npz``, written atomically,
+            extended when new sources are requested); ``None`` keeps them in memory only.
+        max_shapes_in_memory: shapes kept in memory (least recently used dropped first); a 5k-vertex
+            shape with 5k rows takes 100 MB.
+        t_coef: heat-method time factor, see :func:`heat_geodesic_rows`.
+    """
+
+    def __init__(self, cache_dir: str | os.PathLike | None = None, *, max_shapes_in_memory: int = 4,
+                 t_coef: float = 1.0) -> None:
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.max_shapes_in_memory = max_shapes_in_memory
+        self.t_coef = t_coef
+        self._memory: OrderedDict[str, _ShapeRows] = OrderedDict()
+
+    def _path(self, key: str) -> Path | None:
+        suffix = "" if self.t_coef == 1.0 else f"-t{self.t_coef:g}"
+        return None if self.cache_dir is None else self.cache_dir / f"geodesic-{key}{suffix}.npz"
+
+    def _load_disk(self, key: str, n: int) -> _ShapeRows | None:
+        path = self._path(key)
+        if path is None or not path.exists():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["key"]) != key:
+                    raise ValueError("key mismatch")
+                entry = _ShapeRows(z["sources"], z["dist"])
+            if entry.dist.shape != (entry.sources.size, n) or not np.all(np.isfinite(entry.dist)):
+                raise ValueError("arrays do not match the mesh")
+            return entry
+        except Exception as exc:  # an unreadable entry is recomputed, never trusted
+            warnings.warn(f"geodesic cache entry {path} is corrupt ({exc}); recomputing it.", stacklevel=3)
+            return None
+
+    def _save_disk(self, key: str, entry: _ShapeRows) -> None:
+        path = self._path(key)
+        if path is None:
+            return
+
+        def write(fh):
+            buf = io.BytesIO()
+            np.savez(buf, key=np.array(key), sources=entry.sources, dist=entry.dist)
+            fh.write(buf.getvalue())
+
+        atomic_write(path, write)
+
+    def _remember(self, key: str, entry: _ShapeRows) -> None:
+        self._memory[key] = entry
+        self._memory.move_to_end(key)
+        while len(self._memory) > self.max_shapes_in_memory:
+            self._memory.popitem(last=False)
+
+    def rows(self, mesh: TriangleMesh, sources: torch.Tensor) -> torch.Tensor:
+        """Geodesic distances from each source vertex to every vertex of ``mesh``.
+
+        Args:
+            mesh: the surface (``n`` vertices).
+            sources: ``(s,)`` vertex indices (repeats allowed; each is computed once).
+
+        Returns:
+            ``(s, n)`` float64 distances, row ``r`` from ``sources[r]``.
+        """
+        wanted = torch.as_tensor(sources).long().numpy()
+        if wanted.size and (wanted.min() < 0 or wanted.max() >= mesh.n_verts):
+            raise EvaluationError(f"{mesh.name}: geodesic sources span [{wanted.min()}, {wanted.max()}] "
+                                  f"but the mesh has {mesh.n_verts} vertices.")
+        key = mesh_hash(mesh)
+        entry = self._memory.get(key) or self._load_disk(key, mesh.n_verts)
+        if entry is None:
+            entry = _ShapeRows(np.zeros(0, dtype=np.int64), np.zeros((0, mesh.n_verts), dtype=np.float32))
+        missing = entry.missing(np.unique(wanted))
+        if missing.size:
+            dist = heat_geodesic_rows(mesh, torch.from_numpy(missing), t_coef=self.t_coef)
+            entry = entry.merged(missing, dist.astype(np.float32))
+            self._save_disk(key, entry)
+        self._remember(key, entry)
+        return torch.from_numpy(entry.lookup(wanted).astype(np.float64))
+
+
+_DEFAULT_CACHE = GeodesicCache()
+
+
+def default_geodesic_cache() -> GeodesicCache:
+    """The process-wide in-memory :class:`GeodesicCache` used when none is passed."""
+    return _DEFAULT_CACHE
+
+
+# --------------------------------------------------------------------- errors
+def _check_inputs(p2p_yx: torch.Tensor, mesh_x: TriangleMesh, gt_x: torch.Tensor, gt_y: torch.Tensor,
+                  sym_gt_x: torch.Tensor | None) -> None:
+    if p2p_yx.ndim != 1 or p2p_yx.dtype.is_floating_point:
+        raise EvaluationError(f"p2p_yx must be a 1-D integer tensor, got {p2p_yx.dtype} {tuple(p2p_yx.shape)}.")
+    if gt_x.shape != gt_y.shape or gt_x.ndim != 1:
+        raise EvaluationError(f"gt_x {tuple(gt_x.shape)} and gt_y {tuple(gt_y.shape)} must be 1-D with one "
+                              "row per ground-truth point; pair only shapes that share a ground truth.")
+    if sym_gt_x is not None and sym_gt_x.shape != gt_x.shape:
+        raise EvaluationError(f"sym_gt_x {tuple(sym_gt_x.shape)} must have the shape of gt_x {tuple(gt_x.shape)}.")
+    if int(gt_y.max()) >= p2p_yx.numel() or int(gt_y.min()) < 0:
+        raise EvaluationError(f"gt_y indexes vertices up to {int(gt_y.max())} but p2p_yx has {p2p_yx.numel()} "
+                              "entries; p2p_yx must give a vertex of x for every vertex of y (not p2p_xy?).")
+    if int(p2p_yx.max()) >= mesh_x.n_verts or int(p2p_yx.min()) < 0:
+        raise EvaluationError(f"p2p_yx holds vertex {int(p2p_yx.max())} but {mesh_x.name} has "
+                              f"{mesh_x.n_verts} vertices; mesh_x must be the source x of the map.")
+
+
+def geodesic_errors(
+    p2p_yx: torch.Tensor,
+    mesh_x: TriangleMesh,
+    gt_x: torch.Tensor,
+    gt_y: torch.Tensor,
+    *,
+    sym_gt_x: torch.Tensor | None = None,
+    geodesics: GeodesicRows | None = None,
+) -> torch.Tensor:
+    """Per-point geodesic errors of a map, as fractions of ``sqrt(area_x)`` (not ×100).
+
+    Args:
+        p2p_yx: ``(n_y,)`` integer map, vertex of x for each vertex of y.
+        mesh_x: the source x (geodesics and area are measured on it).
+        gt_x, gt_y: ``(g,)`` 0-based ground truth; row i is the same point on x and y.
+        sym_gt_x: ``(g,)`` mirrored ground truth of x; when given, each error is the minimum of the
+            strict and the mirrored one (symmetric-allowed error).
+        geodesics: distance provider (default :func:`default_geodesic_cache`).
+
+    Returns:
+        ``(g,)`` float64 errors ``D_x[gt_x, p2p_yx[gt_y]] / sqrt(area_x)``.
+    """
+    p2p_yx, gt_x, gt_y = (torch.as_tensor(t).cpu() for t in (p2p_yx, gt_x, gt_y))
+    sym_gt_x = None if sym_gt_x is None else torch.as_tensor(sym_gt_x).cpu()
+    _check_inputs(p2p_yx, mesh_x, gt_x, gt_y, sym_gt_x)
+    geodesics = default_geodesic_cache() if geodesics is None else geodesics
+    matched = p2p_yx.long()[gt_y.long()]  # (g,) vertex of x the map gives for each gt point
+    targets = [gt_x.long()] if sym_gt_x is None else [gt_x.long(), sym_gt_x.long()]
+    sources, inverse = torch.unique(torch.cat(targets), return_inverse=True)
+    dist = geodesics.rows(mesh_x, sources)  # (s, n_x)
+    per_target = [dist[inv, matched] for inv in inverse.split(gt_x.numel())]
+    err = torch.stack(per_target).min(dim=0).values
+    return err / mesh_x.area ** 0.5
+
+
+@dataclass(frozen=True)
+class MapErrors:
+    """Errors of one map against ground truth, per point, in fractions of ``sqrt(area_x)``.
+
+    Attributes:
+        strict: ``(g,)`` strict errors.
+        symmetric: ``(g,)`` symmetric-allowed errors (``<= strict``), or ``None`` without ``.sym.vts``.
+    """
+
+    strict: torch.Tensor
+    symmetric: torch.Tensor | None = None
+
+    @property
+    def strict_x100(self) -> float:
+        """Mean strict error ×100, the number reported in tables."""
+        return 100.0 * float(self.strict.mean())
+
+    @property
+    def symmetric_x100(self) -> float | None:
+        """Mean symmetric-allowed error ×100 (``None`` without mirrored ground truth)."""
+        return None if self.symmetric is None else 100.0 * float(self.symmetric.mean())
+
+
+def evaluate_map(
+    p2p_yx: torch.Tensor,
+    mesh_x: TriangleMesh,
+    gt_x: torch.Tensor,
+    gt_y: torch.Tensor,
+    *,
+    sym_gt_x: torch.Tensor | None = None,
+    geodesics: GeodesicRows | None = None,
+) -> MapErrors:
+    """Strict and (when ``sym_gt_x`` is given) symmetric-allowed errors of a map.
+
+    Arguments as in :func:`geodesic_errors`; one geodesic computation serves both errors.
+    """
+    geodesics = default_geodesic_cache() if geodesics is None else geodesics
+    strict = geodesic_errors(p2p_yx, mesh_x, gt_x, gt_y, geodesics=geodesics)
+    if sym_gt_x is None:
+        return MapErrors(strict)
+    mirrored = geodesic_errors(p2p_yx, mesh_x, sym_gt_x, gt_y, geodesics=geodesics)
+    return MapErrors(strict, torch.minimum(strict, mirrored))
+
+
+# --------------------------------------------------------------------- PCK
+def pck_thresholds(max_threshold: float = PCK_MAX_THRESHOLD, n: int = PCK_N_THRESHOLDS) -> torch.Tensor:
+    """``(n,)`` evenly spaced thresholds in ``[0, max_threshold]`` (fractions of sqrt(area))."""
+    return torch.linspace(0.0, max_threshold, n, dtype=torch.float64)
+
+
+def pck_curve(errors: torch.Tensor, thresholds: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Percentage of correct keypoints: fraction of errors ``<= r`` for each threshold ``r``.
+
+    Args:
+        errors: ``(g,)`` errors in fractions of sqrt(area) (e.g. :attr:`MapErrors.strict`), or
+            ``(B, g)`` / any shape: all entries count (pool several pairs by concatenating).
+        thresholds: ``(T,)`` increasing; default :func:`pck_thresholds`.
+
+    Returns:
+        ``(thresholds (T,), fractions (T,))``, fractions in ``[0, 1]``, non-decreasing.
+    """
+    thresholds = pck_thresholds() if thresholds is None else torch.as_tensor(thresholds, dtype=torch.float64)
+    flat = torch.as_tensor(errors, dtype=torch.float64).flatten()
+    if flat.numel() == 0:
+        raise EvaluationError("pck_curve: no errors given.")
+    sorted_err = flat.sort().values
+    counts = torch.searchsorted(sorted_err, thresholds, right=True)
+    return thresholds, counts.to(torch.float64) / flat.numel()
+
+
+def pck_auc(thresholds: torch.Tensor, fractions: torch.Tensor) -> float:
+    """Area under a PCK curve (trapezoid rule), normalised by the threshold range: in ``[0, 1]``."""
+    thresholds = torch.as_tensor(thresholds, dtype=torch.float64)
+    span = float(thresholds[-1] - thresholds[0])
+    if thresholds.numel() < 2 or span <= 0:
+        raise EvaluationError("pck_auc: need at least two increasing thresholds.")
+    return float(torch.trapezoid(torch.as_tensor(fractions, dtype=torch.float64), thresholds)) / span
