@@ -33,6 +33,140 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
+    from .pipeline import MatchConfig
+
+    d = MatchConfig()
+    p.add_argument("--k", type=int, default=d.k, help=f"basis size of the commutativity solve (default {d.k})")
+    p.add_argument("--k-final", type=int, default=d.k_final, help=f"basis size after ZoomOut (default {d.k_final})")
+    p.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
+    p.add_argument("--descriptor", choices=["wks"], default="wks", help="per-vertex descriptor")
+    p.add_argument("--w-orient", type=float, default=d.w_orient,
+                   help=f"orientation term weight, 0 = off (default {d.w_orient})")
+    p.add_argument("--cache", default=None, help="spectral cache directory (default $TORCH_FMAPS_CACHE)")
+
+
+def _config(args: argparse.Namespace):
+    from dataclasses import replace
+
+    from .pipeline import MatchConfig
+
+    if args.k < 2 or args.k_final < args.k and not args.no_zoomout:
+        raise TorchFmapsError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {args.k_final}.")
+    return replace(MatchConfig(), k=args.k, k_final=args.k_final, zoomout=not args.no_zoomout,
+                   w_orient=args.w_orient)
+
+
+def _print_result(result, label: str = "") -> None:
+    stages = ", ".join(f"{name} {sec:.2f} s" for name, sec in result.timings.items())
+    print(f"{label}timings: {stages}")
+    if result.errors is not None:
+        sym = result.errors.symmetric_x100
+        sym_txt = "" if sym is None else f", symmetric-allowed {sym:.2f}"
+        print(f"{label}mean geodesic error x100: {result.errors.strict_x100:.2f}{sym_txt} "
+              f"(before refinement {result.errors_init.strict_x100:.2f})")
+
+
+def _write_map(path: str, p2p_yx) -> None:
+    from ._io import atomic_write
+
+    text = "\n".join(str(int(i)) for i in p2p_yx.tolist()) + "\n"
+    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def _cmd_match(args: argparse.Namespace) -> int:
+    from .data import read_vts
+    from .mesh import TriangleMesh
+    from .pipeline import match
+    from .viz import plot_correspondence
+
+    if (args.gt_x is None) != (args.gt_y is None):
+        raise TorchFmapsError("give both --gt-x and --gt-y (ground truth of both shapes), or neither.")
+    mesh_x, mesh_y = TriangleMesh.load(args.x), TriangleMesh.load(args.y)
+    gt = sym = None
+    if args.gt_x is not None:
+        gt = (read_vts(args.gt_x, mesh_x.n_verts), read_vts(args.gt_y, mesh_y.n_verts))
+        if args.sym_gt_x is not None:
+            sym = read_vts(args.sym_gt_x, mesh_x.n_verts)
+    result = match(mesh_x, mesh_y, config=_config(args), gt=gt, sym_gt_x=sym, cache_dir=args.cache)
+    _write_map(args.out, result.p2p_yx)
+    print(f"wrote {args.out}: {mesh_y.n_verts} lines, vertex of {mesh_x.name} for each vertex of {mesh_y.name}")
+    _print_result(result)
+    if args.png:
+        plot_correspondence(mesh_x, mesh_y, result.p2p_yx, args.png)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import torch
+
+    from .pipeline import match
+    from .synthetic import PairConfig, make_pair
+    from .viz import plot_correspondence
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"making synthetic pair (seed {args.seed}, about {args.n_verts} vertices) ...")
+    t0 = time.perf_counter()
+    pair = make_pair(seed=args.seed, config=PairConfig(n_verts=args.n_verts))
+    print(f"  {pair.kind}: x {pair.x.n_verts} vertices, y {pair.y.n_verts} vertices, "
+          f"{time.perf_counter() - t0:.2f} s")
+    gt = (pair.p2p_yx, torch.arange(pair.y.n_verts))
+    result = match(pair.x, pair.y, config=_config(args), gt=gt, cache_dir=args.cache)
+    _print_result(result)
+    _write_map(str(out / "map.txt"), result.p2p_yx)
+    png = out / "demo_match.png"
+    plot_correspondence(pair.x, pair.y, result.p2p_yx, png)
+    print(f"wrote {out / 'map.txt'} and {png}")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+    from tqdm.auto import tqdm
+
+    from .data import ShapeDataset
+    from .metrics import pck_auc, pck_curve
+    from .pipeline import match
+    from .viz import plot_pck
+
+    dataset = ShapeDataset(args.dataset)
+    pairs = dataset.pairs
+    if args.max_pairs:
+        pairs = pairs[:: max(1, len(pairs) // args.max_pairs)][: args.max_pairs]
+    config = _config(args)
+    strict, init, sym, times = [], [], [], []
+    for name_x, name_y in tqdm(pairs, desc="eval", unit="pair"):
+        pair = dataset.pair(name_x, name_y)
+        res = match(pair.mesh_x, pair.mesh_y, config=config, gt=(pair.gt_x, pair.gt_y),
+                    sym_gt_x=pair.sym_gt_x, cache_dir=args.cache)
+        strict.append(res.errors.strict)
+        init.append(res.errors_init.strict)
+        if res.errors.symmetric is not None:
+            sym.append(res.errors.symmetric)
+        times.append(res.timings["total"] - res.timings.get("evaluate", 0.0))
+    errors = torch.cat(strict)
+    thresholds, fractions = pck_curve(errors)
+    thr0, frac0 = pck_curve(torch.cat(init))
+    print(f"{len(pairs)} pairs of {dataset.root}")
+    print(f"mean geodesic error x100: {100 * errors.mean():.2f} (before refinement "
+          f"{100 * torch.cat(init).mean():.2f})" + (f", symmetric-allowed {100 * torch.cat(sym).mean():.2f}"
+                                                    if sym else ""))
+    print(f"PCK AUC: {pck_auc(thresholds, fractions):.4f}; time per pair {np.mean(times):.2f} s")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot_pck({"refined": (thresholds, fractions), "layer only": (thr0, frac0)}, out / "pck.png",
+             title=f"{Path(args.dataset).name}: {len(pairs)} pairs")
+    print(f"wrote {out / 'pck.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torch-fmaps", description="Functional maps with descriptor "
                                      "commutativity: shape correspondence from mesh files.")
@@ -44,6 +178,35 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--laplacian", choices=["cotan", "robust"], default="cotan")
     info.add_argument("--cache", default=None, help="spectral cache directory (default $TORCH_FMAPS_CACHE)")
     info.set_defaults(func=_cmd_info)
+
+    m = sub.add_parser("match", help="match two meshes: write the point map, print timings and error")
+    m.add_argument("x", help="source mesh X")
+    m.add_argument("y", help="target mesh Y")
+    m.add_argument("--out", required=True, help="map file: line j = 0-based vertex of X matched to vertex j of Y")
+    m.add_argument("--png", default=None, help="write a picture of the correspondence")
+    m.add_argument("--gt-x", default=None, help="ground truth of X (.vts, 1-based)")
+    m.add_argument("--gt-y", default=None, help="ground truth of Y (.vts, 1-based)")
+    m.add_argument("--sym-gt-x", default=None, help="mirrored ground truth of X (.sym.vts)")
+    _add_pipeline_options(m)
+    m.set_defaults(func=_cmd_match)
+
+    demo = sub.add_parser("demo", help="match a synthetic pair made on the fly; print the error, write a picture")
+    demo.add_argument("--out", default="out", help="output directory (default ./out)")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--n-verts", type=int, default=5000)
+    _add_pipeline_options(demo)
+    demo.set_defaults(func=_cmd_demo)
+
+    ev = sub.add_parser("eval", help="run the pipeline on every listed pair of a dataset folder")
+    ev.add_argument("dataset", help="folder with off/, corres/ and test_pairs.txt (TOSCA_r layout)")
+    ev.add_argument("--max-pairs", type=int, default=0, help="evenly spaced subset of the pairs (0 = all)")
+    ev.add_argument("--out", default="out", help="output directory for pck.png (default ./out)")
+    _add_pipeline_options(ev)
+    ev.set_defaults(func=_cmd_eval)
+
+    from .synthetic.export import add_synth_parser
+
+    add_synth_parser(sub)
     return parser
 
 

@@ -1,0 +1,174 @@
+"""Two meshes in, a vertex-to-vertex map out: descriptors → CommutativeFMapLayer → ZoomOut.
+
+:func:`match` is the axiomatic pipeline of Nogneng & Ovsjanikov (2017) with the refinements the
+literature relies on (orientation-preserving operators, ZoomOut), or the learned one when a
+descriptor model is given. Every stage is timed; with ground truth the geodesic error is computed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Literal
+
+import torch
+
+from .descriptors import wks
+from .fmap import CommutativeFMapLayer
+from .mesh import TriangleMesh
+from .metrics import MapErrors, evaluate_map
+from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
+from .spectral import SpectralBasis
+
+#: A descriptor function: ``(mesh, basis) -> (n, P)`` per-vertex channels.
+DescriptorFn = Callable[[TriangleMesh, SpectralBasis], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Settings of :func:`match`; the defaults are the best axiomatic pipeline we measured.
+
+    Attributes:
+        k: basis size of the commutativity solve.
+        k_final: basis size after ZoomOut (``zoomout=False`` keeps ``k``).
+        n_descriptors: WKS energies (the paper's 100).
+        w_desc, w_lap, w_comm, w_orient: layer weights (normalised: only ratios matter).
+        zoomout: refine with ZoomOut.
+        zoomout_step: basis functions added per ZoomOut iteration.
+        zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
+        laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
+    """
+
+    k: int = 50
+    k_final: int = 150
+    n_descriptors: int = 100
+    w_desc: float = 0.1
+    w_lap: float = 1e-3
+    w_comm: float = 1.0
+    w_orient: float = 1.0
+    zoomout: bool = True
+    zoomout_step: int = 1
+    zoomout_samples: int = 2000
+    laplacian: Literal["cotan", "robust"] = "cotan"
+
+
+@dataclass
+class MatchResult:
+    """Output of :func:`match`.
+
+    Attributes:
+        p2p_yx: ``(n_y,)`` int64, the vertex of x matched to each vertex of y.
+        C_xy: ``(k_final, k_final)`` (or ``(k, k)`` without ZoomOut) functional map x → y.
+        C_xy_init: ``(k, k)`` the layer's map before refinement.
+        p2p_yx_init: ``(n_y,)`` the point map of ``C_xy_init``.
+        timings: seconds per stage (``basis``, ``descriptors``, ``solve``, ``refine``, ``total``).
+        errors: geodesic errors of ``p2p_yx`` when ground truth was given.
+        errors_init: the same for ``p2p_yx_init``.
+    """
+
+    p2p_yx: torch.Tensor
+    C_xy: torch.Tensor
+    C_xy_init: torch.Tensor
+    p2p_yx_init: torch.Tensor
+    timings: dict[str, float] = field(default_factory=dict)
+    errors: MapErrors | None = None
+    errors_init: MapErrors | None = None
+
+
+def wks_descriptor(n_energies: int = 100) -> DescriptorFn:
+    """The default axiomatic descriptor: ``n_energies`` WKS channels."""
+    def describe(mesh: TriangleMesh, basis: SpectralBasis) -> torch.Tensor:
+        return wks(basis, n_energies)
+
+    return describe
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+        self._start = time.perf_counter()
+
+    def lap(self, name: str, since: float) -> float:
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + now - since
+        return now
+
+    def total(self) -> dict[str, float]:
+        self.timings["total"] = time.perf_counter() - self._start
+        return self.timings
+
+
+def match(
+    mesh_x: TriangleMesh,
+    mesh_y: TriangleMesh,
+    *,
+    config: MatchConfig = MatchConfig(),
+    descriptor: DescriptorFn | None = None,
+    basis_x: SpectralBasis | None = None,
+    basis_y: SpectralBasis | None = None,
+    gt: tuple[torch.Tensor, torch.Tensor] | None = None,
+    sym_gt_x: torch.Tensor | None = None,
+    cache_dir: str | None = None,
+) -> MatchResult:
+    """Match ``mesh_x`` to ``mesh_y``.
+
+    Args:
+        mesh_x, mesh_y: the source and target shapes.
+        config: pipeline settings (:class:`MatchConfig`).
+        descriptor: per-vertex channels, ``(mesh, basis) -> (n, P)``; default WKS
+            (``config.n_descriptors`` energies). A trained network goes here.
+        basis_x, basis_y: precomputed bases with at least ``max(k, k_final)`` eigenpairs.
+        gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
+        sym_gt_x: the left-right mirrored ground truth of x, for the symmetric-allowed error.
+        cache_dir: spectral cache directory (default ``$TORCH_FMAPS_CACHE``).
+
+    Returns:
+        :class:`MatchResult`.
+    """
+    cfg = config
+    k_basis = max(cfg.k, cfg.k_final if cfg.zoomout else cfg.k)
+    timer = _Timer()
+    t = time.perf_counter()
+    bases = []
+    for mesh, given in ((mesh_x, basis_x), (mesh_y, basis_y)):
+        if given is not None and given.k >= k_basis:
+            bases.append(given.truncate(k_basis))
+        else:
+            bases.append(SpectralBasis.from_mesh(mesh, k_basis, laplacian=cfg.laplacian, cache_dir=cache_dir))
+    basis_x, basis_y = bases
+    t = timer.lap("basis", t)
+
+    describe = descriptor or wks_descriptor(cfg.n_descriptors)
+    small_x, small_y = basis_x.truncate(cfg.k), basis_y.truncate(cfg.k)
+    with torch.no_grad():
+        feat_x = describe(mesh_x, small_x)
+        feat_y = describe(mesh_y, small_y)
+    t = timer.lap("descriptors", t)
+
+    layer = CommutativeFMapLayer(w_desc=cfg.w_desc, w_lap=cfg.w_lap, w_comm=cfg.w_comm,
+                                 w_orient=cfg.w_orient)
+    with torch.no_grad():
+        C_init = layer(feat_x.double(), feat_y.double(), small_x, small_y, mesh_x=mesh_x, mesh_y=mesh_y)
+    t = timer.lap("solve", t)
+
+    p2p_init = fmap_to_p2p(C_init, small_x, small_y)
+    if cfg.zoomout and cfg.k_final > cfg.k:
+        subsample = None
+        if cfg.zoomout_samples and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.zoomout_samples:
+            subsample = (farthest_point_sampling(mesh_x.verts, cfg.zoomout_samples),
+                         farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples))
+        refined = zoomout(C_init, basis_x, basis_y, k_final=cfg.k_final, step=cfg.zoomout_step,
+                          subsample=subsample)
+        C_xy, p2p = refined.C_xy, refined.p2p_yx
+    else:
+        C_xy, p2p = C_init, p2p_init
+    t = timer.lap("refine", t)
+
+    result = MatchResult(p2p, C_xy, C_init, p2p_init)
+    if gt is not None:
+        gt_x, gt_y = gt
+        result.errors = evaluate_map(p2p, mesh_x, gt_x, gt_y, sym_gt_x=sym_gt_x)
+        result.errors_init = evaluate_map(p2p_init, mesh_x, gt_x, gt_y, sym_gt_x=sym_gt_x)
+        t = timer.lap("evaluate", t)
+    result.timings = timer.total()
+    return result

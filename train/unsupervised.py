@@ -1,0 +1,338 @@
+"""Unsupervised training of the descriptor network on synthetic near-isometric pairs.
+
+    python -m train.unsupervised --config train/configs/default.yaml --out runs/default
+    python -m train.unsupervised --config train/configs/default.yaml --out runs/default --resume
+    torchrun --nproc_per_node 2 -m train.unsupervised --config ... --out ...   # DDP, gloo on CPU
+
+No ground truth enters the loss: orthogonality and bijectivity of the two maps of a bidirectional
+CommutativeFMapLayer, Laplacian commutativity, and the coupling of the maps with the soft point
+map of the features. Ground truth of held-out synthetic pairs is used only for validation (mean
+geodesic error). Checkpoints (model, optimiser, RNG states, history) are written atomically every
+``checkpoint_every`` steps and when the wall-clock budget runs out; ``--resume`` continues exactly.
+Real meshes are never read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import yaml
+
+from torch_fmaps._io import atomic_write
+from torch_fmaps.errors import CheckpointError
+from torch_fmaps.fmap import CommutativeFMapLayer
+from torch_fmaps.losses import (BijectivityLoss, LaplacianCommutativityLoss, OrthogonalityLoss,
+                                SoftMapCouplingLoss)
+from torch_fmaps.metrics import geodesic_errors
+from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+from torch_fmaps.pointwise import fmap_to_p2p
+from torch_fmaps.synthetic import PairConfig
+from torch_fmaps.synthetic.dataset import SyntheticPairDataset
+
+TRAIN_STATE_FORMAT = "torch_fmaps.train_state"
+
+
+# ------------------------------------------------------------------ config
+def load_config(path: str | os.PathLike, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Read a YAML config; ``overrides`` are ``section.key`` → value."""
+    with open(path) as fh:
+        cfg = yaml.safe_load(fh)
+    for dotted, value in (overrides or {}).items():
+        section, key = dotted.split(".")
+        cfg[section][key] = value
+    return cfg
+
+
+def _seeds(spec: list[int]) -> range:
+    lo, hi = spec
+    return range(lo, hi)
+
+
+# ------------------------------------------------------------------ the model in training
+class PairModel(torch.nn.Module):
+    """Descriptors of both shapes in one forward (one DDP forward per backward)."""
+
+    def __init__(self, model: DescriptorModel):
+        super().__init__()
+        self.model = model
+
+    def forward(self, ops_x, ops_y) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.model(ops_x), self.model(ops_y)
+
+
+class Objective(torch.nn.Module):
+    """The weighted sum of the unsupervised losses; returns the total and each term."""
+
+    def __init__(self, cfg: dict[str, Any]):
+        super().__init__()
+        w = cfg["loss"]
+        self.ortho = OrthogonalityLoss(w["orthogonality"])
+        self.bij = BijectivityLoss(w["bijectivity"])
+        self.lap = LaplacianCommutativityLoss(w["laplacian"])
+        self.couple = SoftMapCouplingLoss(w["coupling"], tau=w.get("tau", 0.07))
+
+    def forward(self, C_xy, C_yx, feat_x, feat_y, basis_x, basis_y) -> tuple[torch.Tensor, dict[str, float]]:
+        terms = {
+            "orthogonality": self.ortho(C_xy) + self.ortho(C_yx),
+            "bijectivity": self.bij(C_xy, C_yx),
+            "laplacian": self.lap(C_xy, basis_x, basis_y) + self.lap(C_yx, basis_y, basis_x),
+            "coupling": self.couple(C_xy, feat_x, feat_y, basis_x, basis_y)
+            + self.couple(C_yx, feat_y, feat_x, basis_y, basis_x),
+        }
+        total = sum(terms.values())
+        return total, {k: float(v.detach()) for k, v in terms.items()}
+
+
+def make_layer(cfg: dict[str, Any]) -> CommutativeFMapLayer:
+    lc = cfg["layer"]
+    return CommutativeFMapLayer(w_desc=lc["w_desc"], w_lap=lc["w_lap"], w_comm=lc["w_comm"],
+                                bidirectional=True, solver=lc.get("solver", "auto"))
+
+
+# ------------------------------------------------------------------ state
+def _rng_state() -> dict[str, Any]:
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def save_state(path: Path, model: DescriptorModel, optimiser, step: int, history: list[dict], cfg: dict) -> None:
+    payload = {"format": TRAIN_STATE_FORMAT, "step": step, "model": model.checkpoint(),
+               "optimiser": optimiser.state_dict(), "rng": _rng_state(), "history": history, "config": cfg}
+
+    def write(fh):
+        buf = io.BytesIO()
+        torch.save(payload, buf)
+        fh.write(buf.getvalue())
+
+    atomic_write(path, write)
+
+
+def load_state(path: Path) -> dict[str, Any]:
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise CheckpointError(f"{path}: unreadable training state ({type(exc).__name__}); the file is "
+                              "corrupt -- delete it to start over.") from None
+    if not isinstance(payload, dict) or payload.get("format") != TRAIN_STATE_FORMAT:
+        raise CheckpointError(f"{path}: not a torch_fmaps training state; delete it or pick another --out.")
+    return payload
+
+
+# ------------------------------------------------------------------ steps
+def pair_step(item: dict[str, Any], pair_model: torch.nn.Module, layer: CommutativeFMapLayer,
+              objective: Objective, model: DescriptorModel, k_fmap: int, cache_dir) -> tuple[torch.Tensor, dict, torch.Tensor]:
+    """Loss of one pair and its map ``C_xy``."""
+    ops_x = model.operators(item["x"], item["basis_x"], cache_dir)
+    ops_y = model.operators(item["y"], item["basis_y"], cache_dir)
+    feat_x, feat_y = pair_model(ops_x, ops_y)
+    bx = item["basis_x"].truncate(k_fmap).to(dtype=feat_x.dtype)
+    by = item["basis_y"].truncate(k_fmap).to(dtype=feat_x.dtype)
+    C_xy, C_yx = layer(feat_x, feat_y, bx, by)
+    loss, terms = objective(C_xy, C_yx, feat_x, feat_y, bx, by)
+    return loss, terms, C_xy.detach()
+
+
+@torch.no_grad()
+def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: CommutativeFMapLayer, k_fmap: int,
+             cache_dir) -> float:
+    """Mean geodesic error ×100 of the layer's point maps on held-out synthetic pairs."""
+    model.eval()
+    errors = []
+    for i in range(len(dataset)):
+        item = dataset[i]
+        ops_x = model.operators(item["x"], item["basis_x"], cache_dir)
+        ops_y = model.operators(item["y"], item["basis_y"], cache_dir)
+        feat_x, feat_y = model(ops_x), model(ops_y)
+        bx, by = item["basis_x"].truncate(k_fmap), item["basis_y"].truncate(k_fmap)
+        C_xy, _ = layer(feat_x.double(), feat_y.double(), bx, by)
+        p2p = fmap_to_p2p(C_xy, bx, by)
+        gt_y = torch.arange(item["y"].n_verts)
+        errors.append(geodesic_errors(p2p, item["x"], item["p2p_yx"], gt_y).mean())
+    model.train()
+    return 100.0 * float(torch.stack(errors).mean())
+
+
+def plot_history(history: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [h["step"] for h in history if "loss" in h]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    axes[0].plot(steps, [h["loss"] for h in history if "loss" in h], lw=0.6, alpha=0.5, label="loss")
+    if len(steps) > 20:
+        w = max(5, len(steps) // 50)
+        sm = np.convolve([h["loss"] for h in history if "loss" in h], np.ones(w) / w, mode="valid")
+        axes[0].plot(steps[w - 1:], sm, lw=1.5, label=f"running mean ({w})")
+    axes[0].set_yscale("log")
+    axes[0].set_xlabel("step")
+    axes[0].set_title("unsupervised loss")
+    axes[0].legend()
+    val = [(h["step"], h["val_error"]) for h in history if "val_error" in h]
+    if val:
+        axes[1].plot(*zip(*val), marker="o")
+    axes[1].set_xlabel("step")
+    axes[1].set_title("validation: mean geodesic error x100")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write(path, lambda fh: fh.write(buf.getvalue()))
+
+
+# ------------------------------------------------------------------ main loop
+def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minutes: float | None = None,
+          progress: bool = True) -> dict[str, Any]:
+    """Train (or continue) a run in ``out``; returns the final summary."""
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed and not dist.is_initialized():
+        dist.init_process_group("gloo")
+    rank = dist.get_rank() if distributed else 0
+    world = dist.get_world_size() if distributed else 1
+    main_rank = rank == 0
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // world))
+
+    tc, dc = cfg["train"], cfg["data"]
+    seed = int(tc["seed"])
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    out.mkdir(parents=True, exist_ok=True)
+    cache_dir = Path(dc["cache_dir"]).expanduser()
+    pair_cfg = replace(PairConfig(), n_verts=int(dc["n_verts"]))
+    k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
+    train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
+    val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
+
+    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    optimiser = torch.optim.Adam(model.parameters(), lr=float(tc["lr"]))
+    history: list[dict] = []
+    start = 0
+    state_path = out / "state.pt"
+    if resume and state_path.exists():
+        state = load_state(state_path)
+        model.load_state_dict(DescriptorModel.from_checkpoint(state["model"], str(state_path)).state_dict())
+        optimiser.load_state_dict(state["optimiser"])
+        _set_rng_state(state["rng"])
+        history, start = state["history"], int(state["step"])
+        if main_rank:
+            print(f"resumed {state_path} at step {start}")
+    pair_model: torch.nn.Module = PairModel(model)
+    if distributed:
+        pair_model = torch.nn.parallel.DistributedDataParallel(pair_model)
+    layer = make_layer(cfg)
+    objective = Objective(cfg)
+    k_fmap = int(cfg["layer"]["k"])
+    steps = int(tc["steps"])
+    t_start = time.perf_counter()
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=steps, initial=start, desc="train", unit="step", disable=not (progress and main_rank))
+    step = start
+    stopped_early = False
+    while step < steps:
+        epoch, pos = divmod(step * world + rank, len(train_set))
+        order = np.random.default_rng(seed + epoch).permutation(len(train_set))
+        item = train_set[int(order[pos])]
+        t0 = time.perf_counter()
+        loss, terms, _ = pair_step(item, pair_model, layer, objective, model, k_fmap, cache_dir / "ops")
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), float(tc.get("clip", 1.0)))
+        optimiser.step()
+        step += 1
+        if main_rank:
+            history.append({"step": step, "loss": float(loss), **terms, "seconds": time.perf_counter() - t0})
+            bar.update(1)
+            bar.set_postfix(loss=f"{float(loss):.4g}")
+        val_now = step % int(tc["val_every"]) == 0 or step == steps
+        over_budget = budget_minutes is not None and (time.perf_counter() - t_start) > 60 * budget_minutes
+        if main_rank and val_now:
+            history.append({"step": step, "val_error": validate(val_set, model, layer, k_fmap, cache_dir / "ops")})
+            bar.write(f"step {step}: validation error x100 {history[-1]['val_error']:.2f}")
+        if main_rank and (step % int(tc["checkpoint_every"]) == 0 or val_now or over_budget or step == steps):
+            save_state(state_path, model, optimiser, step, history, cfg)
+            _write_logs(out, history)
+        if distributed:
+            flag = torch.tensor([float(over_budget)])
+            dist.all_reduce(flag)
+            over_budget = bool(flag.item())
+        if over_budget and step < steps:
+            stopped_early = True
+            break
+    bar.close()
+    summary = {"step": step, "finished": step >= steps, "stopped_on_budget": stopped_early,
+               "seconds_this_run": time.perf_counter() - t_start, "world_size": world}
+    if main_rank:
+        train_steps = [h for h in history if "loss" in h]
+        summary["pairs_per_second"] = world * len(train_steps) / max(1e-9, sum(h["seconds"] for h in train_steps))
+        vals = [h["val_error"] for h in history if "val_error" in h]
+        summary["last_val_error"] = vals[-1] if vals else None
+        model.save(out / "model.pt", meta={"config": cfg, "step": step})
+        _write_logs(out, history)
+        atomic_write(out / "summary.json", lambda fh: fh.write(json.dumps(summary, indent=1).encode()))
+    if distributed:
+        dist.barrier()
+    return summary
+
+
+def _write_logs(out: Path, history: list[dict]) -> None:
+    rows = [h for h in history if "loss" in h]
+    if rows:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write(out / "train_log.csv", lambda fh: fh.write(buf.getvalue().encode()))
+    atomic_write(out / "history.json", lambda fh: fh.write(json.dumps(history).encode()))
+    plot_history(history, out / "curves.png")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", required=True, help="YAML config (see train/configs/default.yaml)")
+    parser.add_argument("--out", required=True, help="run directory: state.pt, model.pt, logs, curves.png")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/state.pt if present")
+    parser.add_argument("--budget-minutes", type=float, default=None, help="stop (and checkpoint) after this long")
+    parser.add_argument("--set", nargs="*", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override config entries, e.g. train.steps=100")
+    parser.add_argument("--fill-workers", type=int, default=0,
+                        help="make all synthetic pairs first with this many processes")
+    args = parser.parse_args(argv)
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = yaml.safe_load(value)
+    cfg = load_config(args.config, overrides)
+    if args.fill_workers:
+        dc = cfg["data"]
+        pc = replace(PairConfig(), n_verts=int(dc["n_verts"]))
+        for spec in (dc["train_seeds"], dc["val_seeds"]):
+            SyntheticPairDataset(_seeds(spec), pc, cache_dir=Path(dc["cache_dir"]).expanduser()).fill_cache(args.fill_workers)
+    summary = train(cfg, Path(args.out), resume=args.resume, budget_minutes=args.budget_minutes)
+    if summary.get("pairs_per_second") is not None:
+        print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
