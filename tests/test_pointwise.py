@@ -220,3 +220,31 @@ def test_float32_bases_work(iso_pair):
     C = p2p_to_fmap(perm, bx, by, k_x=20, k_y=20)
     assert C.dtype == torch.float32
     assert (fmap_to_p2p(C, bx, by) == perm).float().mean() > 0.99
+
+
+# ------------------------------------------------------------------ reference implementation
+@pytest.mark.parametrize("adjoint", [False, True])
+def test_fmap_to_p2p_matches_pyfm(iso_pair, adjoint):
+    spectral = pytest.importorskip("pyFM.spectral")
+    _, _, basis_x, basis_y, perm = iso_pair
+    C = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=20, k_y=25), 0.2, seed=4)
+    expected = spectral.FM_to_p2p(C.numpy(), basis_x.evecs.numpy(), basis_y.evecs.numpy(), use_adj=adjoint)
+    assert torch.equal(fmap_to_p2p(C, basis_x, basis_y, adjoint=adjoint), torch.as_tensor(expected).long())
+    p2p = torch.as_tensor(expected).long()
+    C_ref = spectral.p2p_to_FM(p2p.numpy(), basis_x.evecs[:, :20].numpy(), basis_y.evecs[:, :25].numpy(),
+                               A2=basis_y.mass.numpy())
+    assert torch.allclose(p2p_to_fmap(p2p, basis_x, basis_y, k_x=20, k_y=25), torch.from_numpy(C_ref), atol=1e-12)
+
+
+@pytest.mark.parametrize("sampled", [False, True])
+def test_zoomout_matches_pyfm(iso_pair, sampled):
+    zo = pytest.importorskip("pyFM.refine.zoomout")
+    mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.15, seed=5)
+    sub = (farthest_point_sampling(mesh_x.verts, 200), farthest_point_sampling(mesh_y.verts, 200)) if sampled else None
+    C, p2p = zoomout(C0, basis_x, basis_y, k_final=K, step=3, subsample=sub)
+    C_ref, p2p_ref = zo.zoomout_refine(C0.numpy(), basis_x.evecs.numpy(), basis_y.evecs.numpy(), nit=10, step=3,
+                                       A2=None if sampled else basis_y.mass.numpy(), return_p2p=True,
+                                       subsample=None if sub is None else tuple(s.numpy() for s in sub))
+    assert torch.allclose(C, torch.from_numpy(C_ref), atol=1e-9)
+    assert torch.equal(p2p, torch.as_tensor(p2p_ref).long())

@@ -278,10 +278,16 @@ def _fit_fmap_full(basis_x: SpectralBasis, basis_y: SpectralBasis):
 
 
 def _fit_fmap_sampled(phi_x: torch.Tensor, phi_y: torch.Tensor):
-    """``p2p, k_x, k_y ↦`` least-squares ``C_xy`` with ``Φ_y[S_y] C_xy ≈ Φ_x[S_x][p2p]`` on samples."""
+    """``p2p, k_x, k_y ↦`` least-squares ``C_xy`` with ``Φ_y[S_y] C_xy ≈ Φ_x[S_x][p2p]`` on samples.
+
+    One QR of the sampled ``Φ_y`` serves every size: the QR of its first ``k`` columns is the
+    leading block of the full one, so each fit is a product and a triangular solve.
+    """
+    Q, R = torch.linalg.qr(phi_y)  # (s, K), (K, K)
 
     def fit(p2p_sub: torch.Tensor, k_x: int, k_y: int) -> torch.Tensor:
-        return torch.linalg.lstsq(phi_y[:, :k_y], phi_x[p2p_sub, :k_x]).solution
+        rhs = Q[:, :k_y].T @ phi_x[p2p_sub, :k_x]  # (k_y, k_x)
+        return torch.linalg.solve_triangular(R[:k_y, :k_y], rhs, upper=True)
 
     return fit
 
