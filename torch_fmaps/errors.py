@@ -15,3 +15,7 @@ class BasisError(TorchFmapsError):
 
 class CheckpointError(TorchFmapsError):
     """A model checkpoint that is corrupt, truncated or of an unknown format version."""
+
+
+class ShapeError(TorchFmapsError):
+    """Tensors whose shapes do not fit together (feature rows vs. basis vertices, batch sizes, ...)."""

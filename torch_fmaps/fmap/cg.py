@@ -1,0 +1,128 @@
+"""Matrix-free solver: preconditioned conjugate gradients on ``H(C)``, implicit gradient.
+
+Memory ``O(P' k²)`` (the operators themselves; no ``k⁴`` array), ``O(P' k³)`` per product. The
+preconditioner is the exact inverse of the separable part ``C ↦ C S_x + S_y C``: with
+``S_x = U_x D_x U_xᵀ`` and ``S_y = U_y D_y U_yᵀ``,
+``C = U_y [(U_yᵀ R U_x) / (d_y,i + d_x,j)] U_xᵀ`` (four ``k³`` GEMMs). The backward pass solves the
+adjoint system ``H g = ∂L/∂C`` with the same preconditioner and applies
+:func:`~torch_fmaps.fmap.system.system_vjp`; the iterations themselves are never differentiated.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+
+from .system import apply_operator, compress_cross_terms, compression_rtol, system_vjp
+
+
+class ConvergenceWarning(UserWarning):
+    """CG stopped at its iteration cap before reaching the requested tolerance."""
+
+
+class SeparablePreconditioner:
+    """Exact inverse of ``C ↦ C S_x + S_y C`` for ``(B, k_x, k_x)`` and ``(B, k_y, k_y)`` symmetric PSD."""
+
+    def __init__(self, S_x: torch.Tensor, S_y: torch.Tensor) -> None:
+        d_x, self.U_x = torch.linalg.eigh(S_x)
+        d_y, self.U_y = torch.linalg.eigh(S_y)
+        denom = d_y[:, :, None] + d_x[:, None, :]
+        floor = denom.abs().amax((1, 2), keepdim=True) * torch.finfo(denom.dtype).eps
+        self.inv_denom = 1.0 / torch.maximum(denom, floor)
+
+    def __call__(self, R: torch.Tensor) -> torch.Tensor:
+        return self.U_y @ (((self.U_y.transpose(1, 2) @ R @ self.U_x)) * self.inv_denom) @ self.U_x.transpose(1, 2)
+
+
+def pcg(tensors: tuple[torch.Tensor, ...], rhs: torch.Tensor, precond: SeparablePreconditioner, *,
+        tol: float, max_iter: int, x0: torch.Tensor | None = None
+        ) -> tuple[torch.Tensor, int, torch.Tensor]:
+    """Batched preconditioned CG for ``H(X) = rhs``, each pair stopping at its own tolerance.
+
+    Args:
+        tensors: the system ``(S_x, S_y, Q, left, right, rhs)`` (its ``rhs`` is ignored).
+        rhs: ``(B, k_y, k_x)``.
+        precond: applied to residuals.
+        tol: relative residual ``‖rhs − H(X)‖_F / ‖rhs‖_F`` to reach.
+        max_iter: iteration cap.
+        x0: optional warm start ``(B, k_y, k_x)``.
+
+    Returns:
+        ``(X, iterations, relative_residual (B,))``.
+    """
+    B = rhs.shape[0]
+    dims = (1, 2)
+    b_norm = rhs.square().sum(dims).sqrt()
+    safe_norm = torch.where(b_norm > 0, b_norm, torch.ones_like(b_norm))
+    if x0 is None:
+        X = torch.zeros_like(rhs)
+        r = rhs.clone()
+    else:
+        X = x0.clone()
+        r = rhs - apply_operator(tensors, X)
+    z = precond(r)
+    p = z
+    rz = (r * z).sum(dims)
+    rel = r.square().sum(dims).sqrt() / safe_norm
+    active = (rel > tol) & (b_norm > 0)
+    it = 0
+    while bool(active.any()) and it < max_iter:
+        Hp = apply_operator(tensors, p)
+        pHp = (p * Hp).sum(dims)
+        alpha = torch.where(active & (pHp > 0), rz / torch.where(pHp > 0, pHp, torch.ones_like(pHp)),
+                            torch.zeros_like(pHp))[:, None, None]
+        X = X + alpha * p
+        r = r - alpha * Hp
+        rel = r.square().sum(dims).sqrt() / safe_norm
+        active = active & (rel > tol)
+        z = precond(r)
+        rz_new = (r * z).sum(dims)
+        beta = (rz_new / torch.where(rz != 0, rz, torch.ones_like(rz)))[:, None, None]
+        p = z + beta * p
+        rz = rz_new
+        it += 1
+    rel = torch.where(b_norm > 0, rel, torch.zeros_like(rel))
+    return X, it, rel
+
+
+def _warn_if_unconverged(rel: torch.Tensor, tol: float, max_iter: int, what: str) -> None:
+    worst = float(rel.max())
+    if worst > tol:
+        warnings.warn(
+            f"CG ({what}) stopped after max_iter = {max_iter} iterations at relative residual "
+            f"{worst:.2e} > tol = {tol:.1e}; the functional map is approximate. Raise max_iter, "
+            "loosen tol, add weight to the Laplacian term or the ridge eps, or use solver='dense' "
+            "for small k.", ConvergenceWarning, stacklevel=4)
+
+
+class CGSolve(torch.autograd.Function):
+    """``C = H⁻¹ R`` by PCG; backward: one adjoint PCG solve and the closed-form VJP."""
+
+    @staticmethod
+    def forward(ctx, tol: float, max_iter: int, x0: torch.Tensor | None, info: dict | None,
+                *tensors: torch.Tensor) -> torch.Tensor:
+        precond = SeparablePreconditioner(tensors[0], tensors[1])
+        S_x, S_y, Q, left, right, rhs = tensors
+        left_c, right_c = compress_cross_terms(left, right, compression_rtol(rhs.dtype))
+        solver_tensors = (S_x, S_y, Q, left_c, right_c, rhs)
+        C, iters, rel = pcg(solver_tensors, rhs, precond, tol=tol, max_iter=max_iter, x0=x0)
+        _warn_if_unconverged(rel, tol, max_iter, "forward")
+        ctx.precond, ctx.tol, ctx.max_iter = precond, tol, max_iter
+        ctx.solver_tensors = solver_tensors
+        ctx.info = info
+        if info is not None:
+            info.update(iterations=iters, residual=rel, pairs=left.shape[1],
+                        compressed_pairs=left_c.shape[1])
+        ctx.save_for_backward(C, *tensors)
+        return C
+
+    @staticmethod
+    def backward(ctx, grad_C: torch.Tensor):
+        C, *tensors = ctx.saved_tensors
+        tensors = tuple(tensors)
+        adj, iters, rel = pcg(ctx.solver_tensors, grad_C, ctx.precond, tol=ctx.tol, max_iter=ctx.max_iter)
+        _warn_if_unconverged(rel, ctx.tol, ctx.max_iter, "adjoint")
+        if ctx.info is not None:
+            ctx.info.update(adjoint_iterations=iters, adjoint_residual=rel)
+        return (None, None, None, None) + system_vjp(tensors, C, adj, ctx.needs_input_grad[4:])

@@ -1,0 +1,63 @@
+"""Solver selection and the differentiable solve ``C = H⁻¹ R`` of a :class:`QuadraticSystem`."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+
+from ..errors import TorchFmapsError
+from .cg import CGSolve
+from .dense import DenseSolve
+from .system import QuadraticSystem
+
+SolverKind = Literal["auto", "dense", "cg"]
+
+#: ``auto`` uses the dense solver up to this many unknowns ``k_y k_x`` (see :func:`choose_solver`).
+DENSE_MAX_UNKNOWNS = 1600
+
+
+def default_tol(dtype: torch.dtype) -> float:
+    """Default CG tolerance (relative residual): ``1e-10`` in float64, ``1e-5`` in float32."""
+    return 1e-10 if dtype == torch.float64 else 1e-5
+
+
+def choose_solver(n_unknowns: int, n_pairs: int) -> Literal["dense", "cg"]:
+    """The solver ``"auto"`` picks for ``n_unknowns = k_y k_x`` and ``n_pairs = P'`` cross terms.
+
+    Dense costs ``P' N² + N³ / 3`` (``N = k_y k_x``) and ``8 N²`` bytes per float64 system; CG
+    costs about 200 products of ``4 P' k³`` each. Measured on the 2-core CPU of this project
+    (``benchmarks/layer.py``, float64, 5k-vertex pairs) the dense solve wins only up to ``k ≈ 40``
+    (``N ≈ 1600``), so that is the cut-over; above it, and always above 125² unknowns (where
+    dense needs > 2 GB per system), CG is used.
+    """
+    del n_pairs  # the measured cut-over depends on k only to first order
+    return "dense" if n_unknowns <= DENSE_MAX_UNKNOWNS else "cg"
+
+
+def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: float | None = None,
+                 max_iter: int = 1000, x0: torch.Tensor | None = None, info: dict | None = None
+                 ) -> torch.Tensor:
+    """Differentiable minimiser ``C`` ``(B, k_y, k_x)`` of the system's energy.
+
+    Args:
+        system: the structured system (gradients flow to all its tensors).
+        solver: ``"dense"`` (Cholesky), ``"cg"`` (matrix-free PCG) or ``"auto"``.
+        tol: CG relative-residual tolerance (default :func:`default_tol`), also for the adjoint.
+        max_iter: CG iteration cap; a :class:`~torch_fmaps.fmap.cg.ConvergenceWarning` is issued
+            when it is hit first.
+        x0: CG warm start (ignored by the dense solver).
+        info: optional dict that receives ``solver`` and, for CG, ``iterations``/``residual``
+            (and ``adjoint_*`` after the backward pass).
+    """
+    B, ky, kx = system.shape
+    kind = choose_solver(ky * kx, system.left.shape[1]) if solver == "auto" else solver
+    if kind not in ("dense", "cg"):
+        raise TorchFmapsError(f"solver must be 'auto', 'dense' or 'cg', got {solver!r}.")
+    if info is not None:
+        info["solver"] = kind
+    if kind == "dense":
+        return DenseSolve.apply(*system.tensors)
+    tol = default_tol(system.rhs.dtype) if tol is None else tol
+    x0 = None if x0 is None else x0.detach().to(system.rhs)
+    return CGSolve.apply(tol, max_iter, x0, info, *system.tensors)
