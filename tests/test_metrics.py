@@ -33,14 +33,10 @@ def grid(n: int, size: float = 1.0) -> TriangleMesh:
 
 
 class EuclideanRows:
-    """Exact geodesics of a flat convex mesh; counts the sources it is asked for."""
+    """Exact geodesics of a flat convex mesh (a :class:`GeodesicDistances` provider)."""
 
-    def __init__(self) -> None:
-        self.calls = 0
-
-    def rows(self, mesh: TriangleMesh, sources: torch.Tensor) -> torch.Tensor:
-        self.calls += 1
-        return torch.cdist(mesh.verts[sources], mesh.verts)
+    def distances(self, mesh: TriangleMesh, sources: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        return (mesh.verts[sources] - mesh.verts[targets]).norm(dim=1)
 
 
 @pytest.fixture
@@ -152,6 +148,20 @@ def test_geodesic_cache_memory_disk_and_extension(tmp_path, monkeypatch):
     assert len(calls) == 2
     assert torch.equal(again[0], first[1])
     assert len(list(tmp_path.glob("geodesic-*.npz"))) == 1
+
+
+def test_cache_distances_are_entries_of_rows_and_sym_costs_one_solve(monkeypatch):
+    mesh = grid(9)
+    cache = GeodesicCache()
+    src, dst = torch.tensor([4, 0, 4, 80]), torch.tensor([1, 2, 3, 40])
+    rows = cache.rows(mesh, src)
+    assert torch.equal(cache.distances(mesh, src, dst), rows[torch.arange(4), dst])
+    calls = []
+    real = metrics.heat_geodesic_rows
+    monkeypatch.setattr(metrics, "heat_geodesic_rows", lambda m, s, **kw: calls.append(1) or real(m, s, **kw))
+    gt = torch.arange(0, 81, 5)
+    evaluate_map(torch.arange(81), mesh, gt, gt, sym_gt_x=80 - gt, geodesics=GeodesicCache())
+    assert len(calls) == 1
 
 
 def test_corrupt_geodesic_cache_entry_is_recomputed(tmp_path):

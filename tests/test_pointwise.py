@@ -117,6 +117,8 @@ def test_too_small_basis_is_refused(iso_pair):
         fmap_to_p2p(torch.eye(50, dtype=torch.float64), basis_x, basis_y)
     with pytest.raises(BasisError):
         zoomout(torch.eye(10, dtype=torch.float64), basis_x, basis_y, k_final=K + 1)
+    with pytest.raises(MapError, match="larger than k_final"):
+        zoomout(torch.eye(30, dtype=torch.float64), basis_x, basis_y, k_final=20)
     with pytest.raises(MapError, match="matrix"):
         fmap_to_p2p(torch.zeros(3), basis_x, basis_y)
 

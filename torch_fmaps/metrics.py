@@ -50,11 +50,11 @@ class EvaluationError(TorchFmapsError):
     """Ground truth or maps that do not fit the shapes they are evaluated on."""
 
 
-class GeodesicRows(Protocol):
-    """Anything that returns geodesic distances from some source vertices to all vertices."""
+class GeodesicDistances(Protocol):
+    """Anything that returns geodesic distances between given vertex pairs of a mesh."""
 
-    def rows(self, mesh: TriangleMesh, sources: torch.Tensor) -> torch.Tensor:
-        """``(s, n)`` distances from each of the ``(s,)`` sources to every vertex of ``mesh``."""
+    def distances(self, mesh: TriangleMesh, sources: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """``(g,)`` float64 distances ``D[sources[i], targets[i]]`` for ``(g,)`` vertex indices."""
         ...
 
 
@@ -166,6 +166,23 @@ class GeodesicCache:
         while len(self._memory) > self.max_shapes_in_memory:
             self._memory.popitem(last=False)
 
+    def _entry(self, mesh: TriangleMesh, sources: np.ndarray) -> _ShapeRows:
+        """The cached rows of ``mesh``, extended (and saved) to cover ``sources``."""
+        if sources.size and (sources.min() < 0 or sources.max() >= mesh.n_verts):
+            raise EvaluationError(f"{mesh.name}: geodesic sources span [{sources.min()}, {sources.max()}] "
+                                  f"but the mesh has {mesh.n_verts} vertices.")
+        key = mesh_hash(mesh)
+        entry = self._memory.get(key) or self._load_disk(key, mesh.n_verts)
+        if entry is None:
+            entry = _ShapeRows(np.zeros(0, dtype=np.int64), np.zeros((0, mesh.n_verts), dtype=np.float32))
+        missing = entry.missing(np.unique(sources))
+        if missing.size:
+            dist = heat_geodesic_rows(mesh, torch.from_numpy(missing), t_coef=self.t_coef)
+            entry = entry.merged(missing, dist.astype(np.float32))
+            self._save_disk(key, entry)
+        self._remember(key, entry)
+        return entry
+
     def rows(self, mesh: TriangleMesh, sources: torch.Tensor) -> torch.Tensor:
         """Geodesic distances from each source vertex to every vertex of ``mesh``.
 
@@ -176,21 +193,17 @@ class GeodesicCache:
         Returns:
             ``(s, n)`` float64 distances, row ``r`` from ``sources[r]``.
         """
-        wanted = torch.as_tensor(sources).long().numpy()
-        if wanted.size and (wanted.min() < 0 or wanted.max() >= mesh.n_verts):
-            raise EvaluationError(f"{mesh.name}: geodesic sources span [{wanted.min()}, {wanted.max()}] "
-                                  f"but the mesh has {mesh.n_verts} vertices.")
-        key = mesh_hash(mesh)
-        entry = self._memory.get(key) or self._load_disk(key, mesh.n_verts)
-        if entry is None:
-            entry = _ShapeRows(np.zeros(0, dtype=np.int64), np.zeros((0, mesh.n_verts), dtype=np.float32))
-        missing = entry.missing(np.unique(wanted))
-        if missing.size:
-            dist = heat_geodesic_rows(mesh, torch.from_numpy(missing), t_coef=self.t_coef)
-            entry = entry.merged(missing, dist.astype(np.float32))
-            self._save_disk(key, entry)
-        self._remember(key, entry)
-        return torch.from_numpy(entry.lookup(wanted).astype(np.float64))
+        wanted = torch.as_tensor(sources).long().cpu().numpy()
+        return torch.from_numpy(self._entry(mesh, wanted).lookup(wanted).astype(np.float64))
+
+    def distances(self, mesh: TriangleMesh, sources: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """``(g,)`` float64 distances ``D[sources[i], targets[i]]``; only the source rows are computed."""
+        src = torch.as_tensor(sources).long().cpu().numpy()
+        dst = torch.as_tensor(targets).long().cpu().numpy()
+        if src.shape != dst.shape:
+            raise EvaluationError(f"distances: sources {src.shape} and targets {dst.shape} must match.")
+        entry = self._entry(mesh, src)
+        return torch.from_numpy(entry.dist[np.searchsorted(entry.sources, src), dst].astype(np.float64))
 
 
 _DEFAULT_CACHE = GeodesicCache()
@@ -211,12 +224,27 @@ def _check_inputs(p2p_yx: torch.Tensor, mesh_x: TriangleMesh, gt_x: torch.Tensor
                               "row per ground-truth point; pair only shapes that share a ground truth.")
     if sym_gt_x is not None and sym_gt_x.shape != gt_x.shape:
         raise EvaluationError(f"sym_gt_x {tuple(sym_gt_x.shape)} must have the shape of gt_x {tuple(gt_x.shape)}.")
+    if gt_x.numel() == 0:
+        raise EvaluationError("no ground-truth points to evaluate (empty gt_x / gt_y).")
     if int(gt_y.max()) >= p2p_yx.numel() or int(gt_y.min()) < 0:
         raise EvaluationError(f"gt_y indexes vertices up to {int(gt_y.max())} but p2p_yx has {p2p_yx.numel()} "
                               "entries; p2p_yx must give a vertex of x for every vertex of y (not p2p_xy?).")
     if int(p2p_yx.max()) >= mesh_x.n_verts or int(p2p_yx.min()) < 0:
         raise EvaluationError(f"p2p_yx holds vertex {int(p2p_yx.max())} but {mesh_x.name} has "
                               f"{mesh_x.n_verts} vertices; mesh_x must be the source x of the map.")
+
+
+def _normalised_distances(p2p_yx: torch.Tensor, mesh_x: TriangleMesh, gt_y: torch.Tensor,
+                          truths_x: list[torch.Tensor], geodesics: GeodesicDistances | None) -> list[torch.Tensor]:
+    """``D_x[truth, p2p_yx[gt_y]] / sqrt(area_x)`` for each ``(g,)`` truth, in one geodesic query."""
+    geodesics = default_geodesic_cache() if geodesics is None else geodesics
+    matched = p2p_yx.long()[gt_y.long()]  # (g,) the vertex of x the map gives for each gt point
+    dist = geodesics.distances(mesh_x, torch.cat(truths_x).long(), matched.repeat(len(truths_x)))
+    return list((dist / mesh_x.area ** 0.5).split(matched.numel()))
+
+
+def _as_cpu(*tensors: torch.Tensor | None) -> list[torch.Tensor | None]:
+    return [None if t is None else torch.as_tensor(t).cpu() for t in tensors]
 
 
 def geodesic_errors(
@@ -226,7 +254,7 @@ def geodesic_errors(
     gt_y: torch.Tensor,
     *,
     sym_gt_x: torch.Tensor | None = None,
-    geodesics: GeodesicRows | None = None,
+    geodesics: GeodesicDistances | None = None,
 ) -> torch.Tensor:
     """Per-point geodesic errors of a map, as fractions of ``sqrt(area_x)`` (not ×100).
 
@@ -241,17 +269,8 @@ def geodesic_errors(
     Returns:
         ``(g,)`` float64 errors ``D_x[gt_x, p2p_yx[gt_y]] / sqrt(area_x)``.
     """
-    p2p_yx, gt_x, gt_y = (torch.as_tensor(t).cpu() for t in (p2p_yx, gt_x, gt_y))
-    sym_gt_x = None if sym_gt_x is None else torch.as_tensor(sym_gt_x).cpu()
-    _check_inputs(p2p_yx, mesh_x, gt_x, gt_y, sym_gt_x)
-    geodesics = default_geodesic_cache() if geodesics is None else geodesics
-    matched = p2p_yx.long()[gt_y.long()]  # (g,) vertex of x the map gives for each gt point
-    targets = [gt_x.long()] if sym_gt_x is None else [gt_x.long(), sym_gt_x.long()]
-    sources, inverse = torch.unique(torch.cat(targets), return_inverse=True)
-    dist = geodesics.rows(mesh_x, sources)  # (s, n_x)
-    per_target = [dist[inv, matched] for inv in inverse.split(gt_x.numel())]
-    err = torch.stack(per_target).min(dim=0).values
-    return err / mesh_x.area ** 0.5
+    result = evaluate_map(p2p_yx, mesh_x, gt_x, gt_y, sym_gt_x=sym_gt_x, geodesics=geodesics)
+    return result.strict if result.symmetric is None else result.symmetric
 
 
 @dataclass(frozen=True)
@@ -284,18 +303,19 @@ def evaluate_map(
     gt_y: torch.Tensor,
     *,
     sym_gt_x: torch.Tensor | None = None,
-    geodesics: GeodesicRows | None = None,
+    geodesics: GeodesicDistances | None = None,
 ) -> MapErrors:
     """Strict and (when ``sym_gt_x`` is given) symmetric-allowed errors of a map.
 
-    Arguments as in :func:`geodesic_errors`; one geodesic computation serves both errors.
+    Arguments as in :func:`geodesic_errors`; one geodesic query serves both errors.
     """
-    geodesics = default_geodesic_cache() if geodesics is None else geodesics
-    strict = geodesic_errors(p2p_yx, mesh_x, gt_x, gt_y, geodesics=geodesics)
+    p2p_yx, gt_x, gt_y, sym_gt_x = _as_cpu(p2p_yx, gt_x, gt_y, sym_gt_x)
+    _check_inputs(p2p_yx, mesh_x, gt_x, gt_y, sym_gt_x)
+    truths = [gt_x] if sym_gt_x is None else [gt_x, sym_gt_x]
+    errors = _normalised_distances(p2p_yx, mesh_x, gt_y, truths, geodesics)
     if sym_gt_x is None:
-        return MapErrors(strict)
-    mirrored = geodesic_errors(p2p_yx, mesh_x, sym_gt_x, gt_y, geodesics=geodesics)
-    return MapErrors(strict, torch.minimum(strict, mirrored))
+        return MapErrors(errors[0])
+    return MapErrors(errors[0], torch.minimum(errors[0], errors[1]))
 
 
 # --------------------------------------------------------------------- PCK

@@ -239,7 +239,8 @@ def zoomout_sizes(k_start: int, k_final: int, step: int) -> list[int]:
     if step < 1:
         raise MapError(f"ZoomOut step must be >= 1, got {step}.")
     if k_final < k_start:
-        raise MapError(f"ZoomOut grows the basis: k_final = {k_final} is below the initial size {k_start}.")
+        raise MapError(f"ZoomOut grows the basis: k_final = {k_final} is below the initial size "
+                       f"{k_start}; raise k_final or start from a smaller map.")
     sizes = list(range(k_start + step, k_final, step))
     return sizes + [k_final] if k_final > k_start else []
 
@@ -331,6 +332,9 @@ def zoomout(
     k_y, k_x = _check_fmap(C_xy, basis_x, basis_y)
     _check_basis_size(basis_x, k_final, "x (ZoomOut's k_final)")
     _check_basis_size(basis_y, k_final, "y (ZoomOut's k_final)")
+    if max(k_x, k_y) > k_final:
+        raise MapError(f"ZoomOut grows the map: the initial map is {k_y} × {k_x}, larger than "
+                       f"k_final = {k_final}; truncate it (C_xy[:k, :k]) or raise k_final.")
     basis_x, basis_y = basis_x.truncate(k_final), basis_y.truncate(k_final)
     if subsample is None:
         phi_x, phi_y = basis_x.evecs, basis_y.evecs
