@@ -88,11 +88,11 @@ def write_pictures(out: Path, pairs, n_verts: int) -> None:
         meshes.append((shape.verts, shape.faces))
         titles.append(f"seed {seed}: {creature.kind}, {len(shape.verts)} v")
     print("wrote", contact_sheet(meshes, out / "synthetic_contact_sheet.png", titles=titles))
-    by_kind = {}
-    for p in pairs:  # prefer one pair of each family, then fill up
-        by_kind.setdefault(p.kind, p)
-    shown = list(by_kind.values()) + [p for p in pairs if p not in by_kind.values()]
-    shown = shown[:4]
+    first_of_kind = {}
+    for i, p in enumerate(pairs):  # one pair of each family first, then fill up in seed order
+        first_of_kind.setdefault(p.kind, i)
+    order = sorted(first_of_kind.values()) + [i for i in range(len(pairs)) if i not in first_of_kind.values()]
+    shown = [pairs[i] for i in order[:4]]
     print("wrote", correspondence_figure(
         [(p.x.verts.numpy(), p.x.faces.numpy(), p.y.verts.numpy(), p.y.faces.numpy(), p.p2p_yx.numpy())
          for p in shown], out / "synthetic_pairs.png", titles=[f"seed {p.seed} {p.kind}" for p in shown]))

@@ -219,3 +219,25 @@ def test_pictures_are_written(tmp_path):
     correspondence_figure([(*x, pair.y.verts.numpy(), pair.y.faces.numpy(), pair.p2p_yx.numpy())],
                           tmp_path / "pairs.png")
     assert (tmp_path / "sheet.png").stat().st_size > 0 and (tmp_path / "pairs.png").stat().st_size > 0
+
+
+# ------------------------------------------------------------------ slow
+@pytest.mark.slow
+def test_a_5k_pair_takes_under_3_seconds():
+    import time
+
+    make_pair(100, PairConfig(n_verts=1000))  # warm imports
+    seconds = []
+    for seed in range(3):
+        t0 = time.perf_counter()
+        make_pair(seed, PairConfig(n_verts=5000))
+        seconds.append(time.perf_counter() - t0)
+    assert np.median(seconds) < 3.0, seconds
+
+
+@pytest.mark.slow
+def test_20k_pairs_are_valid_and_near_isometric():
+    pair = make_pair(1, PairConfig(n_verts=20000))
+    pair.x.validate()
+    pair.y.validate()
+    assert _geodesic(pair, n_samples=24).correlation > 0.95

@@ -12,11 +12,16 @@ Ground truth comes from closest points in the rest frame.
 """
 
 from .creatures import CREATURE_KINDS, Creature, random_creature
+from .dataset import SyntheticPairDataset, collate_pairs
 from .distortion import GeodesicDistortion, edge_length_change, geodesic_distortion
+from .export import add_synth_parser, export_dataset, run_synth
 from .pairs import PairConfig, PosedShape, SyntheticPair, make_pair, make_shapes
+from .render import contact_sheet, correspondence_figure
 
 __all__ = [
     "CREATURE_KINDS", "Creature", "random_creature",
     "PairConfig", "PosedShape", "SyntheticPair", "make_pair", "make_shapes",
+    "SyntheticPairDataset", "collate_pairs", "export_dataset", "add_synth_parser", "run_synth",
+    "contact_sheet", "correspondence_figure",
     "GeodesicDistortion", "edge_length_change", "geodesic_distortion",
 ]

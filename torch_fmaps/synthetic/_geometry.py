@@ -28,4 +28,6 @@ def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges ``(e, 2)`` (sorted pairs) and the number of faces using each ``(e,)``."""
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    return np.unique(e, axis=0, return_counts=True)
+    n = int(faces.max()) + 1 if faces.size else 1
+    keys, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)  # 1-D keys sort fast
+    return np.stack([keys // n, keys % n], axis=1), counts

@@ -24,10 +24,10 @@ from .skeleton import Skeleton
 CREATURE_KINDS = ("humanoid", "quadruped", "freeform")
 
 #: No part is thinner than this (body lengths): thinner tubes would need a much finer grid.
-MIN_RADIUS = 0.02
+MIN_RADIUS = 0.025
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Creature:
     """A procedural body in its rest pose: ``skeleton`` plus the ``primitives`` it moves."""
 
@@ -276,10 +276,14 @@ def _freeform(rng: np.random.Generator) -> Creature:
 _FAMILIES = {"humanoid": _humanoid, "quadruped": _quadruped, "freeform": _freeform}
 
 
-def random_creature(rng: np.random.Generator, kinds: tuple[str, ...] = CREATURE_KINDS) -> Creature:
-    """Draw a family uniformly from ``kinds``, then its proportions, from ``rng``."""
+def random_creature_kind(rng: np.random.Generator, kinds: tuple[str, ...] = CREATURE_KINDS) -> str:
+    """One of ``kinds``, uniformly."""
     unknown = set(kinds) - set(_FAMILIES)
     if not kinds or unknown:
         raise ValueError(f"kinds must be a non-empty subset of {CREATURE_KINDS}, got {kinds!r}")
-    kind = kinds[int(rng.integers(0, len(kinds)))]
-    return _FAMILIES[kind](rng)
+    return kinds[int(rng.integers(0, len(kinds)))]
+
+
+def random_creature(rng: np.random.Generator, kinds: tuple[str, ...] = CREATURE_KINDS) -> Creature:
+    """Draw a family uniformly from ``kinds``, then its proportions, from ``rng``."""
+    return _FAMILIES[random_creature_kind(rng, kinds)](rng)

@@ -76,11 +76,12 @@ def closest_points_on_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndar
         that face, ``(q,)`` distance.
     """
     _, near = cKDTree(verts).query(points, k=k)
-    near = near.reshape(len(points), -1)
-    incidence = vertex_face_incidence(faces, len(verts))
-    rows = incidence[near.ravel()]  # (q k, m) sparse: faces around each near vertex
-    query = np.repeat(np.arange(len(points)), k)[np.repeat(np.arange(rows.shape[0]), np.diff(rows.indptr))]
-    cand_face = rows.indices
+    q = len(points)
+    pick = sp.csr_matrix((np.ones(near.size), (np.repeat(np.arange(q), near.shape[1]), near.ravel())),
+                         shape=(q, len(verts)))
+    candidates = (pick @ vertex_face_incidence(faces, len(verts))).tocsr()  # union of the k rings
+    query = np.repeat(np.arange(q), np.diff(candidates.indptr))
+    cand_face = candidates.indices
     closest, bary = closest_point_on_triangles(points[query], verts[faces[cand_face]])
     dist = np.linalg.norm(closest - points[query], axis=1)
     # best candidate per query: sort by (query, distance) and take the first of each query

@@ -5,8 +5,9 @@ independent remeshing of the rest surface (:mod:`.remesh`), optional non-isometr
 pose (:mod:`.deform`). Ground truth between two shapes is found in the rest frame, where both
 meshes sample the same surface (:mod:`.groundtruth`).
 
-Random streams: ``numpy.random.default_rng([seed, stream, attempt])`` with stream 0 for the
-creature and ``1 + s`` for shape ``s``, so changing the pose strength or noise of a
+Random streams: ``numpy.random.default_rng([seed, 0])`` draws the family, and
+``numpy.random.default_rng([seed, stream, attempt])`` the rest, with stream 0 for the creature
+and ``1 + s`` for shape ``s``, so changing the pose strength or noise of a
 configuration keeps the body and the meshes; ``attempt`` counts redraws of a creature whose
 surface was not a sphere.
 """
@@ -21,7 +22,7 @@ import numpy as np
 import torch
 
 from ..mesh import TriangleMesh
-from .creatures import CREATURE_KINDS, Creature, random_creature
+from .creatures import CREATURE_KINDS, Creature, random_creature, random_creature_kind
 from .deform import non_isometric_noise, pose_points, random_pose
 from .distortion import edge_length_change
 from .groundtruth import transfer_points
@@ -64,7 +65,7 @@ class PairConfig:
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PosedShape:
     """One remeshed, posed shape of a creature.
 
@@ -81,7 +82,7 @@ class PosedShape:
     edge_change: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SyntheticPair:
     """Two shapes of one creature with ground truth from y to x.
 
@@ -138,9 +139,11 @@ def make_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairConfig()
     Raises:
         RuntimeError: no creature with a spherical surface in :data:`MAX_ATTEMPTS` draws.
     """
+    # the family comes from the seed alone, so redraws keep it and families stay equally likely
+    kind = random_creature_kind(np.random.default_rng([seed, 0]), config.kinds)
     for attempt in range(MAX_ATTEMPTS):
         rng = np.random.default_rng([seed, 0, attempt])
-        creature = random_creature(rng, config.kinds)
+        creature = random_creature(rng, (kind,))
         area = estimate_area(creature, rng)
         try:
             shapes = [_shape(creature, area, config, np.random.default_rng([seed, 1 + s, attempt]))

@@ -116,28 +116,40 @@ def primitive_distances(primitives: list[Primitive], points: np.ndarray) -> np.n
     return np.stack([p.distance(points) for p in primitives], axis=1)
 
 
-def body_field(primitives: list[Primitive], points: np.ndarray, margin: float | None = None) -> np.ndarray:
-    """The body's implicit function ``(N,)`` at ``(N, 3)`` points (negative inside).
-
-    With ``margin``, each primitive is evaluated only at points inside its bounding box grown by
-    its fillet plus ``margin``; elsewhere its distance exceeds ``margin`` and is skipped, so the
-    result is exact wherever the field is below ``margin`` and stays above it (possibly ``inf``)
-    elsewhere.
-    """
-    field = np.full(points.shape[0], np.inf)
+def nearby_points(primitives: list[Primitive], points: np.ndarray, margin: float) -> list[np.ndarray]:
+    """For each primitive, the indices of the ``(N, 3)`` points inside its bounding box grown by
+    its fillet plus ``margin`` (elsewhere its distance exceeds ``margin``)."""
+    out = []
     for p in primitives:
-        if margin is None:
-            field = smooth_min(field, p.distance(points), p.blend)
-            continue
         lo, hi = p.bounds()
         grow = p.blend + margin
-        idx = np.flatnonzero(np.all((points >= lo - grow) & (points <= hi + grow), axis=1))
+        out.append(np.flatnonzero(np.all((points >= lo - grow) & (points <= hi + grow), axis=1)))
+    return out
+
+
+def body_field(primitives: list[Primitive], points: np.ndarray, margin: float | None = None,
+               nearby: list[np.ndarray] | None = None) -> np.ndarray:
+    """The body's implicit function ``(N,)`` at ``(N, 3)`` points (negative inside).
+
+    With ``margin``, each primitive is evaluated only at the points of
+    :func:`nearby_points` (or the given ``nearby`` index lists, one per primitive), so the
+    result is exact wherever the field is below ``margin`` and stays above it (possibly
+    ``inf``) elsewhere.
+    """
+    field = np.full(points.shape[0], np.inf)
+    if margin is None and nearby is None:
+        for p in primitives:
+            field = smooth_min(field, p.distance(points), p.blend)
+        return field
+    if nearby is None:
+        nearby = nearby_points(primitives, points, margin)
+    for p, idx in zip(primitives, nearby):
         field[idx] = smooth_min(field[idx], p.distance(points[idx]), p.blend)
     return field
 
 
 def sample_body_field(primitives: list[Primitive], rotation: np.ndarray, origin: np.ndarray,
-                      spacing: float, shape: tuple[int, int, int], *, block: int = 8,
+                      spacing: float, shape: tuple[int, int, int], *, block: int = 6,
                       lipschitz: float = 1.5) -> np.ndarray:
     """The body field on a rotated grid, evaluated exactly only in a band around the surface.
 

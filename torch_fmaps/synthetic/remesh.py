@@ -14,10 +14,12 @@ import numpy as np
 from ._geometry import surface_area, unique_edges, vertex_normals
 from .creatures import Creature
 from .isosurface import marching_tetrahedra
-from .primitives import body_field, sample_body_field
+from .primitives import body_field, nearby_points, sample_body_field
 
 #: Marching tetrahedra gives about this many vertices per unit area at unit grid step.
 _MT_VERTS_PER_AREA = 4.5
+#: Primitives farther than this (body lengths) from a point do not affect its projection.
+_PROJECTION_MARGIN = 0.1
 
 
 class NotASphereError(RuntimeError):
@@ -89,23 +91,29 @@ def _is_closed_manifold(faces: np.ndarray) -> bool:
     return bool(np.all(unique_edges(faces)[1] == 2))
 
 
-def project_to_surface(creature: Creature, points: np.ndarray, steps: int = 2) -> np.ndarray:
+def project_to_surface(creature: Creature, points: np.ndarray, steps: int = 2,
+                       nearby: list[np.ndarray] | None = None) -> np.ndarray:
     """Newton steps ``p <- p - f(p) grad f / |grad f|^2`` onto the zero set of the body field.
 
     Args:
         points: ``(n, 3)`` positions near the surface.
+        steps: Newton steps.
+        nearby: per primitive, the indices of the points it can affect
+            (:func:`~.primitives.nearby_points`); computed here when not given.
 
     Returns:
-        ``(n, 3)`` projected positions (central-difference gradients, step 1e-4 body lengths).
+        ``(n, 3)`` projected positions (forward-difference gradients, step 1e-5 body lengths).
     """
-    h = 1e-4
-    margin = 0.1
-    offsets = np.concatenate([np.eye(3), -np.eye(3)]) * h
+    h = 1e-5
+    n = points.shape[0]
+    if nearby is None:
+        nearby = nearby_points(creature.primitives, points, _PROJECTION_MARGIN)
+    probe_nearby = [np.concatenate([idx + k * n for k in range(4)]) for idx in nearby]
+    offsets = np.concatenate([np.zeros((1, 3)), np.eye(3) * h])
     for _ in range(steps):
-        n = points.shape[0]
-        probe = np.concatenate([points[None], points[None] + offsets[:, None]], axis=0).reshape(-1, 3)
-        values = body_field(creature.primitives, probe, margin=margin).reshape(7, n)
-        grad = (values[1:4] - values[4:7]).T / (2 * h)
+        probe = (points[None] + offsets[:, None]).reshape(-1, 3)
+        values = body_field(creature.primitives, probe, nearby=probe_nearby).reshape(4, n)
+        grad = (values[1:] - values[0]).T / h
         step = values[0] / np.maximum(np.einsum("nd,nd->n", grad, grad), 1e-12)
         points = points - step[:, None] * grad
     return points
@@ -133,12 +141,13 @@ def relax_on_surface(creature: Creature, verts: np.ndarray, faces: np.ndarray, *
     adjacency = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
     adjacency.data[:] = 1.0
     inv_degree = 1.0 / np.asarray(adjacency.sum(axis=1)).ravel()
+    nearby = nearby_points(creature.primitives, verts, _PROJECTION_MARGIN)  # vertices move little
     for _ in range(iterations):
         normals = vertex_normals(verts, faces)
         move = adjacency @ verts * inv_degree[:, None] - verts
         move -= np.einsum("nd,nd->n", move, normals)[:, None] * normals
-        verts = project_to_surface(creature, verts + step * move, steps=1)
-    return project_to_surface(creature, verts, steps=1)
+        verts = project_to_surface(creature, verts + step * move, steps=1, nearby=nearby)
+    return project_to_surface(creature, verts, steps=1, nearby=nearby)
 
 
 def remesh_creature(creature: Creature, n_verts: int, rng: np.random.Generator, *, area: float,
@@ -160,7 +169,11 @@ def remesh_creature(creature: Creature, n_verts: int, rng: np.random.Generator, 
     Raises:
         NotASphereError: the surface has several components or handles (the caller redraws).
     """
-    import fast_simplification
+    try:
+        import fast_simplification
+    except ImportError as exc:  # a declared dependency; say how to get it
+        raise ImportError("torch_fmaps.synthetic needs fast-simplification for quadric decimation: "
+                          "pip install fast-simplification") from exc
 
     if n_verts < 100:
         raise ValueError(f"n_verts must be at least 100, got {n_verts}")
