@@ -11,6 +11,10 @@ import trimesh
 
 from torch_fmaps import TriangleMesh
 
+# One torch thread: on a 2-core machine torch's spinning OpenMP pool and numpy's OpenBLAS threads
+# fight each other (and any other load), which made the suite many times slower.
+torch.set_num_threads(1)
+
 DATA_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 
 

@@ -1,8 +1,12 @@
 """torch_fmaps: differentiable functional maps with descriptor commutativity, in PyTorch."""
 
 from .descriptors import hks, l2_normalise, wks
-from .errors import BasisError, CheckpointError, MeshError, TorchFmapsError
+from .errors import BasisError, CheckpointError, MeshError, ShapeError, TorchFmapsError
+from .fmap import CommutativeFMapLayer
 from .mesh import TriangleMesh
+from .operators import multiplicative_operators, orientation_operators
+from .pipeline import MatchConfig, MatchResult, match
+from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
 from .spectral import SpectralBasis, cotangent_laplacian, eigenbasis
 
 __version__ = "0.1.0"
@@ -10,5 +14,8 @@ __version__ = "0.1.0"
 __all__ = [
     "TriangleMesh", "SpectralBasis", "cotangent_laplacian", "eigenbasis",
     "hks", "wks", "l2_normalise",
-    "TorchFmapsError", "MeshError", "BasisError", "CheckpointError",
+    "multiplicative_operators", "orientation_operators", "CommutativeFMapLayer",
+    "fmap_to_p2p", "p2p_to_fmap", "icp_refine", "zoomout",
+    "match", "MatchConfig", "MatchResult",
+    "TorchFmapsError", "MeshError", "BasisError", "ShapeError", "CheckpointError",
 ]

@@ -1,0 +1,93 @@
+"""The matching pipeline and the command line, end to end on small meshes made here."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+import torch
+
+import torch_fmaps as tf
+from torch_fmaps.cli import main as cli_main
+from torch_fmaps.pipeline import MatchConfig, match
+
+from conftest import bumpy_sphere, random_rotation
+
+SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)
+
+
+@pytest.fixture(scope="module")
+def permuted_pair():
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
+    R = random_rotation(1)
+    mesh_y = tf.TriangleMesh(mesh_x.verts @ R.T + 0.3, mesh_x.faces).permuted(perm)
+    return mesh_x, mesh_y, perm
+
+
+def test_pipeline_recovers_exact_permutation(permuted_pair):
+    mesh_x, mesh_y, perm = permuted_pair
+    result = match(mesh_x, mesh_y, config=SMALL, gt=(perm, torch.arange(mesh_y.n_verts)))
+    # vertex j of y is vertex perm[j] of x
+    assert torch.equal(result.p2p_yx, perm)
+    assert result.errors.strict_x100 == 0.0
+    assert set(result.timings) >= {"basis", "descriptors", "solve", "refine", "total"}
+
+
+def test_pipeline_without_zoomout_and_orientation(permuted_pair):
+    mesh_x, mesh_y, perm = permuted_pair
+    cfg = replace(SMALL, zoomout=False, w_orient=0.0)
+    result = match(mesh_x, mesh_y, config=cfg)
+    assert result.C_xy.shape == (20, 20)
+    assert (result.p2p_yx == perm).float().mean() > 0.95
+
+
+def _write_pair(tmp_path, permuted_pair):
+    mesh_x, mesh_y, perm = permuted_pair
+    mesh_x.save(tmp_path / "x.off")
+    mesh_y.save(tmp_path / "y.off")
+    # ground truth files: row i of both is the same point (1-based)
+    gx = perm + 1
+    gy = torch.arange(mesh_y.n_verts) + 1
+    (tmp_path / "x.vts").write_text("\n".join(map(str, gx.tolist())) + "\n")
+    (tmp_path / "y.vts").write_text("\n".join(map(str, gy.tolist())) + "\n")
+    return perm
+
+
+def test_cli_match_end_to_end(tmp_path, permuted_pair, capsys):
+    perm = _write_pair(tmp_path, permuted_pair)
+    out = tmp_path / "map.txt"
+    png = tmp_path / "pic.png"
+    rc = cli_main(["match", str(tmp_path / "x.off"), str(tmp_path / "y.off"), "--out", str(out),
+                   "--png", str(png), "--gt-x", str(tmp_path / "x.vts"), "--gt-y", str(tmp_path / "y.vts"),
+                   "--k", "20", "--k-final", "40"])
+    assert rc == 0
+    lines = out.read_text().splitlines()
+    assert [int(s) for s in lines] == perm.tolist()
+    printed = capsys.readouterr().out
+    assert "mean geodesic error x100: 0.00" in printed and "timings: basis" in printed
+    assert png.stat().st_size > 10_000
+
+
+def test_cli_bad_arguments_give_clear_messages(tmp_path, permuted_pair, capsys):
+    _write_pair(tmp_path, permuted_pair)
+    rc = cli_main(["match", str(tmp_path / "missing.off"), str(tmp_path / "y.off"), "--out", str(tmp_path / "m.txt")])
+    assert rc == 2 and "missing.off: no such file" in capsys.readouterr().err
+    rc = cli_main(["match", str(tmp_path / "x.off"), str(tmp_path / "y.off"), "--out", str(tmp_path / "m.txt"),
+                   "--gt-x", str(tmp_path / "x.vts")])
+    assert rc == 2 and "give both --gt-x and --gt-y" in capsys.readouterr().err
+    rc = cli_main(["match", str(tmp_path / "x.off"), str(tmp_path / "y.off"), "--out", str(tmp_path / "m.txt"),
+                   "--k", "60", "--k-final", "40"])
+    assert rc == 2 and "need 2 <= --k <= --k-final" in capsys.readouterr().err
+    assert not (tmp_path / "m.txt").exists()  # nothing half-written
+    with pytest.raises(SystemExit):
+        cli_main(["match", str(tmp_path / "x.off")])  # argparse: missing arguments
+
+
+def test_console_script_help():
+    proc = subprocess.run([sys.executable, "-m", "torch_fmaps.cli", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0
+    for command in ("match", "demo", "eval", "synth", "info"):
+        assert command in proc.stdout
