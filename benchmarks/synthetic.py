@@ -30,7 +30,7 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 
 
 def synthetic_rows(n: int, n_verts: int, noises: list[float], samples: int, pictures: Path | None):
-    from torch_fmaps.synthetic import PairConfig, geodesic_distortion, make_pair
+    from torch_fmaps.synthetic import PairConfig, make_pair
 
     rows, times, timed_pairs = [], [], []
     for noise in noises:
@@ -42,9 +42,7 @@ def synthetic_rows(n: int, n_verts: int, noises: list[float], samples: int, pict
             if noise == noises[0]:
                 times.append((time.perf_counter() - t0, pair.kind, pair.x.n_verts, pair.y.n_verts))
                 timed_pairs.append(pair)
-            g = geodesic_distortion(pair.x.verts.numpy(), pair.x.faces.numpy(), pair.y.verts.numpy(),
-                                    pair.y.faces.numpy(), pair.p2p_yx.numpy(), np.arange(pair.y.n_verts),
-                                    n_samples=samples, seed=seed)
+            g = pair.geodesic_distortion(n_samples=samples, seed=seed)
             corr.append(g.correlation)
             rel.append(g.mean_relative_change)
             edge.append(0.5 * (pair.edge_change_x + pair.edge_change_y))

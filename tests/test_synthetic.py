@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from torch_fmaps import TriangleMesh
-from torch_fmaps.synthetic import PairConfig, geodesic_distortion, make_pair, make_shapes
+from torch_fmaps.synthetic import PairConfig, make_pair, make_shapes
 from torch_fmaps.synthetic.dataset import SyntheticPairDataset, collate_pairs
 from torch_fmaps.synthetic.deform import dual_quaternion_skinning
 from torch_fmaps.synthetic.export import add_synth_parser, class_name, export_dataset
@@ -27,9 +27,7 @@ PACKAGE_DIR = Path(__file__).resolve().parents[1] / "torch_fmaps" / "synthetic"
 
 
 def _geodesic(pair, n_samples: int = 40):
-    return geodesic_distortion(pair.x.verts.numpy(), pair.x.faces.numpy(), pair.y.verts.numpy(),
-                               pair.y.faces.numpy(), pair.p2p_yx.numpy(), np.arange(pair.y.n_verts),
-                               n_samples=n_samples)
+    return pair.geodesic_distortion(n_samples=n_samples)
 
 
 @pytest.fixture(scope="module", params=["humanoid", "quadruped", "freeform"])

@@ -24,7 +24,7 @@ import torch
 from ..mesh import TriangleMesh
 from .creatures import CREATURE_KINDS, Creature, random_creature, random_creature_kind
 from .deform import non_isometric_noise, pose_points, random_pose
-from .distortion import edge_length_change
+from .distortion import GeodesicDistortion, edge_length_change, geodesic_distortion
 from .groundtruth import transfer_points
 from .remesh import NotASphereError, estimate_area, remesh_creature
 
@@ -110,6 +110,13 @@ class SyntheticPair:
     def points_yx(self) -> torch.Tensor:
         """``(n_y, 3)`` the corresponding surface points on x (posed)."""
         return torch.einsum("qc,qcd->qd", self.bary_yx, self.x.verts[self.x.faces[self.face_yx]])
+
+    def geodesic_distortion(self, n_samples: int = 64, seed: int = 0) -> GeodesicDistortion:
+        """Geodesic distortion of the ground truth on ``n_samples`` random vertices of y
+        (heat-method geodesics; see :func:`.distortion.geodesic_distortion`)."""
+        return geodesic_distortion(self.x.verts.numpy(), self.x.faces.numpy(), self.y.verts.numpy(),
+                                   self.y.faces.numpy(), self.p2p_yx.numpy(), np.arange(self.y.n_verts),
+                                   n_samples=n_samples, seed=seed)
 
 
 def _shape(creature: Creature, area: float, config: PairConfig, rng: np.random.Generator) -> PosedShape:
