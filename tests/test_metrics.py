@@ -164,6 +164,19 @@ def test_cache_distances_are_entries_of_rows_and_sym_costs_one_solve(monkeypatch
     assert len(calls) == 1
 
 
+@pytest.mark.parametrize("workers", [1, pytest.param(2, marks=pytest.mark.slow)])  # spawn: ~3-8 s
+def test_precompute_fills_the_disk_cache(tmp_path, workers, monkeypatch):
+    meshes = [grid(5), grid(6)]
+    GeodesicCache(tmp_path).precompute([(m, torch.tensor([0, 3, 3])) for m in meshes], workers=workers)
+    assert len(list(tmp_path.glob("geodesic-*.npz"))) == 2
+    monkeypatch.setattr(metrics, "heat_geodesic_rows", lambda *a, **k: pytest.fail("not cached"))
+    cache = GeodesicCache(tmp_path)
+    for m in meshes:
+        assert cache.rows(m, torch.tensor([3, 0])).shape == (2, m.n_verts)
+    with pytest.raises(EvaluationError, match="cache_dir"):
+        GeodesicCache().precompute([(meshes[0], torch.tensor([0]))])
+
+
 def test_corrupt_geodesic_cache_entry_is_recomputed(tmp_path):
     mesh = grid(7)
     expected = GeodesicCache(tmp_path).rows(mesh, torch.tensor([0, 4]))

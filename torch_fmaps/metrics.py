@@ -28,6 +28,7 @@ import io
 import os
 import warnings
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -204,6 +205,49 @@ class GeodesicCache:
             raise EvaluationError(f"distances: sources {src.shape} and targets {dst.shape} must match.")
         entry = self._entry(mesh, src)
         return torch.from_numpy(entry.dist[np.searchsorted(entry.sources, src), dst].astype(np.float64))
+
+
+    def precompute(self, jobs: Iterable[tuple[TriangleMesh, torch.Tensor]], *, workers: int = 1,
+                   progress: bool = False) -> None:
+        """Fill the disk cache for many shapes, in parallel worker processes.
+
+        Each job is ``(mesh, sources (s,))``; shapes whose entry already covers the sources are
+        skipped. Workers write their own entries (atomically), so nothing large crosses processes.
+
+        Args:
+            jobs: shapes and the source vertices needed on each (e.g. the ground truth and
+                mirrored ground truth of a dataset's shapes).
+            workers: processes (``1`` computes in this process).
+            progress: show a tqdm progress bar.
+
+        Raises:
+            EvaluationError: the cache has no ``cache_dir`` (results would be lost).
+        """
+        from tqdm.auto import tqdm
+
+        if self.cache_dir is None:
+            raise EvaluationError("GeodesicCache.precompute needs a cache_dir to write to; create the "
+                                  "cache with GeodesicCache(cache_dir=...).")
+        args = [(str(self.cache_dir), self.t_coef, mesh, torch.as_tensor(src).long().cpu().numpy())
+                for mesh, src in jobs]
+        bar = tqdm(total=len(args), desc="geodesics", disable=not progress)
+        if workers <= 1:
+            for job in args:
+                _fill_cache_entry(*job)
+                bar.update()
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+                for _ in pool.map(_fill_cache_entry, *zip(*args)):
+                    bar.update()
+        bar.close()
+
+
+def _fill_cache_entry(cache_dir: str, t_coef: float, mesh: TriangleMesh, sources: np.ndarray) -> None:
+    """Worker of :meth:`GeodesicCache.precompute`: make the disk entry of one shape cover ``sources``."""
+    GeodesicCache(cache_dir, max_shapes_in_memory=0, t_coef=t_coef)._entry(mesh, sources)
 
 
 _DEFAULT_CACHE = GeodesicCache()
