@@ -21,7 +21,12 @@ Refinement:
 - :func:`icp_refine` — spectral ICP (Ovsjanikov et al. 2012): alternate point map and the nearest
   orthogonal functional map at a fixed size.
 - :func:`zoomout` — ZoomOut (Melzi et al. 2019): alternate point map and functional map while the
-  basis grows from ``k_init`` to ``k_final``.
+  basis grows from ``k_init`` to ``k_final``; optionally on sampled vertices only
+  (:func:`farthest_point_sampling`), which is what makes it fast on 5k+ vertex meshes.
+
+Speed: every conversion is exact brute force, ``n_x n_y k`` multiply-adds; float32 bases
+(``basis.to(dtype=torch.float32)``) roughly halve the time, at the price of occasional swaps
+between near-equidistant neighbours.
 """
 
 from __future__ import annotations
