@@ -28,8 +28,8 @@ import torch
 
 from .errors import ShapeError
 
-#: Target number of entries of one Khatri–Rao chunk (about 32 MB in float64).
-KR_CHUNK_ENTRIES = 1 << 22
+#: Target number of entries of one Khatri–Rao chunk (8 MB in float64; measured fastest here).
+KR_CHUNK_ENTRIES = 1 << 20
 
 
 class _HasEvecsMass(Protocol):
@@ -60,10 +60,11 @@ class _KhatriRaoGemm(torch.autograd.Function):
         T = iu.numel()
         out = w.new_zeros((B, P, T))
         step = _chunk_rows(n, T)
+        evecs_t = evecs.transpose(1, 2).contiguous()  # (B, k, n): the gathers copy whole rows
         for s in range(0, n, step):
-            phi = evecs[:, s : s + step]
-            kr = phi[..., iu] * phi[..., ju]  # (B, c, T)
-            out.baddbmm_(w[:, s : s + step].transpose(1, 2), kr)
+            phi_t = evecs_t[:, :, s : s + step]
+            kr_t = phi_t[:, iu] * phi_t[:, ju]  # (B, T, c)
+            out.baddbmm_(w[:, s : s + step].transpose(1, 2), kr_t.transpose(1, 2))
         ctx.save_for_backward(w, evecs, iu, ju)
         return out
 
@@ -83,11 +84,13 @@ class _KhatriRaoGemm(torch.autograd.Function):
             G[:, :, iu, ju] = grad_out
             Gs = (G + G.transpose(-1, -2)).transpose(1, 2).reshape(B, k, P * k)  # [c, (p, b)]
             grad_e = torch.empty_like(evecs)
+        evecs_t = evecs.transpose(1, 2).contiguous()
         for s in range(0, n, step):
             phi = evecs[:, s : s + step]
             if grad_w is not None:
-                kr = phi[..., iu] * phi[..., ju]
-                grad_w[:, s : s + step] = kr @ grad_out.transpose(1, 2)
+                phi_t = evecs_t[:, :, s : s + step]
+                kr_t = phi_t[:, iu] * phi_t[:, ju]  # (B, T, c)
+                grad_w[:, s : s + step] = kr_t.transpose(1, 2) @ grad_out.transpose(1, 2)
             if grad_e is not None:
                 wphi = (w[:, s : s + step, :, None] * phi[:, :, None, :]).flatten(2)  # (B, c, P*k)
                 grad_e[:, s : s + step] = wphi @ Gs.transpose(1, 2)
