@@ -73,7 +73,7 @@ def heat_geodesic_rows(mesh: TriangleMesh, sources: torch.Tensor, *, t_coef: flo
     """
     import potpourri3d as pp3d
 
-    solver = pp3d.MeshHeatMethodDistanceSolver(mesh.verts.numpy(), mesh.faces.numpy(), t_coef=t_coef,
+    solver = pp3d.MeshHeatMethodDistanceSolver(mesh.verts.cpu().numpy(), mesh.faces.cpu().numpy(), t_coef=t_coef,
                                                use_robust=True)
     out = np.empty((len(sources), mesh.n_verts), dtype=np.float64)
     for row, source in enumerate(torch.as_tensor(sources).tolist()):
@@ -84,9 +84,9 @@ def heat_geodesic_rows(mesh: TriangleMesh, sources: torch.Tensor, *, t_coef: flo
 def mesh_hash(mesh: TriangleMesh) -> str:
     """Content hash of a mesh's vertices and faces (the geodesic cache key)."""
     h = hashlib.sha256(f"geodesic-v{GEODESIC_CACHE_VERSION}|".encode())
-    h.update(np.ascontiguousarray(mesh.verts.numpy()).tobytes())
+    h.update(np.ascontiguousarray(mesh.verts.cpu().numpy()).tobytes())
     h.update(b"|faces|")
-    h.update(np.ascontiguousarray(mesh.faces.numpy()).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces.cpu().numpy()).tobytes())
     return h.hexdigest()[:32]
 
 
