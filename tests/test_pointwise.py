@@ -243,7 +243,9 @@ def test_zoomout_matches_pyfm(iso_pair, sampled):
     zo = pytest.importorskip("pyFM.refine.zoomout")
     mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
     C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.15, seed=5)
-    sub = (farthest_point_sampling(mesh_x.verts, 200), farthest_point_sampling(mesh_y.verts, 200)) if sampled else None
+    sub = None
+    if sampled:
+        sub = (farthest_point_sampling(mesh_x.verts, 200), farthest_point_sampling(mesh_y.verts, 200))
     C, p2p = zoomout(C0, basis_x, basis_y, k_final=K, step=3, subsample=sub)
     C_ref, p2p_ref = zo.zoomout_refine(C0.numpy(), basis_x.evecs.numpy(), basis_y.evecs.numpy(), nit=10, step=3,
                                        A2=None if sampled else basis_y.mass.numpy(), return_p2p=True,
