@@ -36,6 +36,10 @@ def permuted_pair(mesh: TriangleMesh, k: int, seed: int = 0, rigid: bool = False
         mesh_y = TriangleMesh(mesh_y.verts @ rotation(seed).T + 0.3, mesh_y.faces)
     bx = SpectralBasis.from_mesh(mesh, k)
     by = SpectralBasis.from_mesh(mesh_y, k)
+    # flip some eigenvector signs (still a valid basis) so that C_gt is not the identity
+    signs = torch.ones(k, dtype=torch.float64)
+    signs[1::2] = -1.0
+    by = SpectralBasis(by.evecs * signs, by.evals, by.mass)
     C_gt = by.pinv @ bx.evecs[perm]
     return bx, by, perm, C_gt, mesh_y
 
@@ -45,7 +49,7 @@ def wks_pair(bx: SpectralBasis, by: SpectralBasis, P: int) -> tuple[torch.Tensor
 
 
 def rel(a: torch.Tensor, b: torch.Tensor) -> float:
-    return float((a - b).norm() / b.norm())
+    return float((a - b).detach().norm() / b.detach().norm())
 
 
 def random_features(n: int, P: int, seed: int, dtype=torch.float64) -> torch.Tensor:

@@ -250,8 +250,8 @@ def energy(C: torch.Tensor, terms: EnergyTerms, weights: Weights, ridge: torch.T
 
 
 def default_eps(dtype: torch.dtype) -> float:
-    """Default relative ridge: ``1e-12`` in float64, ``1e-6`` in float32."""
-    return 1e-12 if dtype == torch.float64 else 1e-6
+    """Default relative ridge: ``1e-12`` in float64, ``1e-7`` in float32 (about its round-off)."""
+    return 1e-12 if dtype == torch.float64 else 1e-7
 
 
 def build_system(terms: EnergyTerms, weights: Weights, eps: float | None = None

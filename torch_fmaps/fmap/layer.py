@@ -66,7 +66,7 @@ class CommutativeFMapLayer(nn.Module):
         resolvent_gamma: the resolvent's exponent ``γ``.
         k_x, k_y: use the first ``k`` eigenpairs of larger bases (default: all).
         eps: ridge ``ε`` relative to the mean diagonal of the system, keeping an under-determined
-            energy solvable (default ``1e-12`` in float64, ``1e-6`` in float32; it moves a
+            energy solvable (default ``1e-12`` in float64, ``1e-7`` in float32; it moves a
             well-posed minimiser by about ``eps · cond(H)`` relatively).
         normalise_desc: L²(area)-normalise each channel before use, so weights mean the same on
             any mesh.

@@ -1,0 +1,280 @@
+"""CommutativeFMapLayer: gradients, solver agreement, optimality, ground truth, paper facts, batching."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from torch_fmaps import SpectralBasis, wks
+from torch_fmaps.errors import ShapeError, TorchFmapsError
+from torch_fmaps.fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, choose_solver, pad_features
+from torch_fmaps.operators import multiplicative_operators
+
+from test_layer_helpers import bumpy_sphere, permuted_pair, random_features, rel
+
+K, P = 12, 8
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """A bumpy sphere and a vertex-permuted, rotated copy (an exact isometry), k = 12."""
+    mesh = bumpy_sphere(2)
+    bx, by, perm, C_gt, mesh_y = permuted_pair(mesh, K, seed=1, rigid=True)
+    return dict(mesh_x=mesh, mesh_y=mesh_y, bx=bx, by=by, perm=perm, C_gt=C_gt,
+                fx=wks(bx, P), fy=wks(by, P))
+
+
+@pytest.fixture(scope="module")
+def other_pair():
+    """A non-isometric pair (two different bumpy spheres) with random features, k = 10."""
+    bx = SpectralBasis.from_mesh(bumpy_sphere(2), 10)
+    mesh_y = bumpy_sphere(2, mirror_symmetric=True)
+    by = SpectralBasis.from_mesh(mesh_y, 10)
+    return dict(bx=bx, by=by, fx=random_features(bx.n, 6, 0), fy=random_features(by.n, 6, 1))
+
+
+def tiny_problem():
+    mesh = bumpy_sphere(1)  # 42 vertices
+    bx, by, _, _, _ = permuted_pair(mesh, 5, seed=2)
+    fx = random_features(bx.n, 3, 5).requires_grad_()
+    fy = random_features(by.n, 3, 6).requires_grad_()
+    return bx, by, fx, fy
+
+
+# ---------------------------------------------------------------- gradients
+@pytest.mark.parametrize("solver", ["dense", "cg"])
+@pytest.mark.parametrize("fix_constant", [False, True])
+def test_gradcheck_both_feature_tensors(solver, fix_constant):
+    bx, by, fx, fy = tiny_problem()
+    layer = CommutativeFMapLayer(solver=solver, fix_constant=fix_constant, w_lap=1e-2, tol=1e-13)
+    # the full Jacobian once per solver, random projections of it otherwise
+    assert torch.autograd.gradcheck(lambda a, b: layer(a, b, bx, by), (fx, fy), fast_mode=fix_constant)
+
+
+@pytest.mark.parametrize("solver", ["dense", "cg"])
+def test_gradcheck_with_orientation_and_resolvent(solver):
+    mesh = bumpy_sphere(1)
+    bx, by, _, _, mesh_y = permuted_pair(mesh, 5, seed=3)
+    fx = random_features(bx.n, 2, 7).requires_grad_()
+    fy = random_features(by.n, 2, 8).requires_grad_()
+    layer = CommutativeFMapLayer(solver=solver, w_orient=0.5, laplacian="resolvent", tol=1e-13)
+    assert torch.autograd.gradcheck(lambda a, b: layer(a, b, bx, by, mesh, mesh_y), (fx, fy), fast_mode=True)
+
+
+def test_cg_backward_is_implicit_not_through_iterations():
+    bx, by, fx, fy = tiny_problem()
+    layer = CommutativeFMapLayer(solver="cg", tol=1e-12)
+    C = layer(fx, fy, bx, by)
+    # the graph holds one solver node, not a chain of CG iterations
+    assert type(C.grad_fn.next_functions[0][0]).__name__ == "CGSolveBackward"
+    C.square().sum().backward()
+    info = layer.last_info[0]
+    assert info["iterations"] > 1 and info["adjoint_iterations"] > 1
+
+
+# ---------------------------------------------------------------- solvers
+@pytest.mark.parametrize("options", [dict(), dict(fix_constant=True), dict(laplacian="resolvent"),
+                                     dict(w_lap=0.0, w_desc=1.0), dict(normalise_weights=False)])
+def test_dense_and_cg_agree(other_pair, options):
+    p = other_pair
+    args = (p["fx"], p["fy"], p["bx"], p["by"])
+    C_dense = CommutativeFMapLayer(solver="dense", **options)(*args)
+    C_cg = CommutativeFMapLayer(solver="cg", tol=1e-13, **options)(*args)
+    assert rel(C_cg, C_dense) < 1e-8
+
+
+@pytest.mark.parametrize("fix_constant", [False, True])
+def test_minimiser_has_zero_energy_gradient(other_pair, fix_constant):
+    p = other_pair
+    args = (p["fx"], p["fy"], p["bx"], p["by"])
+    layer = CommutativeFMapLayer(fix_constant=fix_constant, solver="dense")
+    C = layer(*args).detach().requires_grad_()
+    (grad,) = torch.autograd.grad(layer.energy(C, *args), C)
+    free = grad[:, 1:] if fix_constant else grad
+    step = 0.01 * torch.randn_like(C)
+    if fix_constant:
+        step[:, 0] = 0.0  # stay in the feasible set
+    C_off = (C.detach() + step).requires_grad_()
+    (grad_off,) = torch.autograd.grad(layer.energy(C_off, *args), C_off)
+    assert float(free.norm()) < 1e-9 * float(grad_off.norm())
+    # and it is a minimum: any perturbation raises the energy
+    assert float(layer.energy(C_off.detach(), *args)) > float(layer.energy(C.detach(), *args))
+
+
+def test_auto_picks_by_size():
+    assert choose_solver(20 * 20, 100) == "dense"
+    assert choose_solver(50 * 50, 100) == "cg"
+    assert choose_solver(200 * 200, 64) == "cg"
+
+
+def test_cg_warns_when_the_iteration_cap_is_hit(other_pair):
+    p = other_pair
+    layer = CommutativeFMapLayer(solver="cg", tol=1e-14, max_iter=3)
+    with pytest.warns(ConvergenceWarning, match="max_iter"):
+        layer(p["fx"], p["fy"], p["bx"], p["by"])
+
+
+# ---------------------------------------------------------------- ground truth and paper facts
+@pytest.mark.parametrize("solver", ["dense", "cg"])
+def test_recovers_ground_truth_on_an_isometric_copy(pair, solver):
+    p = pair
+    layer = CommutativeFMapLayer(solver=solver, fix_constant=True, bidirectional=True)
+    C_xy, C_yx = layer(p["fx"], p["fy"], p["bx"], p["by"])
+    assert rel(C_xy, p["C_gt"]) < 1e-5
+    assert rel(C_yx, p["C_gt"].T) < 1e-5  # the inverse of an isometry's map is its transpose
+    # with ground truth every term is ~0 (what is left is the 1e-12 relative ridge)
+    e_gt = float(layer.energy(p["C_gt"], p["fx"], p["fy"], p["bx"], p["by"]))
+    e_id = float(layer.energy(torch.eye(K, dtype=torch.float64), p["fx"], p["fy"], p["bx"], p["by"]))
+    assert rel(torch.eye(K, dtype=torch.float64), p["C_gt"]) > 0.5  # a non-trivial ground truth
+    assert e_gt < 1e-9 * e_id
+
+
+def test_toy_example_commutativity_rules_out_the_non_permutation_solution():
+    """§5.3: with the full basis of 5 points, descriptor preservation alone has a blurry
+    minimum-norm solution; adding commutativity with Diag(f) forces the permutation."""
+    n = 5
+    eye = torch.eye(n, dtype=torch.float64)
+    basis = SpectralBasis(eye, torch.zeros(n, dtype=torch.float64), torch.ones(n, dtype=torch.float64))
+    f = torch.tensor([[0.3], [1.1], [1.9], [2.6], [4.0]], dtype=torch.float64)
+    perm = torch.tensor([3, 0, 4, 1, 2])
+    g = f[perm]  # point j of y is point perm[j] of x
+    Pi = eye[perm]  # C_gt = Π: (C a)[j] = a[perm[j]]
+    opts = dict(normalise_desc=False, normalise_weights=False, w_lap=0.0, solver="dense", eps=1e-12)
+    C_desc = CommutativeFMapLayer(w_desc=1.0, w_comm=0.0, **opts)(f, g, basis, basis)
+    C_comm = CommutativeFMapLayer(w_desc=1.0, w_comm=1.0, **opts)(f, g, basis, basis)
+    assert torch.allclose(C_desc @ f, g, atol=1e-9)  # it does preserve the descriptor ...
+    assert rel(C_desc, Pi) > 0.5  # ... but is not a point map (rank one: g fᵀ / ‖f‖²)
+    assert rel(C_comm, Pi) < 1e-6
+
+
+def test_theorem2_commutativity_and_constants_imply_descriptor_preservation(pair):
+    """Nogneng & Ovsjanikov, Theorem 2: C X_f = Y_g C and C e₁ = e₁ give C A_f = B_g, so the layer
+    with the descriptor term switched off still preserves the descriptors."""
+    p = pair
+    layer = CommutativeFMapLayer(w_desc=0.0, w_lap=1e-3, w_comm=1.0, fix_constant=True, solver="dense")
+    C = layer(p["fx"], p["fy"], p["bx"], p["by"])
+    A, B = p["bx"].project(p["fx"]), p["by"].project(p["fy"])
+    assert torch.allclose(C[:, 0], torch.eye(K, dtype=torch.float64)[0], atol=1e-12)
+    assert rel(C @ A, B) < 1e-6
+    # the identity behind it: X_f applied to the constant's coefficients is A_f
+    c1 = p["bx"].project(torch.ones(p["bx"].n, dtype=torch.float64))
+    X = multiplicative_operators(p["fx"], p["bx"])
+    assert torch.allclose(X @ c1, A.T, atol=1e-12)
+
+
+# ---------------------------------------------------------------- invariances, batching, dtypes
+def test_channel_permutation_leaves_C_unchanged(other_pair):
+    p = other_pair
+    layer = CommutativeFMapLayer(solver="dense")
+    order = torch.randperm(p["fx"].shape[1], generator=torch.Generator().manual_seed(0))
+    C = layer(p["fx"], p["fy"], p["bx"], p["by"])
+    C_perm = layer(p["fx"][:, order], p["fy"][:, order], p["bx"], p["by"])
+    assert rel(C_perm, C) < 1e-10
+
+
+@pytest.mark.parametrize("solver", ["dense", "cg"])
+def test_batched_equals_per_pair_and_padding_changes_nothing(pair, other_pair, solver):
+    a, b = pair, other_pair
+    k = 10
+    layer = CommutativeFMapLayer(solver=solver, k_x=k, k_y=k, tol=1e-12)
+    fa_x, fa_y = a["fx"][:, :6], a["fy"][:, :6]
+    C_a = layer(fa_x, fa_y, a["bx"], a["by"])
+    C_b = layer(b["fx"], b["fy"], b["bx"], b["by"])
+    bases_x = [a["bx"].truncate(k), b["bx"]]
+    bases_y = [a["by"].truncate(k), b["by"]]
+    n = max(a["bx"].n, b["bx"].n) + 5  # extra padding rows beyond the largest shape
+    feat_x, feat_y = pad_features([fa_x, b["fx"]], n), pad_features([fa_y, b["fy"]], n)
+    feat_x[0, a["bx"].n:] = 1e3  # garbage in the padding: zero mass makes it irrelevant
+    C = layer(feat_x, feat_y, BasisBatch.from_bases(bases_x, n), BasisBatch.from_bases(bases_y, n))
+    assert C.shape == (2, k, k)
+    assert rel(C[0], C_a) < 1e-9 and rel(C[1], C_b) < 1e-9
+    # a list of bases is padded by the layer itself
+    C_list = layer(feat_x, feat_y, bases_x, bases_y)
+    assert rel(C_list, C) < 1e-12
+
+
+@pytest.mark.parametrize("solver", ["dense", "cg"])
+def test_float32_works(pair, solver):
+    p = pair
+    f32 = torch.float32
+    layer = CommutativeFMapLayer(solver=solver, fix_constant=True)
+    fx = p["fx"].to(f32).requires_grad_()
+    C = layer(fx, p["fy"].to(f32), p["bx"].to(dtype=f32), p["by"].to(dtype=f32))
+    assert C.dtype == f32
+    # this system's condition number is ~1e5, so float32 round-off alone allows ~1e-2
+    assert rel(C.double(), p["C_gt"]) < 1e-2
+    C.square().sum().backward()
+    assert fx.grad is not None and bool(torch.isfinite(fx.grad).all())
+
+
+def test_k_truncation_uses_the_first_eigenpairs(pair):
+    p = pair
+    C = CommutativeFMapLayer(k_x=4, k_y=9, solver="dense")(p["fx"], p["fy"], p["bx"], p["by"])
+    assert C.shape == (9, 4)
+    C_small = CommutativeFMapLayer(solver="dense")(p["fx"], p["fy"], p["bx"].truncate(4), p["by"].truncate(9))
+    assert rel(C, C_small) < 1e-12
+
+
+def test_bad_inputs_raise_library_errors(pair, other_pair):
+    p = pair
+    layer = CommutativeFMapLayer()
+    with pytest.raises(ShapeError, match="channels"):
+        layer(p["fx"], p["fy"][:, :3], p["bx"], p["by"])
+    with pytest.raises(ShapeError, match="vertices"):
+        layer(p["fx"], p["fy"], SpectralBasis.from_mesh(bumpy_sphere(1), K), p["by"])
+    with pytest.raises(ShapeError, match="mesh_x"):
+        CommutativeFMapLayer(w_orient=1.0)(p["fx"], p["fy"], p["bx"], p["by"])
+    with pytest.raises(ShapeError, match="laplacian"):
+        CommutativeFMapLayer(laplacian="cubic")
+    with pytest.raises(TorchFmapsError, match="positive definite"):
+        opts = dict(w_desc=1.0, w_lap=0.0, w_comm=0.0, eps=0.0, normalise_weights=False)
+        CommutativeFMapLayer(solver="dense", **opts)(p["fx"][:, :1], p["fy"][:, :1], p["bx"], p["by"])
+
+
+# ---------------------------------------------------------------- against pyFM
+@pytest.mark.parametrize("resolvent", [False, True])
+def test_energy_matches_pyfm(other_pair, resolvent):
+    pytest.importorskip("pyFM")
+    import scipy.sparse as sp
+    from pyFM.functional import FunctionalMapping
+    from pyFM.mesh import TriMesh
+    from pyFM.optimize import energy_func_std
+    from pyFM.optimize.weights import canonical_taus, resolvent_mask
+
+    p = other_pair
+    k = 8
+    w = dict(w_descr=0.1, w_lap=1e-3, w_dcomm=1.0)
+    meshes = []
+    for mesh, basis in ((bumpy_sphere(2), p["bx"]), (bumpy_sphere(2, mirror_symmetric=True), p["by"])):
+        tm = TriMesh(mesh.verts.numpy(), mesh.faces.numpy())
+        tm.mass = sp.diags(basis.mass.numpy()).tocsc()
+        tm.eigenvalues, tm.eigenvectors = basis.evals.numpy(), basis.evecs.numpy()
+        meshes.append(tm)
+    model = FunctionalMapping(*meshes)
+    model.add_descriptors(p["fx"].numpy(), p["fy"].numpy(), normalize=True)
+    model._set_k(k)
+    d1, d2 = model.mesh1.project(model.descr1, k=k), model.mesh2.project(model.descr2, k=k)
+    ops = model._compute_descr_op()
+    ev1, ev2 = model.mesh1.eigenvalues[:k], model.mesh2.eigenvalues[:k]
+    mask = resolvent_mask(ev1, ev2) if resolvent else (ev1[None, :] - ev2[:, None]) ** 2
+    t_d, t_l, t_c, _ = canonical_taus(d1, d2, ops, [], mask)
+    total = sum(w.values())
+
+    layer = CommutativeFMapLayer(w_desc=0.1, w_lap=1e-3, w_comm=1.0, k_x=k, k_y=k, eps=0.0,
+                                 laplacian="resolvent" if resolvent else "squared")
+    args = (p["fx"], p["fy"], p["bx"], p["by"])
+    for seed in range(3):
+        C = torch.randn(k, k, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+        e_pyfm = energy_func_std(C.numpy(), w["w_descr"] / total / t_d, w["w_lap"] / total / t_l,
+                                 w["w_dcomm"] / total / t_c, 0.0, d1, d2, ops, [], mask)
+        assert float(layer.energy(C, *args)) == pytest.approx(2 * e_pyfm, rel=1e-10)  # pyFM halves
+    # and the layer's minimiser is at least as good as pyFM's own fit of that energy
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(K=(k, k), use_resolvent_laplacian=resolvent, **w)
+    C_fit = torch.from_numpy(model.FM_12)
+    C_ours = CommutativeFMapLayer(w_desc=0.1, w_lap=1e-3, w_comm=1.0, k_x=k, k_y=k, fix_constant=True,
+                                  laplacian="resolvent" if resolvent else "squared")(*args)
+    assert float(layer.energy(C_ours, *args)) <= float(layer.energy(C_fit, *args)) * (1 + 1e-9)
