@@ -8,8 +8,10 @@ Three families, all with random proportions drawn from one ``numpy.random.Genera
 - ``"freeform"``: one to three body blobs with 2-7 limbs of 1-4 segments, thin tentacles or
   thick stumps, some forking at the tip.
 
-Sizes are in units of about one body length. Parts are laid out with gaps so that non-adjacent
-parts do not fuse; the meshing step rejects the rare shape whose surface is not a sphere.
+Sizes are drawn in units of about one body length; :meth:`Creature.normalised` then scales a
+creature to unit surface area and thickens parts thinner than :data:`MIN_RADIUS`. Parts are laid
+out with gaps so that non-adjacent parts do not fuse; the meshing step rejects the rare shape
+whose surface is not a sphere.
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ from .skeleton import Skeleton
 
 CREATURE_KINDS = ("humanoid", "quadruped", "freeform")
 
-#: No part is thinner than this (body lengths): thinner tubes would need a much finer grid.
+#: No part of a normalised (unit-area) creature is thinner than this: thinner tubes would need a
+#: much finer grid, and would be only a few triangles round at 2k vertices.
 MIN_RADIUS = 0.025
 
 
@@ -39,6 +42,12 @@ class Creature:
         """World bounding box ``(lo, hi)`` of all primitives, each ``(3,)``."""
         boxes = [p.bounds() for p in self.primitives]
         return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+    def normalised(self, area: float, min_radius: float = MIN_RADIUS) -> "Creature":
+        """Copy scaled from surface area ``area`` to unit area, no part thinner than ``min_radius``."""
+        s = 1.0 / np.sqrt(area)
+        skeleton = Skeleton(self.skeleton.joints * s, self.skeleton.parents, self.skeleton.limits)
+        return Creature(self.kind, skeleton, [p.scaled(s).thickened(min_radius) for p in self.primitives])
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -80,13 +89,12 @@ class _Builder:
 
     def bone(self, j0: int, j1: int, r0: float, r1: float) -> None:
         """A round cone from joint ``j0`` to ``j1``, moved by ``j0``."""
-        r0, r1 = max(r0, MIN_RADIUS), max(r1, MIN_RADIUS)
         self.primitives.append(RoundCone(self.joints[j0], self.joints[j1], r0, r1, owner=j0,
                                          blend=self.blend * min(r0, r1)))
 
     def blob(self, centre: np.ndarray, radii: np.ndarray, owner: int,
              axes: np.ndarray | None = None) -> None:
-        radii = np.maximum(np.asarray(radii, dtype=np.float64), MIN_RADIUS)
+        radii = np.asarray(radii, dtype=np.float64)
         self.primitives.append(Ellipsoid(np.asarray(centre, dtype=np.float64),
                                          np.eye(3) if axes is None else axes, radii, owner=owner,
                                          blend=self.blend * float(np.sort(radii)[1])))

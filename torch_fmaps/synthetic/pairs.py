@@ -5,11 +5,12 @@ independent remeshing of the rest surface (:mod:`.remesh`), optional non-isometr
 pose (:mod:`.deform`). Ground truth between two shapes is found in the rest frame, where both
 meshes sample the same surface (:mod:`.groundtruth`).
 
-Random streams: ``numpy.random.default_rng([seed, 0])`` draws the family, and
-``numpy.random.default_rng([seed, stream, attempt])`` the rest, with stream 0 for the creature
-and ``1 + s`` for shape ``s``, so changing the pose strength or noise of a
-configuration keeps the body and the meshes; ``attempt`` counts redraws of a creature whose
-surface was not a sphere.
+The family is ``kinds[seed % len(kinds)]``. Random streams are
+``numpy.random.default_rng([seed, stream, attempt])`` with stream 1 for the creature and
+``2 + s`` for shape ``s`` (no stream 0: numpy's seeding ignores trailing zeros), so changing the
+pose strength or noise of a configuration keeps the body and the meshes; ``attempt`` counts
+redraws of a creature whose surface was not a sphere. Creatures are normalised to unit
+surface area.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 import torch
 
 from ..mesh import TriangleMesh
-from .creatures import CREATURE_KINDS, Creature, random_creature, random_creature_kind
+from .creatures import CREATURE_KINDS, Creature, random_creature
 from .deform import non_isometric_noise, pose_points, random_pose
 from .distortion import GeodesicDistortion, edge_length_change, geodesic_distortion
 from .groundtruth import transfer_points
@@ -44,7 +45,7 @@ class PairConfig:
             the two shapes of a pair differ in size as well as connectivity.
         pose_strength: multiplies every joint's rotation limit (0: rest pose).
         noise: non-isometric noise level (0: near-isometric; 0.05 mild; 0.2 strong).
-        kinds: creature families to draw from.
+        kinds: creature families; seed ``s`` makes a ``kinds[s % len(kinds)]``.
         fine_factor: marching mesh size over the target before decimation.
         relax_iterations: rounds of tangential relaxation after decimation.
         skin_smoothness: skinning-weight temperature, in part radii.
@@ -146,14 +147,15 @@ def make_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairConfig()
     Raises:
         RuntimeError: no creature with a spherical surface in :data:`MAX_ATTEMPTS` draws.
     """
-    # the family comes from the seed alone, so redraws keep it and families stay equally likely
-    kind = random_creature_kind(np.random.default_rng([seed, 0]), config.kinds)
+    # families cycle with the seed, so any seed range is balanced and redraws keep the family
+    kind = config.kinds[seed % len(config.kinds)]
     for attempt in range(MAX_ATTEMPTS):
-        rng = np.random.default_rng([seed, 0, attempt])
+        rng = np.random.default_rng([seed, 1, attempt])
         creature = random_creature(rng, (kind,))
+        creature = creature.normalised(estimate_area(creature, rng))
         area = estimate_area(creature, rng)
         try:
-            shapes = [_shape(creature, area, config, np.random.default_rng([seed, 1 + s, attempt]))
+            shapes = [_shape(creature, area, config, np.random.default_rng([seed, 2 + s, attempt]))
                       for s in range(n_shapes)]
         except NotASphereError:
             continue

@@ -8,7 +8,7 @@ over the (few dozen) primitives only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -65,6 +65,14 @@ class RoundCone:
         """Typical cross-section radius (mean of the two)."""
         return 0.5 * (self.ra + self.rb)
 
+    def scaled(self, s: float) -> "RoundCone":
+        """Copy with every length multiplied by ``s``."""
+        return replace(self, a=self.a * s, b=self.b * s, ra=self.ra * s, rb=self.rb * s, blend=self.blend * s)
+
+    def thickened(self, min_radius: float) -> "RoundCone":
+        """Copy with both radii at least ``min_radius``."""
+        return replace(self, ra=max(self.ra, min_radius), rb=max(self.rb, min_radius))
+
 
 @dataclass(frozen=True)
 class Ellipsoid:
@@ -98,6 +106,14 @@ class Ellipsoid:
         """Typical cross-section radius (geometric mean of the two smallest semi-axes)."""
         r = np.sort(self.radii)
         return float(np.sqrt(r[0] * r[1]))
+
+    def scaled(self, s: float) -> "Ellipsoid":
+        """Copy with every length multiplied by ``s``."""
+        return replace(self, centre=self.centre * s, radii=self.radii * s, blend=self.blend * s)
+
+    def thickened(self, min_radius: float) -> "Ellipsoid":
+        """Copy with every semi-axis at least ``min_radius``."""
+        return replace(self, radii=np.maximum(self.radii, min_radius))
 
 
 Primitive = RoundCone | Ellipsoid

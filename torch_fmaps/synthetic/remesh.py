@@ -10,6 +10,7 @@ surface whose vertices and triangles are unrelated, as in the FAUST_r / TOSCA_r 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from ._geometry import surface_area, unique_edges, vertex_normals
 from .creatures import Creature
@@ -133,8 +134,6 @@ def relax_on_surface(creature: Creature, verts: np.ndarray, faces: np.ndarray, *
     Returns:
         ``(n, 3)`` relaxed positions on the surface.
     """
-    import scipy.sparse as sp
-
     n = verts.shape[0]
     rows = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
     cols = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
