@@ -53,6 +53,27 @@ def test_blocked_nearest_neighbour_matches_brute_force(block_size):
     assert torch.equal(nearest_neighbour(query, ref, block_size=block_size), expected)
 
 
+def test_default_blocks_stay_within_the_memory_budget(monkeypatch):
+    import torch_fmaps.pointwise as pointwise
+
+    monkeypatch.setattr(pointwise, "NN_BLOCK_ELEMENTS", 1000)
+    shapes = []
+    real_addmm = torch.addmm
+
+    def recording_addmm(bias, a, b, **kwargs):
+        shapes.append((a.shape[0], b.shape[1]))
+        return real_addmm(bias, a, b, **kwargs)
+
+    monkeypatch.setattr(torch, "addmm", recording_addmm)
+    g = torch.Generator().manual_seed(0)
+    query = torch.randn(500, 4, generator=g, dtype=torch.float64)
+    ref = torch.randn(300, 4, generator=g, dtype=torch.float64)
+    result = nearest_neighbour(query, ref)
+    monkeypatch.undo()
+    assert all(rows * cols <= 1000 for rows, cols in shapes) and len(shapes) == 167
+    assert torch.equal(result, torch.cdist(query, ref).argmin(dim=1))
+
+
 def test_nearest_neighbour_finds_exact_copies():
     ref = torch.randn(50, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     order = torch.randperm(50, generator=torch.Generator().manual_seed(1))
