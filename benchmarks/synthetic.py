@@ -46,7 +46,8 @@ def synthetic_rows(n: int, n_verts: int, noises: list[float], samples: int, pict
             corr.append(g.correlation)
             rel.append(g.mean_relative_change)
             edge.append(0.5 * (pair.edge_change_x + pair.edge_change_y))
-        rows.append([f"synthetic, noise {noise:g}", n, np.mean(corr), np.min(corr), np.mean(rel), np.mean(edge)])
+        rows.append([f"synthetic, noise {noise:g}", n, np.mean(corr), np.min(corr), np.mean(rel),
+                     np.mean(edge)])
     if pictures is not None:
         write_pictures(pictures, timed_pairs, n_verts)
     return rows, times
@@ -96,8 +97,20 @@ def write_pictures(out: Path, pairs, n_verts: int) -> None:
          for p in shown], out / "synthetic_pairs.png", titles=[f"seed {p.seed} {p.kind}" for p in shown]))
 
 
+def timing_rows(times: list[tuple[float, str, int, int]]) -> list[list[object]]:
+    """One row per family and one for all: count, mean/median/max seconds, mean vertex counts."""
+    def row(label: str, chosen: list[tuple[float, str, int, int]]) -> list[object]:
+        sec = np.array([t[0] for t in chosen])
+        return [label, len(chosen), float(sec.mean()), float(np.median(sec)), float(sec.max()),
+                round(np.mean([t[2] for t in chosen])), round(np.mean([t[3] for t in chosen]))]
+
+    kinds = sorted({t[1] for t in times})
+    return [row(k, [t for t in times if t[1] == k]) for k in kinds] + [row("all", times)]
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n", type=int, default=20, help="synthetic pairs per noise level")
     parser.add_argument("--n-verts", type=int, default=5000)
     parser.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.1, 0.3])
@@ -110,22 +123,14 @@ def main() -> None:
     for name in ("TOSCA_r", "TOSCA_r_nonisometric"):
         rows += real_rows(name, args.real_pairs, args.samples)
 
-    seconds = np.array([t[0] for t in times])
     print(f"\nTime per pair (generation + 2 remeshings + ground truth), nominal {args.n_verts} vertices, "
           f"{len(times)} pairs, one process:")
-    kinds = sorted({t[1] for t in times})
     print_table(["family", "pairs", "mean s", "median s", "max s", "mean n_x", "mean n_y"],
-                [[k, sum(t[1] == k for t in times), float(np.mean(seconds[[t[1] == k for t in times]])),
-                  float(np.median(seconds[[t[1] == k for t in times]])),
-                  float(np.max(seconds[[t[1] == k for t in times]])),
-                  round(np.mean([t[2] for t in times if t[1] == k])),
-                  round(np.mean([t[3] for t in times if t[1] == k]))] for k in kinds]
-                + [["all", len(times), float(seconds.mean()), float(np.median(seconds)), float(seconds.max()),
-                    round(np.mean([t[2] for t in times])), round(np.mean([t[3] for t in times]))]])
+                timing_rows(times))
     print(f"\nIsometry distortion of ground truth ({args.samples} sampled correspondences per pair, "
           "heat-method geodesics over sqrt(area)):")
-    print_table(["pairs", "n", "geodesic corr (mean)", "corr (min)", "rel. geodesic change", "rel. edge change"],
-                rows)
+    print_table(["pairs", "n", "geodesic corr (mean)", "corr (min)", "rel. geodesic change",
+                 "rel. edge change"], rows)
 
 
 if __name__ == "__main__":

@@ -193,7 +193,8 @@ def test_export_writes_the_tosca_layout(tmp_path):
     for line in pairs:
         a, b = line.split("\t")
         assert a.rstrip("0123456789") == b.rstrip("0123456789")  # same class
-        mesh_a, mesh_b = TriangleMesh.load(out / "off" / f"{a}.off"), TriangleMesh.load(out / "off" / f"{b}.off")
+        mesh_a = TriangleMesh.load(out / "off" / f"{a}.off")
+        mesh_b = TriangleMesh.load(out / "off" / f"{b}.off")
         vts_a = np.loadtxt(out / "corres" / f"{a}.vts", dtype=np.int64)
         vts_b = np.loadtxt(out / "corres" / f"{b}.vts", dtype=np.int64)
         assert vts_a.shape == vts_b.shape

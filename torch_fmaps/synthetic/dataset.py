@@ -50,8 +50,10 @@ def _load_pair(path: Path) -> SyntheticPair | None:
                 return None
             seed = int(z["seed"])
             return SyntheticPair(
-                x=TriangleMesh(torch.from_numpy(z["verts_x"]), torch.from_numpy(z["faces_x"]), name=f"synth{seed}_x"),
-                y=TriangleMesh(torch.from_numpy(z["verts_y"]), torch.from_numpy(z["faces_y"]), name=f"synth{seed}_y"),
+                x=TriangleMesh(torch.from_numpy(z["verts_x"]), torch.from_numpy(z["faces_x"]),
+                               name=f"synth{seed}_x"),
+                y=TriangleMesh(torch.from_numpy(z["verts_y"]), torch.from_numpy(z["faces_y"]),
+                               name=f"synth{seed}_y"),
                 p2p_yx=torch.from_numpy(z["p2p_yx"]), face_yx=torch.from_numpy(z["face_yx"]),
                 bary_yx=torch.from_numpy(z["bary_yx"]), seed=seed, kind=str(z["kind"]),
                 edge_change_x=float(z["edge_change"][0]), edge_change_y=float(z["edge_change"][1]))

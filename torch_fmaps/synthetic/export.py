@@ -50,7 +50,8 @@ def _write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda fh: fh.write(text.encode()))
 
 
-def export_creature(out_dir: str | os.PathLike, seed: int, config: PairConfig, poses: int = 2) -> dict[str, Any]:
+def export_creature(out_dir: str | os.PathLike, seed: int, config: PairConfig,
+                    poses: int = 2) -> dict[str, Any]:
     """Write the ``poses`` shapes of one creature (meshes and ``.vts``); return its metadata."""
     out = Path(out_dir)
     creature, shapes = make_shapes(seed, poses, config)

@@ -39,7 +39,8 @@ def closest_point_on_triangles(points: np.ndarray, tri: np.ndarray) -> tuple[np.
         for i, j in ((0, 1), (1, 2), (2, 0)):  # closest point on each edge
             s, e = tri[outside, i], tri[outside, j]
             seg = e - s
-            t = np.clip(np.einsum("qd,qd->q", p - s, seg) / np.maximum(np.einsum("qd,qd->q", seg, seg), 1e-300), 0, 1)
+            length2 = np.maximum(np.einsum("qd,qd->q", seg, seg), 1e-300)
+            t = np.clip(np.einsum("qd,qd->q", p - s, seg) / length2, 0, 1)
             d = np.linalg.norm(s + t[:, None] * seg - p, axis=1)
             better = d < best_d
             best_d[better] = d[better]

@@ -55,7 +55,8 @@ def marching_tetrahedra(values: np.ndarray, spacing: float, origin: np.ndarray,
     tets = corner_ids[:, _KUHN_TETS].reshape(-1, 4)  # (6c, 4) node ids
     tin = flat[tets] < 0
     count = tin.sum(axis=1)
-    tets, tin, count = tets[(count > 0) & (count < 4)], tin[(count > 0) & (count < 4)], count[(count > 0) & (count < 4)]
+    crossing = (count > 0) & (count < 4)
+    tets, tin, count = tets[crossing], tin[crossing], count[crossing]
 
     tri_edges = []  # list of (t, 3, 2) node-id pairs per triangle corner
     # one vertex on the minority side: a single triangle around it
@@ -99,7 +100,7 @@ def marching_tetrahedra(values: np.ndarray, spacing: float, origin: np.ndarray,
     e = edges[:, 0]  # a grid edge of each triangle: inside -> outside direction
     inner = np.where((flat[e[:, 0]] < 0)[:, None], e[:, :1], e[:, 1:])[:, 0]
     outer = np.where((flat[e[:, 0]] < 0)[:, None], e[:, 1:], e[:, :1])[:, 0]
-    direction = (np.stack(np.unravel_index(outer, f.shape), 1) - np.stack(np.unravel_index(inner, f.shape), 1))
+    direction = np.stack(np.unravel_index(outer, f.shape), 1) - np.stack(np.unravel_index(inner, f.shape), 1)
     flip = np.einsum("md,md->m", normal, direction) < 0
     faces[flip] = faces[flip][:, [0, 2, 1]]
     return verts, faces
