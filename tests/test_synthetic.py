@@ -207,8 +207,9 @@ def test_export_writes_the_tosca_layout(tmp_path):
 def test_synth_subcommand_parses():
     parser = argparse.ArgumentParser()
     add_synth_parser(parser.add_subparsers())
-    args = parser.parse_args(["synth", "--n", "7", "--noise", "0.1", "out"])
+    args = parser.parse_args(["synth", "--n", "7", "--noise", "0.1", "--anisotropic", "out"])
     assert args.n == 7 and args.noise == 0.1 and args.out_dir == Path("out") and callable(args.func)
+    assert args.anisotropic and args.poses == 2 and args.n_verts == 5000
 
 
 def test_pictures_are_written(tmp_path):
@@ -218,6 +219,20 @@ def test_pictures_are_written(tmp_path):
     correspondence_figure([(*x, pair.y.verts.numpy(), pair.y.faces.numpy(), pair.p2p_yx.numpy())],
                           tmp_path / "pairs.png")
     assert (tmp_path / "sheet.png").stat().st_size > 0 and (tmp_path / "pairs.png").stat().st_size > 0
+
+
+def _aspect_p95(mesh: TriangleMesh) -> float:
+    tri = mesh.verts.numpy()[mesh.faces.numpy()]
+    longest = np.max([np.linalg.norm(tri[:, i] - tri[:, (i + 1) % 3], axis=1) for i in range(3)], axis=0)
+    area = mesh.face_areas().numpy()
+    return float(np.quantile(longest**2 / (area * 4 / np.sqrt(3)), 0.95))  # 1 for equilateral
+
+
+def test_anisotropic_variant_has_worse_triangles():
+    iso = make_pair(8, SMALL)
+    aniso = make_pair(8, replace(SMALL, relax_iterations=0))
+    assert _aspect_p95(aniso.y) > 2 * _aspect_p95(iso.y)
+    aniso.y.validate()
 
 
 # ------------------------------------------------------------------ slow
@@ -240,3 +255,4 @@ def test_20k_pairs_are_valid_and_near_isometric():
     pair.x.validate()
     pair.y.validate()
     assert _geodesic(pair, n_samples=24).correlation > 0.95
+

@@ -47,7 +47,9 @@ class PairConfig:
         noise: non-isometric noise level (0: near-isometric; 0.05 mild; 0.2 strong).
         kinds: creature families; seed ``s`` makes a ``kinds[s % len(kinds)]``.
         fine_factor: marching mesh size over the target before decimation.
-        relax_iterations: rounds of tangential relaxation after decimation.
+        relax_iterations: rounds of tangential relaxation after decimation; 0 keeps the
+            curvature-adapted, anisotropic triangles of quadric decimation (a harder variant:
+            95th-percentile triangle aspect about 25 instead of about 4).
         skin_smoothness: skinning-weight temperature, in part radii.
     """
 
