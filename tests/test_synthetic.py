@@ -155,7 +155,8 @@ def test_generator_runs_without_real_data(tmp_path):
         def hook(event, args):
             if event == "open" and isinstance(args[0], str):
                 name = args[0]
-                if "shared" in name or name.endswith((".off", ".vts", ".obj", ".ply")):
+                if ("shared/data" in name or "TOSCA" in name
+                        or name.endswith((".off", ".vts", ".obj", ".ply"))):
                     opened.append(name)
         sys.addaudithook(hook)
         from torch_fmaps.synthetic import PairConfig, make_pair
