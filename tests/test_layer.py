@@ -9,6 +9,7 @@ import torch
 
 from torch_fmaps import SpectralBasis, wks
 from torch_fmaps.errors import ShapeError, TorchFmapsError
+from torch_fmaps.fmap.dense import IndefiniteSystemWarning
 from torch_fmaps.fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, choose_solver, pad_features
 from torch_fmaps.operators import multiplicative_operators
 
@@ -207,6 +208,13 @@ def test_float32_works(pair, solver):
     assert rel(C.double(), p["C_gt"]) < 1e-2
     C.square().sum().backward()
     assert fx.grad is not None and bool(torch.isfinite(fx.grad).all())
+    # solving in float64 recovers the float64 accuracy, still returning float32 and gradients
+    fx64 = p["fx"].to(f32).requires_grad_()
+    layer64 = CommutativeFMapLayer(solver=solver, fix_constant=True, compute_dtype=torch.float64, tol=1e-10)
+    C64 = layer64(fx64, p["fy"].to(f32), p["bx"], p["by"])
+    assert C64.dtype == f32 and rel(C64.double(), p["C_gt"]) < 1e-5
+    C64.square().sum().backward()
+    assert fx64.grad.dtype == f32
 
 
 def test_k_truncation_uses_the_first_eigenpairs(pair):
@@ -228,9 +236,13 @@ def test_bad_inputs_raise_library_errors(pair, other_pair):
         CommutativeFMapLayer(w_orient=1.0)(p["fx"], p["fy"], p["bx"], p["by"])
     with pytest.raises(ShapeError, match="laplacian"):
         CommutativeFMapLayer(laplacian="cubic")
-    with pytest.raises(TorchFmapsError, match="positive definite"):
-        opts = dict(w_desc=1.0, w_lap=0.0, w_comm=0.0, eps=0.0, normalise_weights=False)
-        CommutativeFMapLayer(solver="dense", **opts)(p["fx"][:, :1], p["fy"][:, :1], p["bx"], p["by"])
+    singular = dict(w_desc=1.0, w_lap=0.0, w_comm=0.0, eps=0.0, normalise_weights=False, solver="dense")
+    with pytest.warns(IndefiniteSystemWarning, match="ridge"):  # one channel cannot fix a 12 x 12 map
+        CommutativeFMapLayer(**singular)(p["fx"][:, :1], p["fy"][:, :1], p["bx"], p["by"])
+    bad = p["fx"].clone()
+    bad[3, 2] = float("nan")
+    with pytest.raises(TorchFmapsError, match="NaN"):
+        CommutativeFMapLayer(solver="dense")(bad, p["fy"], p["bx"], p["by"])
 
 
 # ---------------------------------------------------------------- against pyFM

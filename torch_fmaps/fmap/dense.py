@@ -6,6 +6,8 @@ factor, so only for small ``k`` (see :func:`torch_fmaps.fmap.solve.choose_solver
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 
 from ..errors import TorchFmapsError
@@ -38,6 +40,43 @@ def assemble_dense(tensors: tuple[torch.Tensor, ...]) -> torch.Tensor:
     return 0.5 * (H + H.transpose(1, 2))
 
 
+class IndefiniteSystemWarning(UserWarning):
+    """The dense system needed an extra ridge to factor (round-off made it indefinite)."""
+
+
+#: Extra ridges (relative to the mean diagonal) tried when round-off makes ``H`` indefinite.
+JITTERS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
+
+
+def _factor(H: torch.Tensor) -> torch.Tensor:
+    """Cholesky factor of ``H``, adding a small ridge if round-off made it numerically indefinite.
+
+    In float32 a near-singular (but mathematically semi-definite) system often fails Cholesky;
+    the retry adds ``δ I`` with ``δ`` from :data:`JITTERS` times the mean diagonal, and warns
+    (always in float64, where it means a singular energy; above 1e-5 in float32). The backward pass stays exact for the system solved, because ``δ``
+    does not depend on the inputs.
+    """
+    factor, info = torch.linalg.cholesky_ex(H)
+    if not bool((info > 0).any()):
+        return factor
+    N = H.shape[-1]
+    scale = torch.diagonal(H, dim1=1, dim2=2).mean(1)[:, None, None]
+    eye = torch.eye(N, dtype=H.dtype, device=H.device)
+    for jitter in JITTERS:
+        factor, info = torch.linalg.cholesky_ex(H + jitter * scale * eye)
+        if not bool((info > 0).any()):
+            if jitter > 1e-5 or H.dtype == torch.float64:
+                warnings.warn(f"dense solver: the system was numerically indefinite; solved it with an "
+                              f"extra ridge of {jitter:g} x its mean diagonal. Use float64 or a larger "
+                              "eps for an exact solve.", IndefiniteSystemWarning, stacklevel=4)
+            return factor
+    raise TorchFmapsError(
+        f"dense solver: the system of size {N} is not positive definite even with a ridge of "
+        f"{JITTERS[-1]:g} x its mean diagonal (Cholesky failed at pivot {int(info.max())}); the "
+        "energy is under-determined or not finite. Check the features for NaN, add a Laplacian "
+        "term or more descriptor channels, or increase eps.")
+
+
 class DenseSolve(torch.autograd.Function):
     """``C = H⁻¹ R`` by Cholesky; the backward pass solves ``H g = ∂L/∂C`` with the same factor."""
 
@@ -45,13 +84,8 @@ class DenseSolve(torch.autograd.Function):
     def forward(ctx, *tensors: torch.Tensor) -> torch.Tensor:
         B, ky, kx = tensors[5].shape
         H = assemble_dense(tensors)
-        factor, info = torch.linalg.cholesky_ex(H)
+        factor = _factor(H)
         del H
-        if bool((info > 0).any()):
-            raise TorchFmapsError(
-                f"dense solver: the system of size {ky * kx} is not positive definite (Cholesky "
-                f"failed at pivot {int(info.max())}); the energy is under-determined. Increase the "
-                "ridge eps, add a Laplacian term, or use more descriptor channels.")
         C = torch.cholesky_solve(tensors[5].reshape(B, -1, 1), factor).view(B, ky, kx)
         ctx.save_for_backward(factor, C, *tensors)
         return C

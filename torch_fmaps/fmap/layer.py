@@ -78,8 +78,12 @@ class CommutativeFMapLayer(nn.Module):
             constants); the other columns are solved for.
         solver: ``"auto"``, ``"dense"`` or ``"cg"`` (``auto``: dense up to ``k_x k_y = 1600``,
             see :func:`~torch_fmaps.fmap.solve.choose_solver`).
-        tol: CG relative-residual tolerance (default ``1e-10`` in float64, ``1e-5`` in float32).
+        tol: CG relative-residual tolerance (default ``1e-8`` in float64, ``1e-5`` in float32).
         max_iter: CG iteration cap (a ``ConvergenceWarning`` says when it was hit).
+        compute_dtype: build and solve the system in this dtype (e.g. ``torch.float64`` for
+            float32 features: the system is often ill-conditioned, cond ~1e5, so float32
+            round-off alone can move ``C`` by 1e-2); ``C`` is returned in the features' dtype and
+            gradients flow through the casts. Default: the features' dtype.
 
     Shapes:
         feat_x: ``(n_x, P)`` or ``(B, n_x, P)``; batches of different vertex counts are padded
@@ -96,7 +100,8 @@ class CommutativeFMapLayer(nn.Module):
                  k_x: int | None = None, k_y: int | None = None, eps: float | None = None,
                  normalise_desc: bool = True, normalise_weights: bool = True,
                  bidirectional: bool = False, fix_constant: bool = False,
-                 solver: SolverKind = "auto", tol: float | None = None, max_iter: int = 1000) -> None:
+                 solver: SolverKind = "auto", tol: float | None = None, max_iter: int = 1000,
+                 compute_dtype: torch.dtype | None = None) -> None:
         super().__init__()
         if laplacian not in ("squared", "resolvent"):
             raise ShapeError(f"laplacian must be 'squared' or 'resolvent', got {laplacian!r}.")
@@ -114,6 +119,7 @@ class CommutativeFMapLayer(nn.Module):
         self.normalise_desc, self.normalise_weights = normalise_desc, normalise_weights
         self.bidirectional, self.fix_constant = bidirectional, fix_constant
         self.solver, self.tol, self.max_iter = solver, tol, max_iter
+        self.compute_dtype = compute_dtype
         #: Diagnostics of the last solve(s): solver used, CG iterations and residuals.
         self.last_info: list[dict] = []
 
@@ -131,6 +137,11 @@ class CommutativeFMapLayer(nn.Module):
         if not feat.is_floating_point():
             raise ShapeError(f"feat_{name} must be floating point, got {feat.dtype}.")
         f = feat[None] if feat.ndim == 2 else feat
+        if not bool(torch.isfinite(feat).all()):
+            raise ShapeError(f"feat_{name} contains NaN or inf values; check the network or the "
+                             "descriptors that produced it (a NaN would make every entry of C NaN).")
+        if self.compute_dtype is not None:
+            f = f.to(self.compute_dtype)
         B, n, _ = f.shape
         bb = as_basis_batch(basis, B, n, f"basis_{name}").to(dtype=f.dtype, device=f.device)
         if k is not None:
@@ -205,11 +216,11 @@ class CommutativeFMapLayer(nn.Module):
         single = feat_x.ndim == 2
         terms, weights, sx, sy = self.energy_terms(feat_x, feat_y, basis_x, basis_y, mesh_x, mesh_y)
         self.last_info = []
-        C_xy = self._solve(terms, weights, sx, sy)
+        C_xy = self._solve(terms, weights, sx, sy).to(feat_x.dtype)
         if not self.bidirectional:
             return C_xy[0] if single else C_xy
         rev = terms.swapped()
-        C_yx = self._solve(rev, normalised_weights(rev, self.normalise_weights), sy, sx)
+        C_yx = self._solve(rev, normalised_weights(rev, self.normalise_weights), sy, sx).to(feat_x.dtype)
         return (C_xy[0], C_yx[0]) if single else (C_xy, C_yx)
 
     def energy(self, C_xy: torch.Tensor, feat_x: torch.Tensor, feat_y: torch.Tensor, basis_x: BasisLike,

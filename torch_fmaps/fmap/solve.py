@@ -18,8 +18,12 @@ DENSE_MAX_UNKNOWNS = 1600
 
 
 def default_tol(dtype: torch.dtype) -> float:
-    """Default CG tolerance (relative residual): ``1e-10`` in float64, ``1e-5`` in float32."""
-    return 1e-10 if dtype == torch.float64 else 1e-5
+    """Default CG tolerance (relative residual): ``1e-8`` in float64, ``1e-5`` in float32.
+
+    Measured on a 5k-vertex TOSCA pair (k = 100, P = 128): 1e-8 leaves a relative error of
+    ~1e-6 in ``C`` (1e-6: ~1e-4, 1e-4: ~1e-2), well below what a point map can resolve.
+    """
+    return 1e-8 if dtype == torch.float64 else 1e-5
 
 
 def choose_solver(n_unknowns: int, n_pairs: int) -> Literal["dense", "cg"]:

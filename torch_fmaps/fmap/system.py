@@ -109,8 +109,8 @@ def compress_cross_terms(left: torch.Tensor, right: torch.Tensor, rtol: float
 
 
 def compression_rtol(dtype: torch.dtype) -> float:
-    """Singular-value threshold of :func:`compress_cross_terms`: ``1e-13`` (float64), ``1e-6`` (float32)."""
-    return 1e-13 if dtype == torch.float64 else 1e-6
+    """Singular-value threshold of :func:`compress_cross_terms`: ``1e-13`` (float64), ``1e-7`` (float32)."""
+    return 1e-13 if dtype == torch.float64 else 1e-7
 
 
 def _cross(left: torch.Tensor, right: torch.Tensor, C: torch.Tensor) -> torch.Tensor:
