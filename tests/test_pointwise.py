@@ -9,12 +9,17 @@ from torch_fmaps import BasisError, SpectralBasis, TriangleMesh
 from torch_fmaps.metrics import GeodesicCache, geodesic_errors
 from torch_fmaps.pointwise import (
     MapError,
+    SoftMap,
     farthest_point_sampling,
     fmap_to_p2p,
     icp_refine,
+    knn,
     nearest_neighbour,
     nearest_orthogonal,
     p2p_to_fmap,
+    sinkhorn_soft_map,
+    sinkhorn_zoomout,
+    soft_map_to_fmap,
     zoomout,
     zoomout_from_p2p,
     zoomout_sizes,
@@ -273,3 +278,47 @@ def test_zoomout_matches_pyfm(iso_pair, sampled):
                                        subsample=None if sub is None else tuple(s.numpy() for s in sub))
     assert torch.allclose(C, torch.from_numpy(C_ref), atol=1e-9)
     assert torch.equal(p2p, torch.as_tensor(p2p_ref).long())
+
+
+# ------------------------------------------------------------------ Sinkhorn filter
+def test_knn_matches_sorted_brute_force():
+    g = torch.Generator().manual_seed(7)
+    query = torch.randn(120, 6, generator=g, dtype=torch.float64)
+    ref = torch.randn(90, 6, generator=g, dtype=torch.float64)
+    sq_dist, idx = knn(query, ref, 5, block_size=17)
+    full = torch.cdist(query, ref).square()
+    expected = full.sort(dim=1)
+    assert torch.equal(idx, expected.indices[:, :5])
+    assert torch.allclose(sq_dist, expected.values[:, :5], atol=1e-12)
+    assert torch.equal(idx[:, 0], nearest_neighbour(query, ref))
+    with pytest.raises(MapError):
+        knn(query, ref, 91)
+
+
+def test_soft_map_rows_are_distributions_and_dense_columns_meet_the_area_marginal(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=3)
+    soft = sinkhorn_soft_map(C, basis_x, basis_y, n_neighbours=8)
+    assert soft.idx.shape == soft.weight.shape == (basis_y.n, 8)
+    assert torch.allclose(soft.weight.sum(1), torch.ones(basis_y.n, dtype=torch.float64))
+    dense = sinkhorn_soft_map(C, basis_x, basis_y, n_neighbours=basis_x.n, entropy=1.0, n_iter=300)
+    a = basis_y.mass / basis_y.mass.sum()
+    column_mass = torch.zeros(basis_x.n, dtype=torch.float64).index_add_(
+        0, dense.idx.flatten(), (a[:, None] * dense.weight).flatten())
+    assert torch.allclose(column_mass, basis_x.mass / basis_x.mass.sum(), rtol=1e-3)
+
+
+def test_soft_map_of_a_hard_map_gives_its_fmap(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    hard = SoftMap(perm[:, None], torch.ones(perm.numel(), 1, dtype=torch.float64))
+    assert torch.equal(hard.hard(), perm)
+    assert torch.allclose(soft_map_to_fmap(hard, basis_x, basis_y, k_x=12, k_y=9),
+                          p2p_to_fmap(perm, basis_x, basis_y, k_x=12, k_y=9))
+
+
+def test_sinkhorn_zoomout_recovers_permutation(iso_pair):
+    _, _, basis_x, basis_y, perm = iso_pair
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
+    C, p2p = sinkhorn_zoomout(C0, basis_x, basis_y, k_final=K, step=3)
+    assert C.shape == (K, K)
+    assert torch.equal(p2p, perm)
