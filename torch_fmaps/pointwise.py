@@ -23,10 +23,10 @@ Refinement:
 - :func:`zoomout` — ZoomOut (Melzi et al. 2019): alternate point map and functional map while the
   basis grows from ``k_init`` to ``k_final``; optionally on sampled vertices only
   (:func:`farthest_point_sampling`), which is what makes it fast on 5k+ vertex meshes.
-
 - :func:`sinkhorn_zoomout` — ZoomOut with the fast Sinkhorn filter (Pai et al. 2021): each point
   map becomes a sparse soft map from log-domain Sinkhorn scaling on the k nearest candidates
-  (:func:`sinkhorn_soft_map`), which discourages many-to-one maps.
+  (:func:`sinkhorn_soft_map`), which discourages many-to-one maps; all vertices, ~4x the time
+  of :func:`zoomout` at the same step.
 
 Speed: every conversion is exact brute force, ``n_x n_y k`` multiply-adds; float32 bases
 (``basis.to(dtype=torch.float32)``) roughly halve the time, at the price of occasional swaps
