@@ -99,7 +99,8 @@ class Objective(torch.nn.Module):
 def make_layer(cfg: dict[str, Any]) -> CommutativeFMapLayer:
     lc = cfg["layer"]
     return CommutativeFMapLayer(w_desc=lc["w_desc"], w_lap=lc["w_lap"], w_comm=lc["w_comm"],
-                                bidirectional=True, solver=lc.get("solver", "auto"))
+                                w_orient=lc.get("w_orient", 0.0), bidirectional=True,
+                                solver=lc.get("solver", "auto"))
 
 
 # ------------------------------------------------------------------ state
@@ -145,7 +146,7 @@ def pair_step(item: dict[str, Any], pair_model: torch.nn.Module, layer: Commutat
     feat_x, feat_y = pair_model(ops_x, ops_y)
     bx = item["basis_x"].truncate(k_fmap).to(dtype=feat_x.dtype)
     by = item["basis_y"].truncate(k_fmap).to(dtype=feat_x.dtype)
-    C_xy, C_yx = layer(feat_x, feat_y, bx, by)
+    C_xy, C_yx = layer(feat_x, feat_y, bx, by, mesh_x=item["x"], mesh_y=item["y"])
     loss, terms = objective(C_xy, C_yx, feat_x, feat_y, bx, by)
     return loss, terms, C_xy.detach()
 
@@ -162,7 +163,7 @@ def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: Commu
         ops_y = model.operators(item["y"], item["basis_y"], cache_dir)
         feat_x, feat_y = model(ops_x), model(ops_y)
         bx, by = item["basis_x"].truncate(k_fmap), item["basis_y"].truncate(k_fmap)
-        C_xy, _ = layer(feat_x.double(), feat_y.double(), bx, by)
+        C_xy, _ = layer(feat_x.double(), feat_y.double(), bx, by, mesh_x=item["x"], mesh_y=item["y"])
         p2p = fmap_to_p2p(C_xy, bx, by)
         gt_y = torch.arange(item["y"].n_verts)
         errors.append(geodesic_errors(p2p, item["x"], item["p2p_yx"], gt_y).mean())
@@ -201,7 +202,7 @@ def plot_history(history: list[dict], path: Path) -> None:
 
 # ------------------------------------------------------------------ main loop
 def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minutes: float | None = None,
-          progress: bool = True) -> dict[str, Any]:
+          progress: bool = True, threads: int | None = None) -> dict[str, Any]:
     """Train (or continue) a run in ``out``; returns the final summary."""
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
     if distributed and not dist.is_initialized():
@@ -209,7 +210,8 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
     rank = dist.get_rank() if distributed else 0
     world = dist.get_world_size() if distributed else 1
     main_rank = rank == 0
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // world))
+    # one process per core by default: torch's thread pool degrades badly on a busy machine
+    torch.set_num_threads(threads or max(1, (os.cpu_count() or 1) // world))
 
     tc, dc = cfg["train"], cfg["data"]
     seed = int(tc["seed"])
@@ -315,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--budget-minutes", type=float, default=None, help="stop (and checkpoint) after this long")
     parser.add_argument("--set", nargs="*", default=[], metavar="SECTION.KEY=VALUE",
                         help="override config entries, e.g. train.steps=100")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads per process (default: cores / processes)")
     parser.add_argument("--fill-workers", type=int, default=0,
                         help="make all synthetic pairs first with this many processes")
     args = parser.parse_args(argv)
@@ -328,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
         pc = replace(PairConfig(), n_verts=int(dc["n_verts"]))
         for spec in (dc["train_seeds"], dc["val_seeds"]):
             SyntheticPairDataset(_seeds(spec), pc, cache_dir=Path(dc["cache_dir"]).expanduser()).fill_cache(args.fill_workers)
-    summary = train(cfg, Path(args.out), resume=args.resume, budget_minutes=args.budget_minutes)
+    summary = train(cfg, Path(args.out), resume=args.resume, budget_minutes=args.budget_minutes,
+                    threads=args.threads)
     if summary.get("pairs_per_second") is not None:
         print(json.dumps(summary, indent=1))
     return 0

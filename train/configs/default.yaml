@@ -16,6 +16,7 @@ layer:                     # CommutativeFMapLayer inside the training graph
   w_desc: 0.1
   w_lap: 0.001
   w_comm: 1.0
+  w_orient: 1.0          # orientation-preserving operators: tell left from right
   solver: auto
 loss:
   orthogonality: 1.0
@@ -26,7 +27,7 @@ loss:
 train:
   seed: 0
   lr: 0.001
-  steps: 4000
+  steps: 2500
   val_every: 250
   checkpoint_every: 50
   clip: 1.0

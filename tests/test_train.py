@@ -1,0 +1,132 @@
+"""Training: a step lowers the loss, checkpoints round-trip, resume is exact, DDP runs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torch_fmaps.errors import CheckpointError
+from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from train.unsupervised import (Objective, PairModel, load_config, make_layer, pair_step,  # noqa: E402
+                                train)
+
+TINY = ROOT / "train" / "configs" / "tiny.yaml"
+
+
+@pytest.fixture(scope="module")
+def cfg(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("synthetic_cache")
+    return load_config(TINY, {"data.cache_dir": str(cache)})
+
+
+@pytest.fixture(scope="module")
+def item(cfg):
+    from dataclasses import replace
+
+    from torch_fmaps.synthetic import PairConfig
+    from torch_fmaps.synthetic.dataset import SyntheticPairDataset
+
+    dc = cfg["data"]
+    ds = SyntheticPairDataset(range(*dc["train_seeds"]), replace(PairConfig(), n_verts=dc["n_verts"]),
+                              k=max(cfg["model"]["k_diffusion"], cfg["layer"]["k"]), cache_dir=dc["cache_dir"])
+    return ds[0]
+
+
+def test_one_step_lowers_the_loss_and_reaches_every_parameter(cfg, item):
+    torch.manual_seed(0)
+    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    pair_model, layer, objective = PairModel(model), make_layer(cfg), Objective(cfg)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    loss0, _, _ = pair_step(item, pair_model, layer, objective, model, cfg["layer"]["k"], None)
+    opt.zero_grad()
+    loss0.backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, f"no gradient reaches {name} through the layer"
+    opt.step()
+    loss1, _, _ = pair_step(item, pair_model, layer, objective, model, cfg["layer"]["k"], None)
+    assert float(loss1.detach()) < float(loss0.detach())
+
+
+def test_save_load_identical_outputs(tmp_path, cfg, item):
+    torch.manual_seed(1)
+    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    ops = model.operators(item["x"], item["basis_x"])
+    path = model.save(tmp_path / "m.pt", meta={"note": "test"})
+    back = DescriptorModel.load(path)
+    assert back.config == model.config and back.meta == {"note": "test"}
+    assert torch.equal(model(ops), back(ops))
+
+
+def test_corrupt_or_foreign_checkpoints_give_clear_errors(tmp_path, cfg):
+    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    path = model.save(tmp_path / "m.pt")
+    data = path.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="trunc.pt: unreadable checkpoint.*truncated or corrupt"):
+        DescriptorModel.load(tmp_path / "trunc.pt")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a torch_fmaps descriptor model"):
+        DescriptorModel.load(tmp_path / "other.pt")
+    payload = model.checkpoint()
+    payload["version"] = 99
+    torch.save(payload, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match="version 99"):
+        DescriptorModel.load(tmp_path / "future.pt")
+    payload = model.checkpoint()
+    payload["config"]["width"] += 1
+    torch.save(payload, tmp_path / "mismatch.pt")
+    with pytest.raises(CheckpointError, match="do not fit"):
+        DescriptorModel.load(tmp_path / "mismatch.pt")
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        DescriptorModel.load(tmp_path / "absent.pt")
+
+
+def _losses(out: Path) -> list[float]:
+    import json
+
+    return [h["loss"] for h in json.loads((out / "history.json").read_text()) if "loss" in h]
+
+
+def test_resume_reproduces_the_uninterrupted_run(tmp_path, cfg):
+    full = tmp_path / "full"
+    train(cfg, full, progress=False, threads=1)
+    part = tmp_path / "part"
+    short = {**cfg, "train": {**cfg["train"], "steps": 3}}
+    train(short, part, progress=False, threads=1)  # "interrupted" after 3 steps
+    train(cfg, part, resume=True, progress=False, threads=1)
+    assert len(_losses(full)) == cfg["train"]["steps"]
+    assert _losses(part) == _losses(full)
+    for name in ("model.pt", "state.pt", "train_log.csv", "curves.png", "summary.json"):
+        assert (part / name).stat().st_size > 0
+    # the final models agree too
+    a, b = DescriptorModel.load(full / "model.pt"), DescriptorModel.load(part / "model.pt")
+    for (na, pa), (_, pb) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(pa, pb), na
+
+
+def test_corrupt_training_state_refuses_to_resume(tmp_path, cfg):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "state.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="state.pt: unreadable training state"):
+        train(cfg, out, resume=True, progress=False, threads=1)
+
+
+def test_two_process_ddp_run(tmp_path, cfg):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29617",
+           "-m", "train.unsupervised", "--config", str(TINY), "--out", str(tmp_path / "ddp"),
+           "--threads", "1", "--set", f"data.cache_dir={cfg['data']['cache_dir']}", "train.steps=4",
+           "train.val_every=4"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert '"world_size": 2' in proc.stdout
+    assert len(_losses(tmp_path / "ddp")) == 4
