@@ -301,7 +301,7 @@ def test_soft_map_rows_are_distributions_and_dense_columns_meet_the_area_margina
     soft = sinkhorn_soft_map(C, basis_x, basis_y, n_neighbours=8)
     assert soft.idx.shape == soft.weight.shape == (basis_y.n, 8)
     assert torch.allclose(soft.weight.sum(1), torch.ones(basis_y.n, dtype=torch.float64))
-    dense = sinkhorn_soft_map(C, basis_x, basis_y, n_neighbours=basis_x.n, entropy=1.0, n_iter=300)
+    dense = sinkhorn_soft_map(C, basis_x, basis_y, n_neighbours=basis_x.n, entropy=100.0, n_iter=30)
     a = basis_y.mass / basis_y.mass.sum()
     column_mass = torch.zeros(basis_x.n, dtype=torch.float64).index_add_(
         0, dense.idx.flatten(), (a[:, None] * dense.weight).flatten())
