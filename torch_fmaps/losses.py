@@ -144,3 +144,35 @@ class SoftMapCouplingLoss(nn.Module):
         k_y, k_x = C_xy.shape[-2:]
         C_soft = self.soft_fmap(feat_x, feat_y, basis_x, basis_y, k_x, k_y)
         return self.weight * (C_xy - C_soft).square().sum()
+
+
+class UnsupervisedObjective(nn.Module):
+    """The training objective: a weighted sum of the losses above for a bidirectional pair.
+
+    ``forward(C_xy, C_yx, feat_x, feat_y, basis_x, basis_y) -> (total, {term: value})`` with the
+    orthogonality and Laplacian terms on both maps, bijectivity, and the soft-map coupling in
+    both directions. Weights of 0 drop a term.
+    """
+
+    def __init__(self, orthogonality: float = 1.0, bijectivity: float = 1.0, laplacian: float = 1e-3,
+                 coupling: float = 1.0, tau: float = 0.07):
+        super().__init__()
+        self.ortho = OrthogonalityLoss(orthogonality)
+        self.bij = BijectivityLoss(bijectivity)
+        self.lap = LaplacianCommutativityLoss(laplacian)
+        self.couple = SoftMapCouplingLoss(coupling, tau=tau)
+
+    def forward(self, C_xy: torch.Tensor, C_yx: torch.Tensor, feat_x: torch.Tensor, feat_y: torch.Tensor,
+                basis_x: SpectralBasis, basis_y: SpectralBasis) -> tuple[torch.Tensor, dict[str, float]]:
+        terms = {}
+        if self.ortho.weight:
+            terms["orthogonality"] = self.ortho(C_xy) + self.ortho(C_yx)
+        if self.bij.weight:
+            terms["bijectivity"] = self.bij(C_xy, C_yx)
+        if self.lap.weight:
+            terms["laplacian"] = self.lap(C_xy, basis_x, basis_y) + self.lap(C_yx, basis_y, basis_x)
+        if self.couple.weight:
+            terms["coupling"] = (self.couple(C_xy, feat_x, feat_y, basis_x, basis_y)
+                                 + self.couple(C_yx, feat_y, feat_x, basis_y, basis_x))
+        total = sum(terms.values())
+        return total, {k: float(v.detach()) for k, v in terms.items()}

@@ -28,8 +28,8 @@ import torch
 
 from .errors import ShapeError
 
-#: Target number of entries of one Khatri–Rao chunk (8 MB in float64; measured fastest here).
-KR_CHUNK_ENTRIES = 1 << 20
+#: Target number of entries of one Khatri–Rao chunk (2 MB in float64: stays in cache).
+KR_CHUNK_ENTRIES = 1 << 18
 
 
 class _HasEvecsMass(Protocol):
@@ -51,22 +51,43 @@ def _chunk_rows(n: int, width: int) -> int:
     return max(1, min(n, KR_CHUNK_ENTRIES // max(width, 1)))
 
 
+def _khatri_rao_rows(phi_t: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """Row-wise Khatri–Rao product, transposed: ``out[b, t, i] = φ_a(i) φ_c(i)`` for ``t = (a, c)``, ``a <= c``.
+
+    ``phi_t`` is ``(B, k, m)`` (a chunk of ``m`` vertices), ``out`` ``(B, T, m)``; rows ``t`` are
+    in ``torch.triu_indices`` order. Built row block by row block (one broadcast product per
+    ``a``), so each entry is written once and nothing is gathered.
+    """
+    k = phi_t.shape[1]
+    t = 0
+    for a in range(k):
+        torch.mul(phi_t[:, a : a + 1], phi_t[:, a:], out=out[:, t : t + k - a])
+        t += k - a
+    return out
+
+
 class _KhatriRaoGemm(torch.autograd.Function):
-    """``out[b, p, t] = Σ_i w[b, i, p] φ[b, i, iu[t]] φ[b, i, ju[t]]``, chunked over vertices ``i``."""
+    """``out[b, p, t] = Σ_i w[b, i, p] φ[b, i, a_t] φ[b, i, c_t]``, chunked over vertices ``i``.
+
+    Each chunk is one GEMM ``(T, m) @ (m, P)`` against the chunk's Khatri–Rao rows; the backward
+    pass rebuilds the chunks instead of storing them.
+    """
 
     @staticmethod
     def forward(ctx, w: torch.Tensor, evecs: torch.Tensor, iu: torch.Tensor, ju: torch.Tensor) -> torch.Tensor:
         B, n, P = w.shape
+        k = evecs.shape[-1]
         T = iu.numel()
-        out = w.new_zeros((B, P, T))
         step = _chunk_rows(n, T)
-        evecs_t = evecs.transpose(1, 2).contiguous()  # (B, k, n): the gathers copy whole rows
+        evecs_t = evecs.transpose(1, 2).contiguous()  # (B, k, n)
+        buf = w.new_empty((B, T, step))
+        out_t = w.new_zeros((B, T, P))
         for s in range(0, n, step):
-            phi_t = evecs_t[:, :, s : s + step]
-            kr_t = phi_t[:, iu] * phi_t[:, ju]  # (B, T, c)
-            out.baddbmm_(w[:, s : s + step].transpose(1, 2), kr_t.transpose(1, 2))
+            m = min(step, n - s)
+            kr = _khatri_rao_rows(evecs_t[:, :, s : s + m], buf[:, :, :m])
+            out_t.baddbmm_(kr, w[:, s : s + m])
         ctx.save_for_backward(w, evecs, iu, ju)
-        return out
+        return out_t.transpose(1, 2)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
@@ -78,22 +99,24 @@ class _KhatriRaoGemm(torch.autograd.Function):
         step = _chunk_rows(n, max(T, P * k))
         if ctx.needs_input_grad[0]:
             grad_w = torch.empty_like(w)
+            grad_t = grad_out.transpose(1, 2).contiguous()  # (B, T, P)
+            evecs_t = evecs.transpose(1, 2).contiguous()
+            buf = w.new_empty((B, T, step))
         if ctx.needs_input_grad[1]:
-            # d out[p, (a, b)] / d φ_c = δ_ac φ_b + δ_bc φ_a  ->  Σ_p w_p (G_p + G_pᵀ) φ
+            # d out[p, (a, c)] / d φ_d = δ_ad φ_c + δ_cd φ_a  ->  Σ_p w_p (G_p + G_pᵀ) φ
             G = grad_out.new_zeros((B, P, k, k))
             G[:, :, iu, ju] = grad_out
-            Gs = (G + G.transpose(-1, -2)).transpose(1, 2).reshape(B, k, P * k)  # [c, (p, b)]
+            Gs = (G + G.transpose(-1, -2)).transpose(1, 2).reshape(B, k, P * k)  # [d, (p, c)]
             grad_e = torch.empty_like(evecs)
-        evecs_t = evecs.transpose(1, 2).contiguous()
         for s in range(0, n, step):
-            phi = evecs[:, s : s + step]
+            m = min(step, n - s)
             if grad_w is not None:
-                phi_t = evecs_t[:, :, s : s + step]
-                kr_t = phi_t[:, iu] * phi_t[:, ju]  # (B, T, c)
-                grad_w[:, s : s + step] = kr_t.transpose(1, 2) @ grad_out.transpose(1, 2)
+                kr = _khatri_rao_rows(evecs_t[:, :, s : s + m], buf[:, :, :m])
+                grad_w[:, s : s + m] = kr.transpose(1, 2) @ grad_t
             if grad_e is not None:
-                wphi = (w[:, s : s + step, :, None] * phi[:, :, None, :]).flatten(2)  # (B, c, P*k)
-                grad_e[:, s : s + step] = wphi @ Gs.transpose(1, 2)
+                phi = evecs[:, s : s + m]
+                wphi = (w[:, s : s + m, :, None] * phi[:, :, None, :]).flatten(2)  # (B, m, P*k)
+                grad_e[:, s : s + m] = wphi @ Gs.transpose(1, 2)
         return grad_w, grad_e, None, None
 
 

@@ -12,6 +12,7 @@ from ..descriptors import l2_normalise
 from ..errors import ShapeError
 from ..mesh import TriangleMesh
 from ..operators import multiplicative_operators, orientation_operators
+from ..spectral import SpectralBasis
 from .batch import BasisBatch, BasisLike, as_basis_batch
 from .energy import EnergyTerms, LaplacianKind, OperatorFamily, Weights, build_system, energy, normalised_weights
 from .solve import SolverKind, solve_system
@@ -175,8 +176,8 @@ class CommutativeFMapLayer(nn.Module):
     @staticmethod
     def _orientation_ops(side: _Shape, reversing: bool) -> torch.Tensor:
         bb = side.basis
-        ops = [orientation_operators(side.feat[b], _Single(bb.evecs[b], bb.mass[b]), side.faces[b],
-                                     reversing=reversing)
+        ops = [orientation_operators(side.feat[b], SpectralBasis(bb.evecs[b], bb.evals[b], bb.mass[b]),
+                                     side.faces[b], reversing=reversing)
                for b in range(side.feat.shape[0])]
         return torch.stack(ops)
 
@@ -235,10 +236,3 @@ class CommutativeFMapLayer(nn.Module):
         e = energy(C, terms, weights, ridge)
         return e[0] if C_xy.ndim == 2 else e
 
-
-@dataclass(frozen=True)
-class _Single:
-    """One basis row of a batch, as the ``evecs``/``mass`` pair the operator builders read."""
-
-    evecs: torch.Tensor
-    mass: torch.Tensor
