@@ -18,6 +18,7 @@ import torch
 
 from ._io import atomic_write
 from .errors import MeshError
+from .geometry import unique_edges
 
 ComponentPolicy = Literal["error", "warn", "largest"]
 
@@ -165,11 +166,7 @@ class TriangleMesh:
     # ---------------------------------------------------------- topology
     def edges_unique(self) -> tuple[np.ndarray, np.ndarray]:
         """Unique undirected edges ``(e, 2)`` (sorted pairs) and how many faces use each ``(e,)``."""
-        f = self.faces.numpy()
-        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=0)
-        e.sort(axis=1)
-        uniq, counts = np.unique(e, axis=0, return_counts=True)
-        return uniq, counts
+        return unique_edges(self.faces.numpy())
 
     def connected_components(self) -> np.ndarray:
         """``(n,)`` component label per vertex (isolated vertices get their own label)."""

@@ -21,18 +21,9 @@ import scipy.sparse as sp
 import torch
 
 from .._io import atomic_write
+from ..geometry import vertex_normals
 from ..mesh import TriangleMesh
 from ..spectral import CACHE_VERSION, SpectralBasis, _resolve_cache_dir
-
-
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """``(n, 3)`` unit vertex normals, area-weighted average of the incident face normals."""
-    cross = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
-    normals = np.zeros_like(verts)
-    for c in range(3):
-        np.add.at(normals, faces[:, c], cross)
-    norm = np.linalg.norm(normals, axis=1, keepdims=True)
-    return normals / np.maximum(norm, 1e-300)
 
 
 def tangent_frames(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._geometry import surface_area, unique_edges
+from ..geometry import surface_area, unique_edges
 
 
 def edge_length_change(rest_verts: np.ndarray, posed_verts: np.ndarray, faces: np.ndarray) -> float:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ._geometry import surface_area, unique_edges, vertex_normals
+from ..geometry import surface_area, unique_edges, vertex_normals
 from .creatures import Creature
 from .isosurface import marching_tetrahedra
 from .primitives import body_field, nearby_points, sample_body_field

@@ -1,4 +1,4 @@
-"""Small numpy helpers on triangle meshes given as ``(verts, faces)`` arrays."""
+"""Small numpy helpers on triangle meshes given as ``(verts, faces)`` arrays (shared by all modules)."""
 
 from __future__ import annotations
 
