@@ -9,6 +9,9 @@ from typing import Sequence
 
 from .errors import TorchFmapsError
 
+#: Descriptor of ``match``/``demo``/``eval`` when none is asked for.
+DEFAULT_DESCRIPTOR = "wks"
+
 
 def _cmd_info(args: argparse.Namespace) -> int:
     import numpy as np
@@ -40,7 +43,12 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k", type=int, default=d.k, help=f"basis size of the commutativity solve (default {d.k})")
     p.add_argument("--k-final", type=int, default=d.k_final, help=f"basis size after ZoomOut (default {d.k_final})")
     p.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
-    p.add_argument("--descriptor", choices=["wks"], default="wks", help="per-vertex descriptor")
+    p.add_argument("--descriptor", choices=["learned", "wks"], default=DEFAULT_DESCRIPTOR,
+                   help="per-vertex descriptor: the shipped model trained on procedural shapes, or the "
+                        f"axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
+    p.add_argument("--model", default=None, help="descriptor model checkpoint (default: the shipped one)")
+    p.add_argument("--adapt", type=int, default=0, metavar="STEPS",
+                   help="test-time adaptation steps of the learned model on the pair (default 0)")
     p.add_argument("--w-orient", type=float, default=d.w_orient,
                    help=f"orientation term weight, 0 = off (default {d.w_orient})")
     p.add_argument("--cache", default=None, help="spectral cache directory (default $TORCH_FMAPS_CACHE)")
@@ -54,7 +62,18 @@ def _config(args: argparse.Namespace):
     if args.k < 2 or args.k_final < args.k and not args.no_zoomout:
         raise TorchFmapsError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {args.k_final}.")
     return replace(MatchConfig(), k=args.k, k_final=args.k_final, zoomout=not args.no_zoomout,
-                   w_orient=args.w_orient)
+                   w_orient=args.w_orient, adapt_steps=args.adapt)
+
+
+def _descriptor(args: argparse.Namespace):
+    """``None`` (WKS) or the descriptor model the options ask for."""
+    if args.descriptor == "wks" and args.model is None:
+        if args.adapt:
+            raise TorchFmapsError("--adapt needs a learned descriptor; drop --descriptor wks.")
+        return None
+    from .nn.model import DescriptorModel, load_default_model
+
+    return load_default_model() if args.model is None else DescriptorModel.load(args.model).eval()
 
 
 def _print_result(result, label: str = "") -> None:
@@ -88,7 +107,8 @@ def _cmd_match(args: argparse.Namespace) -> int:
         gt = (read_vts(args.gt_x, mesh_x.n_verts), read_vts(args.gt_y, mesh_y.n_verts))
         if args.sym_gt_x is not None:
             sym = read_vts(args.sym_gt_x, mesh_x.n_verts)
-    result = match(mesh_x, mesh_y, config=_config(args), gt=gt, sym_gt_x=sym, cache_dir=args.cache)
+    result = match(mesh_x, mesh_y, config=_config(args), descriptor=_descriptor(args), gt=gt, sym_gt_x=sym,
+                   cache_dir=args.cache)
     _write_map(args.out, result.p2p_yx)
     print(f"wrote {args.out}: {mesh_y.n_verts} lines, vertex of {mesh_x.name} for each vertex of {mesh_y.name}")
     _print_result(result)
@@ -115,7 +135,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print(f"  {pair.kind}: x {pair.x.n_verts} vertices, y {pair.y.n_verts} vertices, "
           f"{time.perf_counter() - t0:.2f} s")
     gt = (pair.p2p_yx, torch.arange(pair.y.n_verts))
-    result = match(pair.x, pair.y, config=_config(args), gt=gt, cache_dir=args.cache)
+    result = match(pair.x, pair.y, config=_config(args), descriptor=_descriptor(args), gt=gt,
+                   cache_dir=args.cache)
     _print_result(result)
     _write_map(str(out / "map.txt"), result.p2p_yx)
     png = out / "demo_match.png"
@@ -141,10 +162,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if args.max_pairs:
         pairs = pairs[:: max(1, len(pairs) // args.max_pairs)][: args.max_pairs]
     config = _config(args)
+    descriptor = _descriptor(args)
     strict, init, sym, times = [], [], [], []
     for name_x, name_y in tqdm(pairs, desc="eval", unit="pair"):
         pair = dataset.pair(name_x, name_y)
-        res = match(pair.mesh_x, pair.mesh_y, config=config, gt=(pair.gt_x, pair.gt_y),
+        res = match(pair.mesh_x, pair.mesh_y, config=config, descriptor=descriptor, gt=(pair.gt_x, pair.gt_y),
                     sym_gt_x=pair.sym_gt_x, cache_dir=args.cache)
         strict.append(res.errors.strict)
         init.append(res.errors_init.strict)

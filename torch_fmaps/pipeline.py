@@ -16,6 +16,8 @@ import torch
 from .descriptors import wks
 from .fmap import CommutativeFMapLayer
 from .mesh import TriangleMesh
+from .nn.adapt import adapt
+from .nn.model import DescriptorModel
 from .metrics import MapErrors, evaluate_map
 from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
 from .spectral import SpectralBasis
@@ -37,6 +39,8 @@ class MatchConfig:
         zoomout_step: basis functions added per ZoomOut iteration.
         zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
         laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
+        adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
+            (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
     """
 
     k: int = 50
@@ -50,6 +54,7 @@ class MatchConfig:
     zoomout_step: int = 1
     zoomout_samples: int = 2000
     laplacian: Literal["cotan", "robust"] = "cotan"
+    adapt_steps: int = 0
 
 
 @dataclass
@@ -103,7 +108,7 @@ def match(
     mesh_y: TriangleMesh,
     *,
     config: MatchConfig = MatchConfig(),
-    descriptor: DescriptorFn | None = None,
+    descriptor: DescriptorFn | DescriptorModel | None = None,
     basis_x: SpectralBasis | None = None,
     basis_y: SpectralBasis | None = None,
     gt: tuple[torch.Tensor, torch.Tensor] | None = None,
@@ -115,8 +120,9 @@ def match(
     Args:
         mesh_x, mesh_y: the source and target shapes.
         config: pipeline settings (:class:`MatchConfig`).
-        descriptor: per-vertex channels, ``(mesh, basis) -> (n, P)``; default WKS
-            (``config.n_descriptors`` energies). A trained network goes here.
+        descriptor: per-vertex channels, ``(mesh, basis) -> (n, P)``, or a trained
+            :class:`~torch_fmaps.nn.model.DescriptorModel`; default WKS (``config.n_descriptors``
+            energies).
         basis_x, basis_y: precomputed bases with at least ``max(k, k_final)`` eigenpairs.
         gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
         sym_gt_x: the left-right mirrored ground truth of x, for the symmetric-allowed error.
@@ -138,11 +144,18 @@ def match(
     basis_x, basis_y = bases
     t = timer.lap("basis", t)
 
-    describe = descriptor or wks_descriptor(cfg.n_descriptors)
     small_x, small_y = basis_x.truncate(cfg.k), basis_y.truncate(cfg.k)
-    with torch.no_grad():
-        feat_x = describe(mesh_x, small_x)
-        feat_y = describe(mesh_y, small_y)
+    if isinstance(descriptor, DescriptorModel):
+        model = descriptor
+        if cfg.adapt_steps > 0:
+            model = adapt(model, mesh_x, mesh_y, basis_x, basis_y, steps=cfg.adapt_steps)
+            t = timer.lap("adapt", t)
+        with torch.no_grad():
+            feat_x, feat_y = model.describe(mesh_x, basis_x), model.describe(mesh_y, basis_y)
+    else:
+        describe = descriptor or wks_descriptor(cfg.n_descriptors)
+        with torch.no_grad():
+            feat_x, feat_y = describe(mesh_x, small_x), describe(mesh_y, small_y)
     t = timer.lap("descriptors", t)
 
     layer = CommutativeFMapLayer(w_desc=cfg.w_desc, w_lap=cfg.w_lap, w_comm=cfg.w_comm,

@@ -34,8 +34,7 @@ import yaml
 from torch_fmaps._io import atomic_write
 from torch_fmaps.errors import CheckpointError
 from torch_fmaps.fmap import CommutativeFMapLayer
-from torch_fmaps.losses import (BijectivityLoss, LaplacianCommutativityLoss, OrthogonalityLoss,
-                                SoftMapCouplingLoss)
+from torch_fmaps.losses import UnsupervisedObjective
 from torch_fmaps.metrics import geodesic_errors
 from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 from torch_fmaps.pointwise import fmap_to_p2p
@@ -73,27 +72,9 @@ class PairModel(torch.nn.Module):
         return self.model(ops_x), self.model(ops_y)
 
 
-class Objective(torch.nn.Module):
-    """The weighted sum of the unsupervised losses; returns the total and each term."""
-
-    def __init__(self, cfg: dict[str, Any]):
-        super().__init__()
-        w = cfg["loss"]
-        self.ortho = OrthogonalityLoss(w["orthogonality"])
-        self.bij = BijectivityLoss(w["bijectivity"])
-        self.lap = LaplacianCommutativityLoss(w["laplacian"])
-        self.couple = SoftMapCouplingLoss(w["coupling"], tau=w.get("tau", 0.07))
-
-    def forward(self, C_xy, C_yx, feat_x, feat_y, basis_x, basis_y) -> tuple[torch.Tensor, dict[str, float]]:
-        terms = {
-            "orthogonality": self.ortho(C_xy) + self.ortho(C_yx),
-            "bijectivity": self.bij(C_xy, C_yx),
-            "laplacian": self.lap(C_xy, basis_x, basis_y) + self.lap(C_yx, basis_y, basis_x),
-            "coupling": self.couple(C_xy, feat_x, feat_y, basis_x, basis_y)
-            + self.couple(C_yx, feat_y, feat_x, basis_y, basis_x),
-        }
-        total = sum(terms.values())
-        return total, {k: float(v.detach()) for k, v in terms.items()}
+def Objective(cfg: dict[str, Any]) -> UnsupervisedObjective:
+    """The loss of the ``loss`` section of a config."""
+    return UnsupervisedObjective(**cfg["loss"])
 
 
 def make_layer(cfg: dict[str, Any]) -> CommutativeFMapLayer:
