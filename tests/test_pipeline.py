@@ -91,3 +91,34 @@ def test_console_script_help():
     assert proc.returncode == 0
     for command in ("match", "demo", "eval", "synth", "info"):
         assert command in proc.stdout
+
+
+def test_pipeline_with_a_descriptor_model_and_adaptation(permuted_pair):
+    from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+
+    mesh_x, mesh_y, perm = permuted_pair
+    torch.manual_seed(0)
+    model = DescriptorModel(ModelConfig(n_wks=16, k_diffusion=30, out_channels=12, width=16, n_blocks=1))
+    before = [p.detach().clone() for p in model.parameters()]
+    cfg = replace(SMALL, adapt_steps=2)
+    result = match(mesh_x, mesh_y, config=cfg, descriptor=model, gt=(perm, torch.arange(mesh_y.n_verts)))
+    assert "adapt" in result.timings and result.p2p_yx.shape == (mesh_y.n_verts,)
+    # the model is intrinsic, so on an isometric copy even random weights give an exact map
+    assert result.errors.strict_x100 < 1.0
+    assert all(torch.equal(a, b) for a, b in zip(before, model.parameters()))  # adaptation works on a copy
+
+
+def test_cli_model_option_and_missing_model(tmp_path, permuted_pair, capsys):
+    from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+
+    _write_pair(tmp_path, permuted_pair)
+    model_path = DescriptorModel(ModelConfig(n_wks=16, k_diffusion=30, out_channels=12, width=16,
+                                             n_blocks=1)).save(tmp_path / "model.pt")
+    args = ["match", str(tmp_path / "x.off"), str(tmp_path / "y.off"), "--out", str(tmp_path / "m.txt"),
+            "--k", "20", "--k-final", "30"]
+    assert cli_main(args + ["--model", str(model_path)]) == 0
+    (tmp_path / "broken.pt").write_bytes(b"xx")
+    assert cli_main(args + ["--model", str(tmp_path / "broken.pt")]) == 2
+    assert "broken.pt: unreadable checkpoint" in capsys.readouterr().err
+    assert cli_main(args + ["--descriptor", "wks", "--adapt", "3"]) == 2
+    assert "--adapt needs a learned descriptor" in capsys.readouterr().err

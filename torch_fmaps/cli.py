@@ -149,38 +149,23 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import numpy as np
-    import torch
-    from tqdm.auto import tqdm
 
     from .data import ShapeDataset
     from .metrics import pck_auc, pck_curve
-    from .pipeline import match
+    from .pipeline import evaluate_pairs
     from .viz import plot_pck
 
     dataset = ShapeDataset(args.dataset)
     pairs = dataset.pairs
     if args.max_pairs:
         pairs = pairs[:: max(1, len(pairs) // args.max_pairs)][: args.max_pairs]
-    config = _config(args)
-    descriptor = _descriptor(args)
-    strict, init, sym, times = [], [], [], []
-    for name_x, name_y in tqdm(pairs, desc="eval", unit="pair"):
-        pair = dataset.pair(name_x, name_y)
-        res = match(pair.mesh_x, pair.mesh_y, config=config, descriptor=descriptor, gt=(pair.gt_x, pair.gt_y),
-                    sym_gt_x=pair.sym_gt_x, cache_dir=args.cache)
-        strict.append(res.errors.strict)
-        init.append(res.errors_init.strict)
-        if res.errors.symmetric is not None:
-            sym.append(res.errors.symmetric)
-        times.append(res.timings["total"] - res.timings.get("evaluate", 0.0))
-    errors = torch.cat(strict)
-    thresholds, fractions = pck_curve(errors)
-    thr0, frac0 = pck_curve(torch.cat(init))
+    ev = evaluate_pairs(dataset, pairs, config=_config(args), descriptor=_descriptor(args), cache_dir=args.cache)
+    thresholds, fractions = pck_curve(ev.strict)
+    thr0, frac0 = pck_curve(ev.strict_init)
+    sym = "" if ev.symmetric is None else f", symmetric-allowed {ev.mean_x100('symmetric'):.2f}"
     print(f"{len(pairs)} pairs of {dataset.root}")
-    print(f"mean geodesic error x100: {100 * errors.mean():.2f} (before refinement "
-          f"{100 * torch.cat(init).mean():.2f})" + (f", symmetric-allowed {100 * torch.cat(sym).mean():.2f}"
-                                                    if sym else ""))
-    print(f"PCK AUC: {pck_auc(thresholds, fractions):.4f}; time per pair {np.mean(times):.2f} s")
+    print(f"mean geodesic error x100: {ev.mean_x100():.2f} (before refinement {ev.mean_x100('init'):.2f}){sym}")
+    print(f"PCK AUC: {pck_auc(thresholds, fractions):.4f}; time per pair {np.mean(ev.seconds):.2f} s")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     plot_pck({"refined": (thresholds, fractions), "layer only": (thr0, frac0)}, out / "pck.png",

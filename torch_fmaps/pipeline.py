@@ -185,3 +185,49 @@ def match(
         t = timer.lap("evaluate", t)
     result.timings = timer.total()
     return result
+
+
+@dataclass
+class DatasetEvaluation:
+    """Errors of a pipeline over pairs of a dataset, pooled over all ground-truth points.
+
+    Attributes:
+        pairs: the ``(name_x, name_y)`` evaluated.
+        strict, strict_init: ``(G,)`` per-point strict errors after / before refinement
+            (fractions of sqrt(area)).
+        symmetric: ``(G,)`` symmetric-allowed errors after refinement, or ``None``.
+        seconds: per-pair pipeline time without the evaluation itself.
+        per_pair: per-pair mean strict errors ×100 (after refinement).
+    """
+
+    pairs: list[tuple[str, str]]
+    strict: torch.Tensor
+    strict_init: torch.Tensor
+    symmetric: torch.Tensor | None
+    seconds: list[float]
+    per_pair: list[float]
+
+    def mean_x100(self, which: str = "strict") -> float:
+        values = {"strict": self.strict, "init": self.strict_init, "symmetric": self.symmetric}[which]
+        return float("nan") if values is None else 100.0 * float(values.mean())
+
+
+def evaluate_pairs(dataset, pairs: list[tuple[str, str]], *, config: MatchConfig = MatchConfig(),
+                   descriptor: DescriptorFn | DescriptorModel | None = None, cache_dir: str | None = None,
+                   progress: bool = True) -> DatasetEvaluation:
+    """Run :func:`match` on ``pairs`` of a :class:`~torch_fmaps.data.ShapeDataset` with a progress bar."""
+    from tqdm.auto import tqdm
+
+    strict, init, sym, seconds, per_pair = [], [], [], [], []
+    for name_x, name_y in tqdm(pairs, desc="pairs", unit="pair", disable=not progress):
+        pair = dataset.pair(name_x, name_y)
+        res = match(pair.mesh_x, pair.mesh_y, config=config, descriptor=descriptor,
+                    gt=(pair.gt_x, pair.gt_y), sym_gt_x=pair.sym_gt_x, cache_dir=cache_dir)
+        strict.append(res.errors.strict)
+        init.append(res.errors_init.strict)
+        if res.errors.symmetric is not None:
+            sym.append(res.errors.symmetric)
+        seconds.append(res.timings["total"] - res.timings.get("evaluate", 0.0))
+        per_pair.append(res.errors.strict_x100)
+    return DatasetEvaluation(list(pairs), torch.cat(strict), torch.cat(init),
+                             torch.cat(sym) if len(sym) == len(pairs) else None, seconds, per_pair)
