@@ -189,11 +189,13 @@ def main() -> None:
                        r["fwd_bwd"], r["peak_mb"], r["iters"], r["pairs"]]
                 if ref and "error" not in ref:
                     e_ours, e_ref = ref["energies"][str(out)], ref["energies"]["pyfm"]
-                    row += [e_ours, ref["fit"], ref["peak_mb"], e_ref, ref["fit"] / r["fwd"], e_ours / e_ref]
+                    row += [f"{e_ours:.6g}", ref["fit"], ref["peak_mb"], f"{e_ref:.6g}", ref["fit"] / r["fwd"],
+                            f"{e_ours / e_ref:.6f}"]
                 else:
                     row += [float("nan")] * 6
                 rows.append(row)
-            print(f"done k={k} P={P}", file=sys.stderr, flush=True)
+                print(json.dumps({"k": k, "P": P, "solver": solver, "ours": r, "pyfm": ref}), file=sys.stderr,
+                      flush=True)
     print_table(["k", "P", "solver", "fwd s", "fwd+bwd s", "peak MB", "CG it", "pairs", "E ours",
                  "pyFM fit s", "pyFM MB", "E pyFM", "speed-up", "E ours/pyFM"], rows)
 

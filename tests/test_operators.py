@@ -124,3 +124,16 @@ def test_orientation_tells_a_map_from_its_mirror_image():
     assert comm(C_id, O, O) < 1e-12
     assert comm(C_refl, O, O) > 0.5  # the reflection reverses orientation ...
     assert comm(C_refl, O, -O) < 1e-6  # ... so it anticommutes with these operators
+
+
+def test_multiplicative_with_redundant_channels_is_exact(basis):
+    """12 channels spanning only 4 directions take the rank-compressed path; same result, same
+    gradient as the direct formula."""
+    F = (random_features(basis.n, 4, 9) @ random_features(4, 12, 10)).requires_grad_()
+    X = multiplicative_operators(F, basis)
+    ref = torch.einsum("n,na,np,nb->pab", basis.mass, basis.evecs, F, basis.evecs)
+    assert torch.allclose(X, ref, atol=1e-12)
+    G = torch.randn_like(X)
+    (g,) = torch.autograd.grad((X * G).sum(), F)
+    (g_ref,) = torch.autograd.grad((ref * G).sum(), F)
+    assert torch.allclose(g, g_ref, atol=1e-12)

@@ -28,8 +28,8 @@ import torch
 
 from .errors import ShapeError
 
-#: Target number of entries of one Khatri–Rao chunk (2 MB in float64: stays in cache).
-KR_CHUNK_ENTRIES = 1 << 18
+#: Target number of entries of one Khatri–Rao chunk (8 MB in float64).
+KR_CHUNK_ENTRIES = 1 << 20
 
 
 class _HasEvecsMass(Protocol):
@@ -45,6 +45,27 @@ def _upper_indices(k: int, device: torch.device) -> tuple[torch.Tensor, torch.Te
     full[iu, ju] = t
     full[ju, iu] = t
     return iu, ju, full
+
+
+#: Relative singular-value threshold below which channel combinations are treated as zero.
+CHANNEL_RTOL = {torch.float64: 1e-14, torch.float32: 1e-7}
+
+
+def _channel_basis(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``w`` ``(B, n, P)`` as ``basis @ mix`` with ``basis`` ``(B, n, r)``, ``r`` its numerical rank.
+
+    Returns ``(w, None)`` when compressing would not save at least a quarter of the channels.
+    """
+    B, n, P = w.shape
+    if P < 8 or n < P:
+        return w, None
+    Q, R = torch.linalg.qr(w)
+    U, sig, Vh = torch.linalg.svd(R)
+    rtol = CHANNEL_RTOL.get(w.dtype, 1e-7)
+    r = max(1, int((sig > rtol * sig[:, :1]).sum(1).max()))
+    if r > 0.75 * P:
+        return w, None
+    return Q @ U[:, :, :r], sig[:, :r, None] * Vh[:, :r]
 
 
 def _chunk_rows(n: int, width: int) -> int:
@@ -69,8 +90,11 @@ def _khatri_rao_rows(phi_t: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
 class _KhatriRaoGemm(torch.autograd.Function):
     """``out[b, p, t] = Σ_i w[b, i, p] φ[b, i, a_t] φ[b, i, c_t]``, chunked over vertices ``i``.
 
-    Each chunk is one GEMM ``(T, m) @ (m, P)`` against the chunk's Khatri–Rao rows; the backward
-    pass rebuilds the chunks instead of storing them.
+    Each chunk is one GEMM ``(T, m) @ (m, r)`` against the chunk's Khatri–Rao rows; the backward
+    pass rebuilds the chunks instead of storing them. Redundant channels are handled exactly:
+    ``w = Q_r M`` (thin QR and SVD of ``R``, singular values below :data:`CHANNEL_RTOL` of the
+    largest dropped), the GEMM runs on the ``r`` columns of ``Q_r`` and ``M`` maps back to the ``P``
+    channels (WKS with 100 energies has ``r`` ≈ 25). The backward pass uses ``w`` itself.
     """
 
     @staticmethod
@@ -80,14 +104,16 @@ class _KhatriRaoGemm(torch.autograd.Function):
         T = iu.numel()
         step = _chunk_rows(n, T)
         evecs_t = evecs.transpose(1, 2).contiguous()  # (B, k, n)
+        basis, mix = _channel_basis(w)  # w = basis @ mix, basis (B, n, r)
+        r = basis.shape[-1]
         buf = w.new_empty((B, T, step))
-        out_t = w.new_zeros((B, T, P))
+        out_t = w.new_zeros((B, T, r))
         for s in range(0, n, step):
             m = min(step, n - s)
             kr = _khatri_rao_rows(evecs_t[:, :, s : s + m], buf[:, :, :m])
-            out_t.baddbmm_(kr, w[:, s : s + m])
+            out_t.baddbmm_(kr, basis[:, s : s + m])
         ctx.save_for_backward(w, evecs, iu, ju)
-        return out_t.transpose(1, 2)
+        return (out_t if mix is None else out_t @ mix).transpose(1, 2)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):

@@ -77,7 +77,7 @@ class CommutativeFMapLayer(nn.Module):
         bidirectional: also solve the opposite direction and return ``(C_xy, C_yx)``.
         fix_constant: fix the first column, ``C e₁ = ±sqrt(area_y / area_x) e₁`` (constants map to
             constants); the other columns are solved for.
-        solver: ``"auto"``, ``"dense"`` or ``"cg"`` (``auto``: dense up to ``k_x k_y = 1600``,
+        solver: ``"auto"``, ``"dense"`` or ``"cg"`` (``auto``: dense up to ``k_x k_y = 900``,
             see :func:`~torch_fmaps.fmap.solve.choose_solver`).
         tol: CG relative-residual tolerance (default ``1e-8`` in float64, ``1e-5`` in float32).
         max_iter: CG iteration cap (a ``ConvergenceWarning`` says when it was hit).

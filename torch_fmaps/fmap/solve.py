@@ -14,7 +14,7 @@ from .system import QuadraticSystem
 SolverKind = Literal["auto", "dense", "cg"]
 
 #: ``auto`` uses the dense solver up to this many unknowns ``k_y k_x`` (see :func:`choose_solver`).
-DENSE_MAX_UNKNOWNS = 1600
+DENSE_MAX_UNKNOWNS = 900
 
 
 def default_tol(dtype: torch.dtype) -> float:
@@ -29,11 +29,13 @@ def default_tol(dtype: torch.dtype) -> float:
 def choose_solver(n_unknowns: int, n_pairs: int) -> Literal["dense", "cg"]:
     """The solver ``"auto"`` picks for ``n_unknowns = k_y k_x`` and ``n_pairs = P'`` cross terms.
 
-    Dense costs ``P' N² + N³ / 3`` (``N = k_y k_x``) and ``8 N²`` bytes per float64 system; CG
-    costs about 200 products of ``4 P' k³`` each. Measured on the 2-core CPU of this project
-    (``benchmarks/layer.py``, float64, 5k-vertex pairs) the dense solve wins only up to ``k ≈ 40``
-    (``N ≈ 1600``), so that is the cut-over; above it, and always above 125² unknowns (where
-    dense needs > 2 GB per system), CG is used.
+    Dense costs ``P' N² + N³ / 3`` flops (``N = k_y k_x``) and ``16 N²`` bytes; CG costs 50-130
+    products of ``4 P' k³`` each (compressed ``P'``) plus one adjoint solve for the backward pass.
+    Measured on this project's 2-core CPU (TOSCA cat0 -> cat1, 5k vertices, P = 64, float64,
+    one thread, forward): k = 20: dense 0.067 s, CG 0.105 s; k = 30: dense 0.157 s, CG 0.145 s;
+    k = 40: dense 0.36 s, CG 0.24 s; k = 50 (P = 100): dense 0.42 s, CG 0.22 s. So dense up to
+    ``N = 900`` (k = 30, where it is also exact and has the cheaper backward), CG above; dense
+    at k >= 125 would need > 4 GB and is never chosen.
     """
     del n_pairs  # the measured cut-over depends on k only to first order
     return "dense" if n_unknowns <= DENSE_MAX_UNKNOWNS else "cg"
