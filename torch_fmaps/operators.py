@@ -94,7 +94,8 @@ class _KhatriRaoGemm(torch.autograd.Function):
     pass rebuilds the chunks instead of storing them. Redundant channels are handled exactly:
     ``w = Q_r M`` (thin QR and SVD of ``R``, singular values below :data:`CHANNEL_RTOL` of the
     largest dropped), the GEMM runs on the ``r`` columns of ``Q_r`` and ``M`` maps back to the ``P``
-    channels (WKS with 100 energies has ``r`` ≈ 25). The backward pass uses ``w`` itself.
+    channels (WKS with 100 energies has ``r`` ≈ 25); the backward pass compresses ``∂L/∂out`` the
+    same way.
     """
 
     @staticmethod
@@ -125,7 +126,8 @@ class _KhatriRaoGemm(torch.autograd.Function):
         step = _chunk_rows(n, max(T, P * k))
         if ctx.needs_input_grad[0]:
             grad_w = torch.empty_like(w)
-            grad_t = grad_out.transpose(1, 2).contiguous()  # (B, T, P)
+            # ∂L/∂X_p is linear in the operators, so it is as redundant as the channels: compress
+            g_basis, g_mix = _channel_basis(grad_out.transpose(1, 2))  # (B, T, P) = (B, T, r) @ (B, r, P)
             evecs_t = evecs.transpose(1, 2).contiguous()
             buf = w.new_empty((B, T, step))
         if ctx.needs_input_grad[1]:
@@ -138,7 +140,8 @@ class _KhatriRaoGemm(torch.autograd.Function):
             m = min(step, n - s)
             if grad_w is not None:
                 kr = _khatri_rao_rows(evecs_t[:, :, s : s + m], buf[:, :, :m])
-                grad_w[:, s : s + m] = kr.transpose(1, 2) @ grad_t
+                part = kr.transpose(1, 2) @ g_basis
+                grad_w[:, s : s + m] = part if g_mix is None else part @ g_mix
             if grad_e is not None:
                 phi = evecs[:, s : s + m]
                 wphi = (w[:, s : s + m, :, None] * phi[:, :, None, :]).flatten(2)  # (B, m, P*k)

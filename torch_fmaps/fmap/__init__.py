@@ -10,13 +10,14 @@
 
 from .batch import BasisBatch, pad_features
 from .cg import ConvergenceWarning
+from .dense import IndefiniteSystemWarning
 from .energy import EnergyTerms, OperatorFamily, build_system, energy, laplacian_mask, normalised_weights
 from .layer import CommutativeFMapLayer
 from .solve import choose_solver, solve_system
 from .system import QuadraticSystem
 
 __all__ = [
-    "CommutativeFMapLayer", "BasisBatch", "pad_features", "ConvergenceWarning",
+    "CommutativeFMapLayer", "BasisBatch", "pad_features", "ConvergenceWarning", "IndefiniteSystemWarning",
     "EnergyTerms", "OperatorFamily", "QuadraticSystem", "build_system", "energy",
     "laplacian_mask", "normalised_weights", "solve_system", "choose_solver",
 ]
