@@ -113,7 +113,7 @@ def _cmd_match(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {mesh_y.n_verts} lines, vertex of {mesh_x.name} for each vertex of {mesh_y.name}")
     _print_result(result)
     if args.png:
-        plot_correspondence(mesh_x, mesh_y, result.p2p_yx, args.png)
+        plot_correspondence(mesh_x, mesh_y, result.p2p_yx, args.png, up=args.up)
         print(f"wrote {args.png}")
     return 0
 
@@ -140,7 +140,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     _print_result(result)
     _write_map(str(out / "map.txt"), result.p2p_yx)
     png = out / "demo_match.png"
-    plot_correspondence(pair.x, pair.y, result.p2p_yx, png)
+    err = "" if result.errors is None else f": error x100 {result.errors.strict_x100:.2f}"
+    plot_correspondence(pair.x, pair.y, result.p2p_yx, png, up="y", title=f"synthetic {pair.kind} pair{err}")
     print(f"wrote {out / 'map.txt'} and {png}")
     return 0
 
@@ -194,6 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--gt-x", default=None, help="ground truth of X (.vts, 1-based)")
     m.add_argument("--gt-y", default=None, help="ground truth of Y (.vts, 1-based)")
     m.add_argument("--sym-gt-x", default=None, help="mirrored ground truth of X (.sym.vts)")
+    m.add_argument("--up", choices=["x", "y", "z"], default="z", help="vertical axis of the picture (default z)")
     _add_pipeline_options(m)
     m.set_defaults(func=_cmd_match)
 

@@ -48,13 +48,19 @@ def _save_png(fig, path: str | os.PathLike, dpi: int) -> Path:
     return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=dpi))
 
 
-def _draw_mesh(ax, mesh: TriangleMesh, vertex_rgb: np.ndarray, elev: float, azim: float) -> None:
+_UP_AXES = {"x": [1, 2, 0], "y": [2, 0, 1], "z": [0, 1, 2]}
+
+
+def _draw_mesh(ax, mesh: TriangleMesh, vertex_rgb: np.ndarray, elev: float, azim: float, up: str = "z") -> None:
     """Draw a mesh with per-face colours (mean of its vertices) and Lambert shading on a 3D axis."""
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    verts = mesh.verts.cpu().numpy()
+    if up not in _UP_AXES:
+        raise VizError(f"up must be 'x', 'y' or 'z', got {up!r}.")
+    verts = mesh.verts.cpu().numpy()[:, _UP_AXES[up]]  # a cyclic permutation: a rotation
     faces = mesh.faces.cpu().numpy()
-    verts = (verts - verts.mean(axis=0)) / max(float(np.ptp(verts, axis=0).max()), 1e-12)
+    centre = 0.5 * (verts.min(axis=0) + verts.max(axis=0))  # bounding-box centre: nothing is cut off
+    verts = (verts - centre) / max(float(np.ptp(verts, axis=0).max()), 1e-12)
     tris = verts[faces]  # (m, 3, 3)
     normals = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     normals /= np.linalg.norm(normals, axis=1, keepdims=True).clip(1e-300)
@@ -62,11 +68,11 @@ def _draw_mesh(ax, mesh: TriangleMesh, vertex_rgb: np.ndarray, elev: float, azim
     rgb = vertex_rgb[faces].mean(axis=1) * shade[:, None]
     ax.add_collection3d(Poly3DCollection(tris, facecolors=rgb.clip(0, 1), edgecolors="none",
                                          linewidths=0))
-    half = 0.4  # the shape spans [-0.5, 0.5] along its longest axis; 3D axes add their own margin
+    half = 0.5  # the shape lies in [-0.5, 0.5]³
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
     ax.set_zlim(-half, half)
-    ax.set_box_aspect((1, 1, 1))
+    ax.set_box_aspect((1, 1, 1), zoom=1.35)  # matplotlib's 3D axes otherwise leave wide margins
     ax.view_init(elev=elev, azim=azim)
     ax.set_axis_off()
 
@@ -89,6 +95,7 @@ def plot_correspondence(
     title: str | None = None,
     elev: float = 10.0,
     azim: float = -60.0,
+    up: str = "z",
     dpi: int = 120,
 ) -> Path:
     """Write a PNG of x (coloured by its coordinates) beside y (coloured through the map).
@@ -100,6 +107,8 @@ def plot_correspondence(
         path: output ``.png`` (written atomically; parent folders created).
         title: optional figure title (e.g. the error).
         elev, azim: matplotlib camera angles in degrees, the same for both shapes.
+        up: the coordinate axis drawn vertically (TOSCA is ``"z"``-up, the synthetic shapes
+            and most OBJ files ``"y"``-up).
         dpi: resolution.
 
     Returns:
@@ -120,7 +129,7 @@ def plot_correspondence(
     for i, (mesh, rgb, label) in enumerate([(mesh_x, colours_x, f"source x: {mesh_x.name}"),
                                             (mesh_y, colours_y, f"target y: {mesh_y.name} (via map)")]):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
-        _draw_mesh(ax, mesh, rgb, elev, azim)
+        _draw_mesh(ax, mesh, rgb, elev, azim, up)
         ax.set_title(label, fontsize=10)
     if title:
         fig.suptitle(title)
