@@ -27,7 +27,7 @@ loss:
 train:
   seed: 0
   lr: 0.001
-  steps: 2500
+  steps: 2000
   val_every: 250
   checkpoint_every: 50
   clip: 1.0
