@@ -15,8 +15,8 @@ the CG tolerance, pyFM's L-BFGS stops early).
 Every measurement runs in a fresh process: "peak MB" is the growth of the peak RSS over the
 process's state before the timed calls (so inputs and bases are excluded). Times are the best of
 ``--repeats``; "fwd" is features -> C (normalisation, operators, system, solve; pyFM: ``fit``),
-"fwd+bwd" adds ``C.square().sum().backward()`` w.r.t. both feature tensors. The machine is
-shared, so compare within one run only.
+"fwd+bwd" adds ``C.square().sum().backward()`` w.r.t. both feature tensors. Both methods use
+``--threads`` threads (default 1). The machine is shared, so compare within one run only.
 """
 
 from __future__ import annotations
@@ -138,7 +138,9 @@ def main() -> None:
     p.add_argument("--tol", type=float, default=None, help="CG tolerance (default: the layer's)")
     p.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch / BLAS threads for both methods (1: on the shared 2-core machine two "
+                        "OpenMP threads made small solves 20x slower)")
     p.add_argument("--no-pyfm", action="store_true")
     p.add_argument("--no-backward", action="store_true")
     p.add_argument("--shape-x", default="cat0")
