@@ -2,7 +2,7 @@
 
 from .descriptors import hks, l2_normalise, wks
 from .errors import BasisError, CheckpointError, MeshError, ShapeError, TorchFmapsError
-from .fmap import CommutativeFMapLayer
+from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, pad_features
 from .mesh import TriangleMesh
 from .operators import multiplicative_operators, orientation_operators
 from .pipeline import MatchConfig, MatchResult, match
@@ -15,6 +15,7 @@ __all__ = [
     "TriangleMesh", "SpectralBasis", "cotangent_laplacian", "eigenbasis",
     "hks", "wks", "l2_normalise",
     "multiplicative_operators", "orientation_operators", "CommutativeFMapLayer",
+    "BasisBatch", "pad_features", "ConvergenceWarning",
     "fmap_to_p2p", "p2p_to_fmap", "icp_refine", "zoomout",
     "match", "MatchConfig", "MatchResult",
     "TorchFmapsError", "MeshError", "BasisError", "ShapeError", "CheckpointError",

@@ -244,9 +244,9 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
         optimiser.step()
         step += 1
         if main_rank:
-            history.append({"step": step, "loss": float(loss), **terms, "seconds": time.perf_counter() - t0})
+            history.append({"step": step, "loss": float(loss.detach()), **terms, "seconds": time.perf_counter() - t0})
             bar.update(1)
-            bar.set_postfix(loss=f"{float(loss):.4g}")
+            bar.set_postfix(loss=f"{float(loss.detach()):.4g}")
         val_now = step % int(tc["val_every"]) == 0 or step == steps
         over_budget = budget_minutes is not None and (time.perf_counter() - t_start) > 60 * budget_minutes
         if main_rank and val_now:
