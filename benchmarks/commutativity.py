@@ -352,10 +352,13 @@ def plot_curves(rows, descs, ours, pyfm, path: Path, title: str) -> None:
     """Two panels: without and with ZoomOut; colour = P, dashed = value preservation alone."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(12, 4.8))
     colours = dict(zip(descs, ["tab:red", "tab:orange", "tab:green", "tab:blue", "tab:purple"]))
-    for j, zo in enumerate((False, True)):
-        ax = fig.add_subplot(1, 2, j + 1)
+    has_e2e = any(r is not None and r.strict for r in (ours, pyfm))
+    panels = [zo for zo in (False, True)
+              if any(k[2] == zo and r.strict for k, r in rows.items()) or (zo and has_e2e)]
+    fig = Figure(figsize=(6 * max(1, len(panels)), 4.8))
+    for j, zo in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), j + 1)
         for P in descs:
             for v, style in (("value pres.", "--"), ("+ commutativity", "-")):
                 row = rows.get((P, v, zo))
@@ -399,6 +402,8 @@ def sweep_configs() -> list[tuple[str, MatchConfig]]:
         out.append((f"w_lap={wl:g}", replace(d, w_lap=wl)))
     for s in (1000, 0):
         out.append((f"zoomout_samples={s}", replace(d, zoomout_samples=s)))
+    for st in (2, 5):
+        out.append((f"zoomout_step={st}", replace(d, zoomout_step=st)))
     for nd in (50, 200):
         out.append((f"n_descriptors={nd}", replace(d, n_descriptors=nd)))
     out.append(("no ZoomOut", replace(d, zoomout=False)))
