@@ -104,6 +104,52 @@ def test_minimiser_has_zero_energy_gradient(other_pair, fix_constant):
     assert float(layer.energy(C_off.detach(), *args)) > float(layer.energy(C.detach(), *args))
 
 
+@pytest.mark.parametrize("options", [dict(), dict(fix_constant=True, laplacian="resolvent")])
+def test_mixed_precision_cg_matches_float64_dense(other_pair, options):
+    """float32 inner iterations, float64 refinement: the float64 tolerance is still met."""
+    p = other_pair
+    args = (p["fx"], p["fy"], p["bx"], p["by"])
+    C_dense = CommutativeFMapLayer(solver="dense", **options)(*args)
+    layer = CommutativeFMapLayer(solver="cg", tol=1e-13, mixed_precision=True, **options)
+    C_mixed = layer(*args)
+    assert C_mixed.dtype == torch.float64
+    assert rel(C_mixed, C_dense) < 1e-8
+    assert float(layer.last_info[0]["residual"].max()) <= 1e-13
+
+
+def test_mixed_precision_refines_a_batch_and_an_ill_conditioned_system():
+    """Pairs converge independently; a system float32 cannot resolve falls back to float64 CG."""
+    from torch_fmaps.fmap.cg import SeparablePreconditioner, pcg, pcg_mixed
+
+    g = torch.Generator().manual_seed(0)
+    B, k, P = 2, 12, 4
+
+    def spd(scale):
+        A = torch.randn(B, k, k, generator=g, dtype=torch.float64)
+        return A @ A.transpose(1, 2) + scale * torch.eye(k, dtype=torch.float64)
+
+    for ridge in (1.0, 1e-9):  # cond ~1e2 and ~1e12
+        S_x, S_y = spd(ridge), spd(ridge)
+        left = 0.1 * torch.randn(B, P, k, k, generator=g, dtype=torch.float64)
+        left = left @ left.transpose(-1, -2)
+        right = 0.1 * torch.randn(B, P, k, k, generator=g, dtype=torch.float64)
+        right = right @ right.transpose(-1, -2)
+        T = (S_x, S_y, torch.zeros(B, k, k, dtype=torch.float64), left, -right,
+             torch.randn(B, k, k, generator=g, dtype=torch.float64))
+        rhs = T[-1]
+        pre = SeparablePreconditioner(T)
+        X_ref, _, _ = pcg(T, rhs, pre, tol=1e-14, max_iter=5000)
+        X, _, res = pcg_mixed(T, rhs, pre, tol=1e-12, max_iter=5000)
+        assert float(res.max()) <= 1e-12
+        assert rel(X, X_ref) < 1e-6 if ridge < 1 else rel(X, X_ref) < 1e-10
+
+
+def test_gradcheck_mixed_precision_cg():
+    bx, by, fx, fy = tiny_problem()
+    layer = CommutativeFMapLayer(solver="cg", w_lap=1e-2, tol=1e-13, mixed_precision=True)
+    assert torch.autograd.gradcheck(lambda a, b: layer(a, b, bx, by), (fx, fy), fast_mode=True)
+
+
 def test_auto_picks_by_size():
     assert choose_solver(20 * 20, 100) == "dense"
     assert choose_solver(50 * 50, 100) == "cg"

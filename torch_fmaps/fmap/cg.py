@@ -56,6 +56,12 @@ class SeparablePreconditioner:
     def __call__(self, R: torch.Tensor) -> torch.Tensor:
         return self.U_y @ ((self.U_y.transpose(1, 2) @ R @ self.U_x) * self.inv_denom) @ self.U_x.transpose(1, 2)
 
+    def to(self, dtype: torch.dtype) -> "SeparablePreconditioner":
+        """A copy with its factors cast to ``dtype`` (for the float32 inner solves)."""
+        out = object.__new__(SeparablePreconditioner)
+        out.U_x, out.U_y, out.inv_denom = (t.to(dtype) for t in (self.U_x, self.U_y, self.inv_denom))
+        return out
+
 
 def pcg(tensors: tuple[torch.Tensor, ...], rhs: torch.Tensor, precond: SeparablePreconditioner, *,
         tol: float, max_iter: int, x0: torch.Tensor | None = None
@@ -108,6 +114,70 @@ def pcg(tensors: tuple[torch.Tensor, ...], rhs: torch.Tensor, precond: Separable
     return X, it, rel
 
 
+#: Mixed precision is used (``mixed="auto"``) for float64 systems from this many unknowns ``k_y k_x``.
+MIXED_MIN_UNKNOWNS = 2500
+
+#: Relative residual reduction asked of each float32 inner solve of :func:`pcg_mixed`.
+MIXED_INNER_TOL = 1e-4
+
+
+def pcg_mixed(tensors: tuple[torch.Tensor, ...], rhs: torch.Tensor, precond: SeparablePreconditioner, *,
+              tol: float, max_iter: int, x0: torch.Tensor | None = None,
+              low: tuple[tuple[torch.Tensor, ...], SeparablePreconditioner] | None = None,
+              inner_tol: float = MIXED_INNER_TOL) -> tuple[torch.Tensor, int, torch.Tensor]:
+    """PCG in float32 with float64 iterative refinement: same contract as :func:`pcg`.
+
+    Each outer step computes the true residual ``r = rhs − H(X)`` in the working (float64)
+    precision, solves ``H d = r`` to ``inner_tol`` relative with the operator, the preconditioner
+    and the iterates in float32 (half the memory traffic, twice the BLAS rate) and updates
+    ``X += d`` in float64. The stopping test is on the float64 residual, so the result meets
+    ``tol`` exactly as :func:`pcg`'s does. If an outer step fails to reduce the residual by 4×
+    (float32 round-off dominating, e.g. a very ill-conditioned system) the remaining
+    work is done by plain float64 :func:`pcg` from the current iterate.
+
+    Args:
+        low: the float32 ``(tensors, precond)`` if already built (the backward pass reuses them).
+    """
+    if low is None:
+        low = (tuple(t.to(torch.float32) for t in tensors), precond.to(torch.float32))
+    t32, p32 = low
+    dims = (1, 2)
+    b_norm = rhs.square().sum(dims).sqrt()
+    safe_norm = torch.where(b_norm > 0, b_norm, torch.ones_like(b_norm))
+    X = torch.zeros_like(rhs) if x0 is None else x0.clone()
+    r = rhs.clone() if x0 is None else rhs - apply_operator(tensors, X)
+    rel = r.square().sum(dims).sqrt() / safe_norm
+    total = 0
+    while total < max_iter:
+        active = (rel > tol) & (b_norm > 0)
+        if not bool(active.any()):
+            break
+        # pairs already converged get a zero right-hand side: the inner solve skips them
+        r_in = torch.where(active[:, None, None], r, torch.zeros_like(r)).to(torch.float32)
+        goal = (tol / rel).clamp(max=1.0)
+        d, its, _ = pcg(t32, r_in, p32, tol=max(inner_tol, 0.5 * float(goal.min())),
+                        max_iter=max_iter - total)
+        total += max(its, 1)
+        X = X + d.to(rhs.dtype)
+        r = rhs - apply_operator(tensors, X)
+        rel_new = r.square().sum(dims).sqrt() / safe_norm
+        stalled = bool(((rel_new > 0.25 * rel) & active & (rel_new > tol)).any())
+        rel = rel_new
+        if stalled:
+            X, its, rel = pcg(tensors, rhs, precond, tol=tol, max_iter=max(max_iter - total, 0), x0=X)
+            total += its
+            break
+    rel = torch.where(b_norm > 0, rel, torch.zeros_like(rel))
+    return X, total, rel
+
+
+def use_mixed(mixed: bool | str, rhs: torch.Tensor) -> bool:
+    """Whether ``mixed`` (``True``/``False``/``"auto"``) means float32 inner solves for ``rhs``."""
+    if mixed == "auto":
+        return rhs.dtype == torch.float64 and rhs.shape[1] * rhs.shape[2] >= MIXED_MIN_UNKNOWNS
+    return bool(mixed) and rhs.dtype == torch.float64
+
+
 def _warn_if_unconverged(rel: torch.Tensor, tol: float, max_iter: int, what: str) -> None:
     worst = float(rel.max())
     if worst > tol:
@@ -123,14 +193,20 @@ class CGSolve(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, tol: float, max_iter: int, x0: torch.Tensor | None, info: dict | None,
-                *tensors: torch.Tensor) -> torch.Tensor:
+                mixed: bool | str, *tensors: torch.Tensor) -> torch.Tensor:
         S_x, S_y, Q, left, right, rhs = tensors
         left_c, right_c = compress_cross_terms(left, right, compression_rtol(rhs.dtype))
         solver_tensors = (S_x, S_y, Q, left_c, right_c, rhs)
         precond = SeparablePreconditioner(solver_tensors)
-        C, iters, rel = pcg(solver_tensors, rhs, precond, tol=tol, max_iter=max_iter, x0=x0)
+        low = None
+        if use_mixed(mixed, rhs):
+            low = (tuple(t.to(torch.float32) for t in solver_tensors), precond.to(torch.float32))
+            C, iters, rel = pcg_mixed(solver_tensors, rhs, precond, tol=tol, max_iter=max_iter, x0=x0,
+                                      low=low)
+        else:
+            C, iters, rel = pcg(solver_tensors, rhs, precond, tol=tol, max_iter=max_iter, x0=x0)
         _warn_if_unconverged(rel, tol, max_iter, "forward")
-        ctx.precond, ctx.tol, ctx.max_iter = precond, tol, max_iter
+        ctx.precond, ctx.tol, ctx.max_iter, ctx.low = precond, tol, max_iter, low
         ctx.solver_tensors = solver_tensors
         ctx.info = info
         if info is not None:
@@ -143,8 +219,12 @@ class CGSolve(torch.autograd.Function):
     def backward(ctx, grad_C: torch.Tensor):
         C, *tensors = ctx.saved_tensors
         tensors = tuple(tensors)
-        adj, iters, rel = pcg(ctx.solver_tensors, grad_C, ctx.precond, tol=ctx.tol, max_iter=ctx.max_iter)
+        if ctx.low is not None:
+            adj, iters, rel = pcg_mixed(ctx.solver_tensors, grad_C, ctx.precond, tol=ctx.tol,
+                                        max_iter=ctx.max_iter, low=ctx.low)
+        else:
+            adj, iters, rel = pcg(ctx.solver_tensors, grad_C, ctx.precond, tol=ctx.tol, max_iter=ctx.max_iter)
         _warn_if_unconverged(rel, ctx.tol, ctx.max_iter, "adjoint")
         if ctx.info is not None:
             ctx.info.update(adjoint_iterations=iters, adjoint_residual=rel)
-        return (None, None, None, None) + system_vjp(tensors, C, adj, ctx.needs_input_grad[4:])
+        return (None, None, None, None, None) + system_vjp(tensors, C, adj, ctx.needs_input_grad[5:])

@@ -81,6 +81,10 @@ class CommutativeFMapLayer(nn.Module):
             see :func:`~torch_fmaps.fmap.solve.choose_solver`).
         tol: CG relative-residual tolerance (default ``1e-8`` in float64, ``1e-5`` in float32).
         max_iter: CG iteration cap (a ``ConvergenceWarning`` says when it was hit).
+        mixed_precision: CG iterations in float32 with float64 iterative refinement of the true
+            residual, so the float64 ``tol`` is still met (:func:`~torch_fmaps.fmap.cg.pcg_mixed`;
+            ~1.5x faster at k = 100). ``"auto"`` (default): float64 systems of at least
+            ``k_y k_x = 2500`` unknowns; ``True``/``False`` force it on/off (float64 only).
         compute_dtype: build and solve the system in this dtype (e.g. ``torch.float64`` for
             float32 features: the system is often ill-conditioned, cond ~1e5, so float32
             round-off alone can move ``C`` by 1e-2); ``C`` is returned in the features' dtype and
@@ -102,7 +106,8 @@ class CommutativeFMapLayer(nn.Module):
                  normalise_desc: bool = True, normalise_weights: bool = True,
                  bidirectional: bool = False, fix_constant: bool = False,
                  solver: SolverKind = "auto", tol: float | None = None, max_iter: int = 1000,
-                 compute_dtype: torch.dtype | None = None) -> None:
+                 compute_dtype: torch.dtype | None = None,
+                 mixed_precision: bool | str = "auto") -> None:
         super().__init__()
         if laplacian not in ("squared", "resolvent"):
             raise ShapeError(f"laplacian must be 'squared' or 'resolvent', got {laplacian!r}.")
@@ -121,6 +126,7 @@ class CommutativeFMapLayer(nn.Module):
         self.bidirectional, self.fix_constant = bidirectional, fix_constant
         self.solver, self.tol, self.max_iter = solver, tol, max_iter
         self.compute_dtype = compute_dtype
+        self.mixed_precision = mixed_precision
         #: Diagnostics of the last solve(s): solver used, CG iterations and residuals.
         self.last_info: list[dict] = []
 
@@ -202,10 +208,12 @@ class CommutativeFMapLayer(nn.Module):
             c0 = torch.zeros_like(system.rhs[:, :, 0])
             c0[:, 0] = sx.constant_sign() * sy.constant_sign() * (sy.basis.area / sx.basis.area).sqrt()
             C_free = solve_system(system.fix_first_column(c0), self.solver, tol=self.tol,
-                                  max_iter=self.max_iter, info=info)
+                                  max_iter=self.max_iter, info=info,
+                                  mixed_precision=self.mixed_precision)
             C = torch.cat([c0[:, :, None], C_free], dim=2)
         else:
-            C = solve_system(system, self.solver, tol=self.tol, max_iter=self.max_iter, info=info)
+            C = solve_system(system, self.solver, tol=self.tol, max_iter=self.max_iter, info=info,
+                             mixed_precision=self.mixed_precision)
         self.last_info.append(info)
         return C
 

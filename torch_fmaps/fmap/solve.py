@@ -42,8 +42,8 @@ def choose_solver(n_unknowns: int, n_pairs: int) -> Literal["dense", "cg"]:
 
 
 def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: float | None = None,
-                 max_iter: int = 1000, x0: torch.Tensor | None = None, info: dict | None = None
-                 ) -> torch.Tensor:
+                 max_iter: int = 1000, x0: torch.Tensor | None = None, info: dict | None = None,
+                 mixed_precision: bool | str = "auto") -> torch.Tensor:
     """Differentiable minimiser ``C`` ``(B, k_y, k_x)`` of the system's energy.
 
     Args:
@@ -53,6 +53,10 @@ def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: f
         max_iter: CG iteration cap; a :class:`~torch_fmaps.fmap.cg.ConvergenceWarning` is issued
             when it is hit first.
         x0: CG warm start (ignored by the dense solver).
+        mixed_precision: CG iterations in float32 with float64 iterative refinement
+            (:func:`~torch_fmaps.fmap.cg.pcg_mixed`; same float64 tolerance on the true residual).
+            ``"auto"``: for float64 systems of at least
+            :data:`~torch_fmaps.fmap.cg.MIXED_MIN_UNKNOWNS` unknowns.
         info: optional dict that receives ``solver`` and, for CG, ``iterations``/``residual``
             (and ``adjoint_*`` after the backward pass).
     """
@@ -66,4 +70,4 @@ def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: f
         return DenseSolve.apply(*system.tensors)
     tol = default_tol(system.rhs.dtype) if tol is None else tol
     x0 = None if x0 is None else x0.detach().to(system.rhs)
-    return CGSolve.apply(tol, max_iter, x0, info, *system.tensors)
+    return CGSolve.apply(tol, max_iter, x0, info, mixed_precision, *system.tensors)
