@@ -144,6 +144,72 @@ def test_mixed_precision_refines_a_batch_and_an_ill_conditioned_system():
         assert rel(X, X_ref) < 1e-6 if ridge < 1 else rel(X, X_ref) < 1e-10
 
 
+def _random_system(B=2, kx=9, ky=11, P=5, separable=False, seed=0):
+    g = torch.Generator().manual_seed(seed)
+
+    def spd(k, shift):
+        A = torch.randn(B, k, k, generator=g, dtype=torch.float64)
+        return A @ A.transpose(1, 2) / k + shift * torch.eye(k, dtype=torch.float64)
+
+    S_x, S_y = spd(kx, 0.1), spd(ky, 0.1)
+    if separable:
+        Q = torch.zeros(B, ky, kx, dtype=torch.float64)
+        left = torch.zeros(B, 0, ky, ky, dtype=torch.float64)
+        right = torch.zeros(B, 0, kx, kx, dtype=torch.float64)
+    else:
+        Q = torch.rand(B, ky, kx, generator=g, dtype=torch.float64)
+        left = 0.3 * torch.randn(B, P, ky, ky, generator=g, dtype=torch.float64)
+        right = 0.3 * torch.randn(B, P, kx, kx, generator=g, dtype=torch.float64)
+        left, right = left + left.transpose(-1, -2), right + right.transpose(-1, -2)
+        # keep H positive definite: shift the separable part by the cross terms' size
+        lam = float((torch.linalg.matrix_norm(left, 2) * torch.linalg.matrix_norm(right, 2)).sum(1).max())
+        S_x = S_x + lam * torch.eye(kx, dtype=torch.float64)
+    rhs = torch.randn(B, ky, kx, generator=g, dtype=torch.float64)
+    return (S_x, S_y, Q, left, right, rhs)
+
+
+def test_kronecker_preconditioner_is_exact_on_a_kronecker_sum():
+    """A separable system is its own nearest Kronecker sum: the preconditioner inverts it."""
+    from torch_fmaps.fmap.cg import SeparablePreconditioner, nearest_kronecker_sum, pcg
+    from torch_fmaps.fmap.system import apply_operator
+
+    T = _random_system(separable=True)
+    A, B = nearest_kronecker_sum(T)
+    C = torch.randn_like(T[-1])
+    H2 = torch.einsum("brij,bjk,brkl->bil", B, C, A)
+    assert rel(H2, apply_operator(T, C)) < 1e-12
+    pre = SeparablePreconditioner(T)
+    assert pre.basis == "kronecker"
+    assert rel(apply_operator(T, pre(T[-1])), T[-1]) < 1e-11
+    _, its, res = pcg(T, T[-1], pre, tol=1e-10, max_iter=50)
+    assert its == 1 and float(res.max()) < 1e-10
+
+
+def test_kronecker_preconditioner_needs_fewer_iterations_and_same_solution(pair, monkeypatch):
+    """On a real layer system (bumpy sphere pair, WKS operators) against the separable basis."""
+    import torch_fmaps.fmap.layer as layer_module
+    from torch_fmaps.fmap.cg import SeparablePreconditioner, jacobi_in_basis, pcg
+    from torch_fmaps.fmap.system import compress_cross_terms
+
+    systems = []
+    solve = layer_module.solve_system
+    monkeypatch.setattr(layer_module, "solve_system", lambda system, *a, **kw: systems.append(system)
+                        or solve(system, *a, **kw))
+    CommutativeFMapLayer(solver="cg", laplacian="resolvent", fix_constant=True)(
+        pair["fx"], pair["fy"], pair["bx"], pair["by"])
+    S_x, S_y, Q, left, right, rhs = systems[0].tensors
+    T = (S_x, S_y, Q, *compress_cross_terms(left, right, 1e-13), rhs)
+    kron = SeparablePreconditioner(T)
+    sep = SeparablePreconditioner(T, basis="separable")
+    assert kron.basis == "kronecker" and sep.basis == "separable"
+    # both are SPD preconditioners: positive diagonals of H in their bases
+    assert float(jacobi_in_basis(T, kron.U_x, kron.U_y).min()) > 0
+    X_k, it_k, _ = pcg(T, T[-1], kron, tol=1e-12, max_iter=2000)
+    X_s, it_s, _ = pcg(T, T[-1], sep, tol=1e-12, max_iter=2000)
+    assert rel(X_k, X_s) < 1e-9
+    assert it_k < 0.6 * it_s  # measured 44 vs 125 at 1e-12
+
+
 def test_gradcheck_mixed_precision_cg():
     bx, by, fx, fy = tiny_problem()
     layer = CommutativeFMapLayer(solver="cg", w_lap=1e-2, tol=1e-13, mixed_precision=True)

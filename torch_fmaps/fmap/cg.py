@@ -21,35 +21,176 @@ class ConvergenceWarning(UserWarning):
     """CG stopped at its iteration cap before reaching the requested tolerance."""
 
 
-class SeparablePreconditioner:
-    """Inverse of the diagonal of ``H`` in the eigenbasis of its separable part.
+def jacobi_in_basis(tensors: tuple[torch.Tensor, ...], V: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+    """Diagonal of ``H`` in the basis ``C = W Ĉ Vᵀ``, i.e. of ``(V ⊗ W)ᵀ H (V ⊗ W)``: ``(B, k_y, k_x)``.
 
-    With ``S_x = U_x D_x U_xᵀ`` and ``S_y = U_y D_y U_yᵀ``, ``C = U_y Ĉ U_xᵀ`` turns the separable
-    part ``C ↦ C S_x + S_y C`` into the elementwise ``Ĉ_ij (d_y,i + d_x,j)``, so dividing by that
-    is its **exact inverse** (DESIGN.md §2). With ``include_rest`` (the default) the divisor also
-    gets the diagonal, in the same basis, of the non-separable terms:
-    ``((U_y²)ᵀ Q U_x²)_ij − Σ_p (U_yᵀ L_p U_y)_ii (U_xᵀ R_p U_x)_jj``, i.e. it is the exact
-    Jacobi preconditioner of ``H`` in that rotated basis. Same cost per application (four ``k³``
-    GEMMs), ``O(P' k³)`` once; measured on TOSCA (k = 50, P = 100) it halves the iterations
-    (169 -> 84 at 1e-8).
+    Entry ``(i, j)`` is ``‖w_i‖² v_jᵀ S_x v_j + w_iᵀ S_y w_i ‖v_j‖² + ((W²)ᵀ Q V²)_ij
+    − Σ_p (w_iᵀ L_p w_i)(v_jᵀ R_p v_j)``; ``O(P' k³)``. For any invertible ``V``, ``W`` and SPD ``H``
+    it is positive, and ``(V ⊗ W) D⁻¹ (V ⊗ W)ᵀ`` is an SPD preconditioner.
+    """
+    S_x, S_y, Q, left, right, _ = tensors
+    denom = (W.square().sum(1)[:, :, None] * (V * (S_x @ V)).sum(1)[:, None, :]
+             + (W * (S_y @ W)).sum(1)[:, :, None] * V.square().sum(1)[:, None, :])
+    denom = denom + W.square().transpose(1, 2) @ Q @ V.square()
+    if left.shape[1] > 0:
+        l_diag = ((left @ W[:, None]) * W[:, None]).sum(-2)  # (B, P', k_y)
+        r_diag = ((right @ V[:, None]) * V[:, None]).sum(-2)  # (B, P', k_x)
+        denom = denom - l_diag.transpose(1, 2) @ r_diag
+    return denom
+
+
+def _gram_with_diagonals(dense: torch.Tensor) -> torch.Tensor:
+    """Frobenius Gram matrix of ``[dense_1, …, dense_m, E_11, …, E_kk]`` for ``dense (B, m, k, k)``."""
+    B, m, k, _ = dense.shape
+    flat = dense.reshape(B, m, k * k)
+    g_dd = flat @ flat.transpose(1, 2)
+    g_de = torch.diagonal(dense, dim1=-2, dim2=-1)  # ⟨D, E_jj⟩ = D_jj
+    eye = torch.eye(k, dtype=dense.dtype, device=dense.device).expand(B, k, k)
+    return torch.cat([torch.cat([g_dd, g_de], 2), torch.cat([g_de.transpose(1, 2), eye], 2)], 1)
+
+
+def _factor_gram(G: torch.Tensor, rtol: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(G^{-1/2}, G^{1/2})`` as ``P e^{∓1/2}`` on the numerical range of ``G`` (pseudo-inverse)."""
+    e, P = torch.linalg.eigh(G)
+    keep = e > rtol * e[:, -1:]
+    e = torch.where(keep, e, torch.ones_like(e))
+    zero = torch.zeros_like(e)
+    return P * torch.where(keep, e.rsqrt(), zero)[:, None, :], P * torch.where(keep, e.sqrt(), zero)[:, None, :]
+
+
+def _combine(coef: torch.Tensor, dense: torch.Tensor) -> torch.Tensor:
+    """Symmetric ``Σ_d coef_d dense_d + Diag(coef_E)`` for ``coef (B, m + k, r)`` → ``(B, r, k, k)``."""
+    m = dense.shape[1]
+    out = torch.einsum("bmr,bmij->brij", coef[:, :m], dense)
+    out = out + torch.diag_embed(coef[:, m:].transpose(1, 2))
+    return 0.5 * (out + out.transpose(-1, -2))
+
+
+def nearest_kronecker_sum(tensors: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest sum of two Kronecker products to ``H`` (Van Loan & Pitsianis 1993), in Frobenius norm.
+
+    Every term of ``H`` is ``C ↦ B C Aᵀ``, i.e. ``A ⊗ B``; the rearrangement
+    ``ℛ(A ⊗ B) = vec(A) vec(B)ᵀ`` is an isometry and turns ``H`` into the low-rank matrix
+    ``ℛ(H) = vec(S_x) vec(I)ᵀ + vec(I) vec(S_y)ᵀ + Σ_ij Q_ij vec(E_jj) vec(E_ii)ᵀ − Σ_p vec(R_pᵀ) vec(L_p)ᵀ``
+    whose best rank-2 approximation ``Σ_{i≤2} σ_i a_i b_iᵀ`` gives ``H ≈ A_1 ⊗ B_1 + A_2 ⊗ B_2``.
+    Computed without forming ``ℛ(H)`` (``k⁴``): from the ``(2 + P' + k)``-square Gram matrices of
+    the factors, ``O(P'² k²)``.
+
+    Returns:
+        ``(A, B)`` of ``(B, 2, k_x, k_x)`` and ``(B, 2, k_y, k_y)``, symmetrised, with
+        ``H ≈ Σ_i A_i ⊗ B_i`` (i.e. ``C ↦ Σ_i B_i C A_i``).
+    """
+    S_x, S_y, Q, left, right, _ = tensors
+    Bsz, ky, kx = Q.shape
+    P = left.shape[1]
+    eye_x = torch.eye(kx, dtype=Q.dtype, device=Q.device).expand(Bsz, 1, kx, kx)
+    eye_y = torch.eye(ky, dtype=Q.dtype, device=Q.device).expand(Bsz, 1, ky, ky)
+    dense_a = torch.cat([S_x[:, None], eye_x, right.transpose(-1, -2)], 1)
+    dense_b = torch.cat([eye_y, S_y[:, None], left], 1)
+    m = 2 + P
+    core = Q.new_zeros(Bsz, m + kx, m + ky)  # ℛ(H) = [dense_a, E^x] core [dense_b, E^y]ᵀ
+    core[:, 0, 0] = 1.0
+    core[:, 1, 1] = 1.0
+    idx = torch.arange(2, m, device=Q.device)
+    core[:, idx, idx] = -1.0
+    core[:, m:, m:] = Q.transpose(1, 2)
+    rtol = 1e3 * torch.finfo(Q.dtype).eps
+    inv_a, half_a = _factor_gram(_gram_with_diagonals(dense_a), rtol)
+    inv_b, half_b = _factor_gram(_gram_with_diagonals(dense_b), rtol)
+    U, sig, Vh = torch.linalg.svd(half_a.transpose(1, 2) @ core @ half_b)
+    A = _combine(inv_a @ (U[:, :, :2] * sig[:, None, :2]), dense_a)
+    B = _combine(inv_b @ Vh[:, :2].transpose(1, 2), dense_b)
+    return A, B
+
+
+def _simultaneous_basis(M1: torch.Tensor, M2: torch.Tensor) -> torch.Tensor | None:
+    """``V`` with ``Vᵀ M1 V = I`` and ``Vᵀ M2 V`` diagonal, trying ``M1`` then ``M2`` as the SPD one."""
+    for spd, other in ((M1, M2), (M2, M1)):
+        L, info = torch.linalg.cholesky_ex(spd)
+        if bool((info != 0).any()):
+            continue
+        eye = torch.eye(L.shape[-1], dtype=L.dtype, device=L.device).expand_as(L)
+        L_inv = torch.linalg.solve_triangular(L, eye, upper=False)
+        _, Z = torch.linalg.eigh(L_inv @ other @ L_inv.transpose(1, 2))
+        V = L_inv.transpose(1, 2) @ Z
+        if bool(torch.isfinite(V).all()):
+            return V
+    return None
+
+
+def kronecker_bases(tensors: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Bases ``(V, W)`` that diagonalise the nearest Kronecker sum of ``H`` simultaneously.
+
+    ``A_1 ⊗ B_1 + A_2 ⊗ B_2`` (:func:`nearest_kronecker_sum`) is rewritten, by a ``2 × 2`` change of
+    basis of the pair, as ``Ã_1 ⊗ N_1 + Ã_2 ⊗ N_2`` with ``N_2`` the combination of the ``B_i``
+    nearest to the identity. If one of ``Ã_1, Ã_2`` and one of ``N_1, N_2`` is positive definite,
+    generalised eigenvectors give ``Vᵀ Ã_c V`` and ``Wᵀ N_c W`` diagonal, so in the basis
+    ``C = W Ĉ Vᵀ`` the Kronecker sum is the elementwise product ``Ĉ_ij (μ_i + λ_j)``: its exact
+    inverse costs four ``k³`` GEMMs, as for the separable part. Returns ``None`` when no such
+    pair is definite or the fit is degenerate.
+    """
+    A, B = nearest_kronecker_sum(tensors)
+    eye_y = torch.eye(B.shape[-1], dtype=B.dtype, device=B.device)
+    G = torch.einsum("baij,bcij->bac", B, B)
+    t, info = torch.linalg.solve_ex(G, torch.einsum("baij,ij->ba", B, eye_y))
+    if bool((info != 0).any()) or not bool(torch.isfinite(t).all()):
+        return None
+    # columns: new B basis in the old one (N_2 = t·B); A transforms with the inverse transpose
+    S = torch.stack([torch.stack([-t[:, 1], t[:, 0]], 1), t], 2)
+    S_inv, info = torch.linalg.inv_ex(S)
+    if bool((info != 0).any()):
+        return None
+    N = torch.einsum("bac,baij->bcij", S, B)
+    At = torch.einsum("bca,baij->bcij", S_inv, A)
+    V = _simultaneous_basis(At[:, 0], At[:, 1])
+    W = _simultaneous_basis(N[:, 1], N[:, 0])
+    if V is None or W is None:
+        return None
+    return V, W
+
+
+class SeparablePreconditioner:
+    """Inverse of the diagonal of ``H`` in a basis ``C = W Ĉ Vᵀ`` that nearly diagonalises it.
+
+    ``basis="kronecker"`` (the default): ``V``, ``W`` simultaneously diagonalise the nearest sum of
+    two Kronecker products of the **whole** operator (Van Loan–Pitsianis, :func:`kronecker_bases`,
+    DESIGN.md §2), so the preconditioner inverts that sum exactly up to its diagonal being
+    replaced by ``H``'s own (:func:`jacobi_in_basis`); measured on TOSCA cat0 → cat1 at 1e-8 it
+    cuts the CG iterations 2-2.5× against ``"separable"`` (k = 100, P = 128: 100 → 41), for an
+    ``O(P'² k² + k³)`` set-up. If that Kronecker sum is not definite enough to diagonalise it
+    falls back to ``"separable"``.
+
+    ``basis="separable"``: ``S_x = U_x D_x U_xᵀ`` and ``S_y = U_y D_y U_yᵀ``; ``C = U_y Ĉ U_xᵀ``
+    turns the separable part ``C ↦ C S_x + S_y C`` into the elementwise ``Ĉ_ij (d_y,i + d_x,j)``,
+    so dividing by that is its **exact inverse**. With ``include_rest`` (the default) the divisor
+    also gets the diagonal, in the same basis, of the non-separable terms:
+    ``((U_y²)ᵀ Q U_x²)_ij − Σ_p (U_yᵀ L_p U_y)_ii (U_xᵀ R_p U_x)_jj``, i.e. the exact Jacobi
+    preconditioner of ``H`` in that rotated basis (TOSCA, k = 50, P = 100: 169 -> 84 iterations).
+
+    Either way one application is four ``k³`` GEMMs.
 
     Args:
         tensors: the system ``(S_x, S_y, Q, left, right, rhs)``.
-        include_rest: add the diagonal of the mask and cross terms (else: separable part only).
+        include_rest: add the diagonal of the mask and cross terms (else: separable part only,
+            which implies ``basis="separable"``).
+        basis: ``"kronecker"`` or ``"separable"``.
     """
 
-    def __init__(self, tensors: tuple[torch.Tensor, ...], include_rest: bool = True) -> None:
+    def __init__(self, tensors: tuple[torch.Tensor, ...], include_rest: bool = True,
+                 basis: str = "kronecker") -> None:
         S_x, S_y, Q, left, right, _ = tensors
-        d_x, self.U_x = torch.linalg.eigh(S_x)
-        d_y, self.U_y = torch.linalg.eigh(S_y)
-        denom = d_y[:, :, None] + d_x[:, None, :]
-        if include_rest:
-            Ux, Uy = self.U_x, self.U_y
-            denom = denom + Uy.square().transpose(1, 2) @ Q @ Ux.square()
-            if left.shape[1] > 0:
-                l_diag = ((left @ Uy[:, None]) * Uy[:, None]).sum(-2)  # (B, P', k_y)
-                r_diag = ((right @ Ux[:, None]) * Ux[:, None]).sum(-2)  # (B, P', k_x)
-                denom = denom - l_diag.transpose(1, 2) @ r_diag
+        bases = kronecker_bases(tensors) if basis == "kronecker" and include_rest else None
+        #: which basis was used in the end
+        self.basis = "separable" if bases is None else "kronecker"
+        if bases is not None:
+            self.U_x, self.U_y = bases
+            denom = jacobi_in_basis(tensors, self.U_x, self.U_y)
+        else:
+            d_x, self.U_x = torch.linalg.eigh(S_x)
+            d_y, self.U_y = torch.linalg.eigh(S_y)
+            denom = d_y[:, :, None] + d_x[:, None, :]
+            if include_rest:
+                denom = jacobi_in_basis(tensors, self.U_x, self.U_y)
         floor = denom.abs().amax((1, 2), keepdim=True) * torch.finfo(denom.dtype).eps
         self.inv_denom = 1.0 / torch.maximum(denom, floor)
 
@@ -60,6 +201,7 @@ class SeparablePreconditioner:
         """A copy with its factors cast to ``dtype`` (for the float32 inner solves)."""
         out = object.__new__(SeparablePreconditioner)
         out.U_x, out.U_y, out.inv_denom = (t.to(dtype) for t in (self.U_x, self.U_y, self.inv_denom))
+        out.basis = self.basis
         return out
 
 
