@@ -216,6 +216,30 @@ def test_gradcheck_mixed_precision_cg():
     assert torch.autograd.gradcheck(lambda a, b: layer(a, b, bx, by), (fx, fy), fast_mode=True)
 
 
+@pytest.mark.parametrize("solver", ["dense", "cg"])
+def test_channel_pair_compression_is_exact_with_gradients(other_pair, solver):
+    """12 channels spanned by 4 pairs: C and both feature gradients match the uncompressed layer."""
+    from torch_fmaps.fmap.layer import _Shape, compress_channel_pairs
+
+    p = other_pair
+    g = torch.Generator().manual_seed(3)
+    mix = torch.randn(4, 12, generator=g, dtype=torch.float64)
+    fx = (p["fx"][:, :4] @ mix).requires_grad_()
+    fy = (p["fy"][:, :4] @ mix).requires_grad_()
+    sx, sy = compress_channel_pairs(_Shape(fx[None], BasisBatch.from_bases([p["bx"]], p["bx"].n), None),
+                                    _Shape(fy[None], BasisBatch.from_bases([p["by"]], p["by"].n), None))
+    assert sx.feat.shape[-1] == 4 and sy.feat.shape[-1] == 4
+    out = []
+    for compress in (True, False):
+        layer = CommutativeFMapLayer(solver=solver, tol=1e-13, fix_constant=True, laplacian="resolvent",
+                                     compress_channels=compress)
+        C = layer(fx, fy, p["bx"], p["by"])
+        w = torch.randn(C.shape, generator=torch.Generator().manual_seed(4), dtype=C.dtype)
+        out.append((C.detach(), *torch.autograd.grad((C * w).sum(), (fx, fy))))
+    for a, b in zip(*out):
+        assert rel(a, b) < 1e-8
+
+
 def test_auto_picks_by_size():
     assert choose_solver(20 * 20, 100) == "dense"
     assert choose_solver(50 * 50, 100) == "cg"

@@ -257,7 +257,7 @@ def pcg(tensors: tuple[torch.Tensor, ...], rhs: torch.Tensor, precond: Separable
 
 
 #: Mixed precision is used (``mixed="auto"``) for float64 systems from this many unknowns ``k_y k_x``.
-MIXED_MIN_UNKNOWNS = 2500
+MIXED_MIN_UNKNOWNS = 2000
 
 #: Relative residual reduction asked of each float32 inner solve of :func:`pcg_mixed`.
 MIXED_INNER_TOL = 1e-4

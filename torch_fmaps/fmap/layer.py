@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence, Union
 
 import torch
@@ -37,6 +37,43 @@ class _Shape:
         """``(B,)`` sign of the first eigenvector (its mean)."""
         s = torch.sign((self.basis.mass * self.basis.evecs[..., 0]).sum(1))
         return torch.where(s == 0, torch.ones_like(s), s)
+
+
+#: Relative singular-value threshold of :func:`compress_channel_pairs`.
+CHANNEL_PAIR_RTOL = {torch.float64: 1e-14, torch.float32: 1e-7}
+
+
+def compress_channel_pairs(sx: _Shape, sy: _Shape) -> tuple[_Shape, _Shape]:
+    """The same energy from fewer channels: ``(F, G) → (F W, G W)`` with ``W`` orthonormal ``(P, r)``.
+
+    Every term of the energy, its weight normalisation and hence ``C`` depend on the channels
+    only through sums over ``p`` of quadratic forms in the pair ``z_p = (f_p, g_p)`` (descriptor
+    fit, ``Σ_p X_p²``, ``Σ_p X_p ⊗ Y_p``, the traces and norms of the scales ``τ``), i.e. through
+    ``Z Zᵀ`` with ``Z = [F; G]`` ``(n_x + n_y, P)``. So ``Z → Z W`` with ``W`` the right singular
+    vectors of ``Z`` (rows weighted by ``√mass``, padding excluded) for the singular values above
+    :data:`CHANNEL_PAIR_RTOL` changes nothing but round-off, and the gradient through ``Z W``
+    (``W`` held fixed) is the exact one, since ``Z W Wᵀ = Z``. WKS with 100 energies on both
+    shapes has ``r`` ≈ 50 (k = 100, P = 128 on TOSCA), so the operators, the system, the implicit
+    gradient and the operators' backward all work on ``r`` instead of ``P`` channels. Skipped
+    (inputs returned) unless it saves at least a quarter of the channels.
+    """
+    fx, fy = sx.feat, sy.feat
+    B, _, P = fx.shape
+    if P < 8:
+        return sx, sy
+    with torch.no_grad():
+        Z = torch.cat([fx * sx.basis.mass.clamp_min(0).sqrt()[..., None],
+                       fy * sy.basis.mass.clamp_min(0).sqrt()[..., None]], dim=1)
+        if Z.shape[1] < P:
+            return sx, sy
+        R = torch.linalg.qr(Z, mode="r")[1]
+        _, sig, Vh = torch.linalg.svd(R)
+        rtol = CHANNEL_PAIR_RTOL.get(fx.dtype, 1e-7)
+        r = max(1, int((sig > rtol * sig[:, :1]).sum(1).max()))
+    if r > 0.75 * P:
+        return sx, sy
+    W = Vh[:, :r].transpose(1, 2)  # (B, P, r)
+    return replace(sx, feat=fx @ W), replace(sy, feat=fy @ W)
 
 
 class CommutativeFMapLayer(nn.Module):
@@ -84,7 +121,10 @@ class CommutativeFMapLayer(nn.Module):
         mixed_precision: CG iterations in float32 with float64 iterative refinement of the true
             residual, so the float64 ``tol`` is still met (:func:`~torch_fmaps.fmap.cg.pcg_mixed`;
             ~1.5x faster at k = 100). ``"auto"`` (default): float64 systems of at least
-            ``k_y k_x = 2500`` unknowns; ``True``/``False`` force it on/off (float64 only).
+            ``k_y k_x = 2000`` unknowns; ``True``/``False`` force it on/off (float64 only).
+        compress_channels: replace the ``P`` channel pairs by the ``r`` orthonormal combinations
+            that span them (:func:`compress_channel_pairs`; exact up to round-off, gradients
+            included) before building operators. Default ``True``.
         compute_dtype: build and solve the system in this dtype (e.g. ``torch.float64`` for
             float32 features: the system is often ill-conditioned, cond ~1e5, so float32
             round-off alone can move ``C`` by 1e-2); ``C`` is returned in the features' dtype and
@@ -107,7 +147,7 @@ class CommutativeFMapLayer(nn.Module):
                  bidirectional: bool = False, fix_constant: bool = False,
                  solver: SolverKind = "auto", tol: float | None = None, max_iter: int = 1000,
                  compute_dtype: torch.dtype | None = None,
-                 mixed_precision: bool | str = "auto") -> None:
+                 mixed_precision: bool | str = "auto", compress_channels: bool = True) -> None:
         super().__init__()
         if laplacian not in ("squared", "resolvent"):
             raise ShapeError(f"laplacian must be 'squared' or 'resolvent', got {laplacian!r}.")
@@ -127,6 +167,7 @@ class CommutativeFMapLayer(nn.Module):
         self.solver, self.tol, self.max_iter = solver, tol, max_iter
         self.compute_dtype = compute_dtype
         self.mixed_precision = mixed_precision
+        self.compress_channels = compress_channels
         #: Diagnostics of the last solve(s): solver used, CG iterations and residuals.
         self.last_info: list[dict] = []
 
@@ -196,6 +237,8 @@ class CommutativeFMapLayer(nn.Module):
             raise ShapeError(f"feat_x {tuple(feat_x.shape)} and feat_y {tuple(feat_y.shape)} must have "
                              "the same batch size and the same number of channels P (channel p of "
                              "x corresponds to channel p of y).")
+        if self.compress_channels:
+            sx, sy = compress_channel_pairs(sx, sy)
         terms = EnergyTerms(sx.desc, sy.desc, sx.basis.evals, sy.basis.evals, self.w_desc, self.w_lap,
                             self._families(sx, sy), self.laplacian, self.resolvent_gamma)
         return terms, normalised_weights(terms, self.normalise_weights), sx, sy
