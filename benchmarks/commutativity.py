@@ -342,6 +342,7 @@ def run_paper(args, dataset, pairs, evaluate: Evaluator) -> dict:
     outdir.mkdir(parents=True, exist_ok=True)
     tag = "e2e" if args.e2e_only else "commutativity"
     plot_curves(rows, descs, ours, pyfm, outdir / f"pck_{tag}.png",
+                f"TOSCA_r, {len(ours.strict)} pairs" if args.e2e_only else
                 f"TOSCA_r, {len(pairs)} pairs, k = {args.k}")
     (outdir / f"{tag}.json").write_text(json.dumps(out, indent=1, default=str))
     print(f"\nwrote {outdir / f'pck_{tag}.png'} and {outdir / f'{tag}.json'}")
@@ -413,8 +414,18 @@ def sweep_configs() -> list[tuple[str, MatchConfig]]:
 def run_sweep(args, dataset, pairs, evaluate: Evaluator) -> dict:
     configs = sweep_configs()
     if args.sweep_only:
-        keep = set(args.sweep_only.split(";"))
-        configs = [c for c in configs if c[0] in keep]
+        known = dict(configs)
+        configs = []
+        for name in args.sweep_only.split(";"):
+            if name in known:
+                configs.append((name, known[name]))
+            else:  # "k=100,zoomout_samples=1000": overrides of the defaults
+                over = {}
+                for item in name.split(","):
+                    key, value = item.split("=")
+                    field_type = type(getattr(MatchConfig(), key))
+                    over[key] = field_type(float(value)) if field_type in (int, float) else field_type(value)
+                configs.append((name, replace(MatchConfig(), **over)))
     names = sorted({n for p in pairs for n in p})
     k_basis = max(max(c.k, c.k_final) for _, c in configs)
     bases = precompute_bases(dataset, names, k_basis, Path(args.cache))
@@ -464,7 +475,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out", help="output folder for the PNG and JSON (default out/)")
     ap.add_argument("--sweep", action="store_true", help="run the MatchConfig sweep instead")
     ap.add_argument("--sweep-pairs", type=int, default=16, help="pairs of the sweep (default 16)")
-    ap.add_argument("--sweep-only", default="", help="';'-separated sweep setting names to run")
+    ap.add_argument("--sweep-only", default="", help="';'-separated sweep setting names to run, or combinations of "
+                    "overrides such as 'k=100,zoomout_samples=1000'")
     args = ap.parse_args(argv)
 
     if not Path(args.data, "off").is_dir():
