@@ -20,8 +20,11 @@ DENSE_MAX_UNKNOWNS = 900
 def default_tol(dtype: torch.dtype) -> float:
     """Default CG tolerance (relative residual): ``1e-8`` in float64, ``1e-5`` in float32.
 
-    Measured on a 5k-vertex TOSCA pair (k = 100, P = 128): 1e-8 leaves a relative error of
-    ~1e-6 in ``C`` (1e-6: ~1e-4, 1e-4: ~1e-2), well below what a point map can resolve.
+    Measured on a 5k-vertex TOSCA pair (cat0 -> cat1, k = 100, P = 128; k = 50, P = 100), against
+    the point map ``fmap_to_p2p`` of a 1e-13 solution: 1e-8 leaves a relative error of ~1e-7 in
+    ``C`` and changes no vertex; 1e-6 (error ~5e-6) is the loosest tolerance that changes none,
+    1e-5 changes 2-16 of 5000, 1e-4 88-194. With the Kronecker preconditioner 1e-8 costs only
+    ~10 iterations more than 1e-6 (41 vs 32 at k = 100), so the default keeps the margin.
     """
     return 1e-8 if dtype == torch.float64 else 1e-5
 
@@ -29,13 +32,15 @@ def default_tol(dtype: torch.dtype) -> float:
 def choose_solver(n_unknowns: int, n_pairs: int) -> Literal["dense", "cg"]:
     """The solver ``"auto"`` picks for ``n_unknowns = k_y k_x`` and ``n_pairs = P'`` cross terms.
 
-    Dense costs ``P' N² + N³ / 3`` flops (``N = k_y k_x``) and ``16 N²`` bytes; CG costs 50-130
-    products of ``4 P' k³`` each (compressed ``P'``) plus one adjoint solve for the backward pass.
-    Measured on this project's 2-core CPU (TOSCA cat0 -> cat1, 5k vertices, P = 64, float64,
-    one thread, forward): k = 20: dense 0.067 s, CG 0.105 s; k = 30: dense 0.157 s, CG 0.145 s;
-    k = 40: dense 0.36 s, CG 0.24 s; k = 50 (P = 100): dense 0.42 s, CG 0.22 s. So dense up to
-    ``N = 900`` (k = 30, where it is also exact and has the cheaper backward), CG above; dense
-    at k >= 125 would need > 4 GB and is never chosen.
+    Dense costs ``P' N² + N³ / 3`` flops (``N = k_y k_x``) and ``16 N²`` bytes; CG costs 30-120
+    products of ``4 P' k³`` each (compressed ``P'``, Kronecker preconditioner) plus one adjoint
+    solve for the backward pass. Measured on this project's 2-core CPU (TOSCA cat0 -> cat1, 5k
+    vertices, P = 64, float64, one thread; forward / forward+backward): k = 20: dense 0.052 /
+    0.085 s, CG 0.046 / 0.149 s; k = 30: dense 0.061 / 0.118 s, CG 0.046 / 0.142 s; k = 40: dense
+    0.137 / 0.227 s, CG 0.102 / 0.173 s. CG's forward now wins from k = 20, but with gradients
+    (the layer's use) dense wins up to k = 30, so dense up to ``N = 900`` (where it is also exact
+    and has the cheaper backward), CG above; dense at k >= 125 would need > 4 GB and is never
+    chosen.
     """
     del n_pairs  # the measured cut-over depends on k only to first order
     return "dense" if n_unknowns <= DENSE_MAX_UNKNOWNS else "cg"
