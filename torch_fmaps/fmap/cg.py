@@ -1,11 +1,16 @@
 """Matrix-free solver: preconditioned conjugate gradients on ``H(C)``, implicit gradient.
 
 Memory ``O(P' k²)`` (the operators themselves; no ``k⁴`` array), ``O(P' k³)`` per product. The
-preconditioner is the exact inverse of the separable part ``C ↦ C S_x + S_y C``: with
-``S_x = U_x D_x U_xᵀ`` and ``S_y = U_y D_y U_yᵀ``,
-``C = U_y [(U_yᵀ R U_x) / (d_y,i + d_x,j)] U_xᵀ`` (four ``k³`` GEMMs). The backward pass solves the
-adjoint system ``H g = ∂L/∂C`` with the same preconditioner and applies
-:func:`~torch_fmaps.fmap.system.system_vjp`; the iterations themselves are never differentiated.
+preconditioner (:class:`SeparablePreconditioner`) is the exact Jacobi preconditioner of ``H`` in
+a basis ``C = W Ĉ Vᵀ`` that simultaneously diagonalises the nearest sum of two Kronecker
+products of ``H`` (Van Loan–Pitsianis; four ``k³`` GEMMs per application), or, if that fit is
+not definite, the eigenbasis of the separable part ``C ↦ C S_x + S_y C`` (whose exact inverse is
+then ``C = U_y [(U_yᵀ R U_x) / (d_y,i + d_x,j)] U_xᵀ`` up to the diagonal correction). Float64
+systems from :data:`MIXED_MIN_UNKNOWNS` unknowns iterate in float32 with float64 iterative
+refinement of the true residual (:func:`pcg_mixed`), so the float64 tolerance still holds. The
+backward pass solves the adjoint system ``H g = ∂L/∂C`` with the same preconditioner (and float32
+copies) and applies :func:`~torch_fmaps.fmap.system.system_vjp`; the iterations themselves are
+never differentiated.
 """
 
 from __future__ import annotations
