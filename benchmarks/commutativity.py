@@ -45,6 +45,19 @@ shape and reported separately; for the end-to-end rows everything, cold.
 ``--sweep`` instead runs one-at-a-time variations of ``MatchConfig`` on ``--sweep-pairs`` pairs
 (default 16, a sub-subset of the 64) to choose the defaults.
 
+Measured 2026-12-15 on the shared 2-core machine (load average 4-5, OMP_NUM_THREADS=1):
+
+- 64 pairs, k = 100, layer only, strict / symmetric-allowed error ×100: P=1 45.2/32.1 → 34.8/22.0
+  with commutativity (better on 48/64 pairs), P=2 33.0/18.8 → 24.3/9.5 (53/64), P=10 36.9/31.0 →
+  19.7/4.5 (62/64), P=100 40.9/35.0 → 19.6/4.5 (63/64). Value preservation alone with P ≤ 2 is
+  under-determined (P·k equations for k² unknowns): its minimiser is set by the ridge and the
+  solver, so those two rows move by tens of points per pair between solver versions.
+- 16 pairs, cold, end to end: our default 12.4/2.9 in 26.8 s per pair, pyFM's same pipeline
+  12.8/3.2 in 35.7 s (pyFM/ours 1.33× on totals).
+- Sweep (16 pairs): k = 100 with zoomout_samples = 1000 gives 7.2/3.3 in 6.4 s per pair (bases
+  excluded) against the k = 50 default's 12.4/2.9 in 9.7 s: fewer left/right flips; w_orient = 0
+  doubles the strict error (27.7 vs 12.6 on 8 pairs) at an unchanged symmetric error.
+
 Run with ``OMP_NUM_THREADS=1`` on a shared machine::
 
     OMP_NUM_THREADS=1 python benchmarks/commutativity.py --pairs 8         # smoke run
