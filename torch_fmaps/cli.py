@@ -43,6 +43,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k", type=int, default=d.k, help=f"basis size of the commutativity solve (default {d.k})")
     p.add_argument("--k-final", type=int, default=d.k_final, help=f"basis size after ZoomOut (default {d.k_final})")
     p.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
+    p.add_argument("--zoomout-samples", type=int, default=d.zoomout_samples,
+                   help=f"vertices sampled per shape for ZoomOut iterations, 0 = all (default {d.zoomout_samples})")
     p.add_argument("--descriptor", choices=["learned", "wks"], default=DEFAULT_DESCRIPTOR,
                    help="per-vertex descriptor: the shipped model trained on procedural shapes, or the "
                         f"axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
@@ -51,7 +53,10 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="test-time adaptation steps of the learned model on the pair (default 0)")
     p.add_argument("--w-orient", type=float, default=d.w_orient,
                    help=f"orientation term weight, 0 = off (default {d.w_orient})")
-    p.add_argument("--cache", default=None, help="spectral cache directory (default $TORCH_FMAPS_CACHE)")
+    p.add_argument("--cache", default=None,
+                   help="cache directory for eigenbases and geodesics (default $TORCH_FMAPS_CACHE)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: on a small or busy machine more threads are slower)")
 
 
 def _config(args: argparse.Namespace):
@@ -62,7 +67,7 @@ def _config(args: argparse.Namespace):
     if args.k < 2 or args.k_final < args.k and not args.no_zoomout:
         raise TorchFmapsError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {args.k_final}.")
     return replace(MatchConfig(), k=args.k, k_final=args.k_final, zoomout=not args.no_zoomout,
-                   w_orient=args.w_orient, adapt_steps=args.adapt)
+                   w_orient=args.w_orient, adapt_steps=args.adapt, zoomout_samples=args.zoomout_samples)
 
 
 def _descriptor(args: argparse.Namespace):
@@ -223,6 +228,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``torch-fmaps`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "threads", None):
+        import torch
+
+        torch.set_num_threads(args.threads)
     try:
         return int(args.func(args) or 0)
     except TorchFmapsError as exc:

@@ -39,6 +39,7 @@ import torch
 from ._io import atomic_write
 from .errors import TorchFmapsError
 from .mesh import TriangleMesh
+from .spectral import CACHE_ENV
 
 #: PCK thresholds used by default: 101 points in [0, 0.25] (fractions of sqrt(area)).
 PCK_MAX_THRESHOLD = 0.25
@@ -250,12 +251,20 @@ def _fill_cache_entry(cache_dir: str, t_coef: float, mesh: TriangleMesh, sources
     GeodesicCache(cache_dir, max_shapes_in_memory=0, t_coef=t_coef)._entry(mesh, sources)
 
 
-_DEFAULT_CACHE = GeodesicCache()
+_DEFAULT_CACHES: dict[str | None, GeodesicCache] = {}
 
 
-def default_geodesic_cache() -> GeodesicCache:
-    """The process-wide in-memory :class:`GeodesicCache` used when none is passed."""
-    return _DEFAULT_CACHE
+def default_geodesic_cache(cache_dir: str | os.PathLike | None = None) -> GeodesicCache:
+    """The process-wide :class:`GeodesicCache` used when none is passed.
+
+    In memory, and on disk under ``<cache_dir>/geodesics`` (default ``$TORCH_FMAPS_CACHE``, the
+    same opt-in as the spectral cache), so repeated evaluations do not recompute geodesics.
+    """
+    root = cache_dir if cache_dir is not None else (os.environ.get(CACHE_ENV) or None)
+    key = None if root is None else str(Path(root) / "geodesics")
+    if key not in _DEFAULT_CACHES:
+        _DEFAULT_CACHES[key] = GeodesicCache(key)
+    return _DEFAULT_CACHES[key]
 
 
 # --------------------------------------------------------------------- errors
