@@ -358,7 +358,8 @@ class CGSolve(torch.autograd.Function):
         ctx.info = info
         if info is not None:
             info.update(iterations=iters, residual=rel, pairs=left.shape[1],
-                        compressed_pairs=left_c.shape[1])
+                        compressed_pairs=left_c.shape[1], preconditioner=precond.basis,
+                        mixed_precision=low is not None)
         ctx.save_for_backward(C, *tensors)
         return C
 

@@ -62,8 +62,9 @@ def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: f
             (:func:`~torch_fmaps.fmap.cg.pcg_mixed`; same float64 tolerance on the true residual).
             ``"auto"``: for float64 systems of at least
             :data:`~torch_fmaps.fmap.cg.MIXED_MIN_UNKNOWNS` unknowns.
-        info: optional dict that receives ``solver`` and, for CG, ``iterations``/``residual``
-            (and ``adjoint_*`` after the backward pass).
+        info: optional dict that receives ``solver`` and, for CG, ``iterations``/``residual``,
+            ``preconditioner`` (``"kronecker"`` or ``"separable"``), ``mixed_precision`` (and
+            ``adjoint_*`` after the backward pass).
     """
     B, ky, kx = system.shape
     kind = choose_solver(ky * kx, system.left.shape[1]) if solver == "auto" else solver
