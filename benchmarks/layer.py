@@ -76,7 +76,8 @@ def ours_worker(a: argparse.Namespace) -> dict:
     np.save(a.out, C.double().numpy())
     it = info.get("iterations")
     return dict(fwd=t_fwd, fwd_bwd=t_bwd, peak_mb=peak_fwd, solver=info["solver"],
-                iters=-1 if it is None else int(it), pairs=int(info.get("compressed_pairs", -1)))
+                iters=-1 if it is None else int(it), pairs=int(info.get("compressed_pairs", -1)),
+                precond=info.get("preconditioner"), mixed=info.get("mixed_precision"))
 
 
 def _pyfm_model(a: argparse.Namespace):
