@@ -89,3 +89,13 @@ def test_operator_cache_round_trip(tmp_path):
     with pytest.warns(UserWarning, match="corrupt"):
         c = prepare_operators(mesh, 10, cache_dir=tmp_path)
     assert torch.allclose(a.grad_x.to_dense(), c.grad_x.to_dense())
+
+
+def test_descriptor_model_is_scale_invariant(mesh):
+    from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+
+    torch.manual_seed(0)
+    model = DescriptorModel(ModelConfig(n_wks=16, k_diffusion=40, out_channels=8, width=16, n_blocks=2)).double()
+    small = model(model.operators(mesh))
+    big = model(model.operators(mesh.scaled(150.0)))  # TOSCA-sized: area x 22500
+    assert torch.allclose(small, big, rtol=1e-6, atol=1e-8)

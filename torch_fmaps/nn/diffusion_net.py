@@ -3,7 +3,8 @@
 Each block: learned per-channel heat diffusion (in the spectral basis), spatial-gradient features
 (rotation-invariant products of the diffused features' tangent gradients), and a per-vertex MLP
 with a residual connection. Everything is intrinsic when the input is (e.g. WKS), so the output
-is invariant to rigid motion and equivariant to vertex permutation.
+is invariant to rigid motion and equivariant to vertex permutation; diffusion times and gradients
+are measured in units of the shape's area, so with scale-free input it is invariant to scale too.
 """
 
 from __future__ import annotations
@@ -49,8 +50,10 @@ class GradientFeatures(nn.Module):
         self.im = nn.Linear(channels, channels, bias=False)
 
     def forward(self, x: torch.Tensor, ops: DiffusionOperators) -> torch.Tensor:
-        gx = torch.sparse.mm(ops.grad_x, x)
-        gy = torch.sparse.mm(ops.grad_y, x)
+        # gradients in units of sqrt(area): the features do not depend on the shape's scale
+        scale = ops.basis.mass.sum().sqrt()
+        gx = torch.sparse.mm(ops.grad_x, x) * scale
+        gy = torch.sparse.mm(ops.grad_y, x) * scale
         ax = self.re(gx) - self.im(gy)
         ay = self.re(gy) + self.im(gx)
         return torch.tanh(gx * ax + gy * ay)

@@ -68,7 +68,9 @@ class DescriptorModel(nn.Module):
         """``(n, P)`` descriptors of the shape whose operators are ``ops``."""
         dtype = next(self.parameters()).dtype
         ops = ops.to(dtype=dtype)
-        return self.net(wks(ops.basis, self.config.n_wks), ops)
+        # unit-L²(area) WKS columns scale as 1/sqrt(area): rescale so the input is scale-free
+        feats = wks(ops.basis, self.config.n_wks) * ops.basis.mass.sum().sqrt()
+        return self.net(feats, ops)
 
     def describe(self, mesh: TriangleMesh, basis: SpectralBasis) -> torch.Tensor:
         """Descriptor function for :func:`torch_fmaps.pipeline.match`: ``(mesh, basis) -> (n, P)``."""
