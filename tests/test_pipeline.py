@@ -122,3 +122,18 @@ def test_cli_model_option_and_missing_model(tmp_path, permuted_pair, capsys):
     assert "broken.pt: unreadable checkpoint" in capsys.readouterr().err
     assert cli_main(args + ["--descriptor", "wks", "--adapt", "3"]) == 2
     assert "--adapt needs a learned descriptor" in capsys.readouterr().err
+
+
+def test_cli_synth_then_eval_and_demo(tmp_path, capsys):
+    data = tmp_path / "synth"
+    assert cli_main(["synth", str(data), "--n", "1", "--n-verts", "900", "--no-sheet"]) == 0
+    rc = cli_main(["eval", str(data), "--k", "20", "--k-final", "30", "--out", str(tmp_path / "ev")])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "1 pairs of" in out and "mean geodesic error x100:" in out
+    assert (tmp_path / "ev" / "pck.png").stat().st_size > 5_000
+    rc = cli_main(["demo", "--n-verts", "900", "--k", "20", "--k-final", "30", "--out", str(tmp_path / "demo")])
+    assert rc == 0
+    lines = (tmp_path / "demo" / "map.txt").read_text().split()
+    assert all(s.isdigit() for s in lines)
+    assert (tmp_path / "demo" / "demo_match.png").stat().st_size > 5_000
