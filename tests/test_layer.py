@@ -13,7 +13,7 @@ from torch_fmaps.fmap.dense import IndefiniteSystemWarning
 from torch_fmaps.fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, choose_solver, pad_features
 from torch_fmaps.operators import multiplicative_operators
 
-from test_layer_helpers import bumpy_sphere, permuted_pair, random_features, rel
+from layer_helpers import bumpy_sphere, permuted_pair, random_features, rel
 
 K, P = 12, 8
 

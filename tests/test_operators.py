@@ -11,7 +11,7 @@ from torch_fmaps.errors import ShapeError
 from torch_fmaps.fmap import BasisBatch
 from torch_fmaps.operators import multiplicative_operators, orientation_operators
 
-from test_layer_helpers import bumpy_sphere, random_features
+from layer_helpers import bumpy_sphere, random_features
 
 
 @pytest.fixture(scope="module")
