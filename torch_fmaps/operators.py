@@ -220,14 +220,13 @@ def orientation_operators(feat: torch.Tensor, basis: _HasEvecsMass, faces: torch
     f_c = feat[faces]  # (m, 3, P)
     # ½ (f_{i+2} − f_{i+1}): coefficient of h_i in df ∧ dh on each triangle
     d = 0.5 * (f_c.roll(-2, dims=1) - f_c.roll(-1, dims=1))  # (m, 3, P)
+    # ∫_t φ_a = α_t · mean of φ_a at the corners: contract faces against it with one GEMM per
+    # channel block (faster than scattering to vertices and projecting there; same numbers)
+    face_mean = phi_c.mean(dim=1)  # (m, k)
     blocks = []
     for s in range(0, P, chunk):
         dc = d[..., s : s + chunk]
         lam = dc.transpose(1, 2) @ phi_c  # (m, c, k): α_t ⟨n × ∇f_p, ∇φ_b⟩ on each face
-        vert = lam.new_zeros((n, lam.shape[1] * k))
-        flat = lam.reshape(m, -1) / 3.0  # ∫_t φ_a = α_t · mean of φ_a at the corners
-        for i in range(3):
-            vert = vert.index_add(0, faces[:, i], flat)
-        blocks.append((evecs.T @ vert).unflatten(1, (-1, k)).transpose(0, 1))  # (c, k, k)
+        blocks.append((face_mean.T @ lam.reshape(m, -1)).unflatten(1, (-1, k)).transpose(0, 1))  # (c, k, k)
     ops = torch.cat(blocks, dim=0)
     return -ops if reversing else ops
