@@ -43,6 +43,9 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k", type=int, default=d.k, help=f"basis size of the commutativity solve (default {d.k})")
     p.add_argument("--k-final", type=int, default=d.k_final, help=f"basis size after ZoomOut (default {d.k_final})")
     p.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
+    p.add_argument("--zoomout-step", type=int, default=d.zoomout_step,
+                   help=f"basis functions added per ZoomOut iteration (default {d.zoomout_step}; 2 is "
+                        "~40 %% faster, 0.15 worse on TOSCA_r)")
     p.add_argument("--zoomout-samples", type=int, default=d.zoomout_samples,
                    help=f"vertices sampled per shape for ZoomOut iterations, 0 = all (default {d.zoomout_samples})")
     p.add_argument("--descriptor", choices=["learned", "wks"], default=DEFAULT_DESCRIPTOR,
@@ -67,7 +70,8 @@ def _config(args: argparse.Namespace):
     if args.k < 2 or args.k_final < args.k and not args.no_zoomout:
         raise TorchFmapsError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {args.k_final}.")
     return replace(MatchConfig(), k=args.k, k_final=args.k_final, zoomout=not args.no_zoomout,
-                   w_orient=args.w_orient, adapt_steps=args.adapt, zoomout_samples=args.zoomout_samples)
+                   w_orient=args.w_orient, adapt_steps=args.adapt, zoomout_samples=args.zoomout_samples,
+                   zoomout_step=args.zoomout_step)
 
 
 def _descriptor(args: argparse.Namespace):
