@@ -9,7 +9,7 @@ import torch
 import torch_fmaps.spectral as spectral
 from torch_fmaps import BasisError, MeshError, SpectralBasis, TriangleMesh, cotangent_laplacian
 
-from conftest import bumpy_sphere, icosphere, random_rotation
+from conftest import icosphere, random_rotation
 
 
 def test_laplacian_symmetric_psd_annihilates_constants(bumpy):

@@ -101,7 +101,6 @@ class _KhatriRaoGemm(torch.autograd.Function):
     @staticmethod
     def forward(ctx, w: torch.Tensor, evecs: torch.Tensor, iu: torch.Tensor, ju: torch.Tensor) -> torch.Tensor:
         B, n, P = w.shape
-        k = evecs.shape[-1]
         T = iu.numel()
         step = _chunk_rows(n, T)
         evecs_t = evecs.transpose(1, 2).contiguous()  # (B, k, n)

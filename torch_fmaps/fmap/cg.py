@@ -226,7 +226,6 @@ def pcg(tensors: tuple[torch.Tensor, ...], rhs: torch.Tensor, precond: Separable
     Returns:
         ``(X, iterations, relative_residual (B,))``.
     """
-    B = rhs.shape[0]
     dims = (1, 2)
     b_norm = rhs.square().sum(dims).sqrt()
     safe_norm = torch.where(b_norm > 0, b_norm, torch.ones_like(b_norm))

@@ -190,8 +190,8 @@ def _quadruped(rng: np.random.Generator) -> Creature:
     b.limits[neck] = np.radians(35)
     head_len = rng.uniform(0.1, 0.22)
     snout_dir = _rotate_towards(np.array([1.0, -0.3, 0.0]), rng, np.radians(15))
-    snout = b.chain(neck, [snout_dir], [head_len], [0.9 * r_neck * rng.uniform(1.0, 1.4),
-                                                    0.45 * r_neck], [np.radians(35)])[0]
+    b.chain(neck, [snout_dir], [head_len], [0.9 * r_neck * rng.uniform(1.0, 1.4),
+                                            0.45 * r_neck], [np.radians(35)])
     if rng.random() < 0.6:  # ears or horns
         r_ear = 0.25 * r_neck
         for side in (-1.0, 1.0):
