@@ -151,11 +151,12 @@ def match(
     small_x, small_y = basis_x.truncate(cfg.k), basis_y.truncate(cfg.k)
     if isinstance(descriptor, DescriptorModel):
         model = descriptor
+        ops = (model.operators(mesh_x, basis_x, cache_dir), model.operators(mesh_y, basis_y, cache_dir))
         if cfg.adapt_steps > 0:
-            model = adapt(model, mesh_x, mesh_y, basis_x, basis_y, steps=cfg.adapt_steps)
+            model = adapt(model, mesh_x, mesh_y, basis_x, basis_y, steps=cfg.adapt_steps, ops=ops)
             t = timer.lap("adapt", t)
         with torch.no_grad():
-            feat_x, feat_y = model.describe(mesh_x, basis_x), model.describe(mesh_y, basis_y)
+            feat_x, feat_y = model(ops[0]), model(ops[1])
     else:
         describe = descriptor or wks_descriptor(cfg.n_descriptors)
         with torch.no_grad():

@@ -10,6 +10,7 @@ from ..fmap import CommutativeFMapLayer
 from ..losses import UnsupervisedObjective
 from ..mesh import TriangleMesh
 from ..spectral import SpectralBasis
+from .geometry import DiffusionOperators
 from .model import DescriptorModel
 
 
@@ -24,7 +25,8 @@ def training_layer(model: DescriptorModel) -> tuple[CommutativeFMapLayer, int]:
 
 def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, basis_x: SpectralBasis,
           basis_y: SpectralBasis, *, steps: int = 10, lr: float = 1e-4,
-          objective: UnsupervisedObjective | None = None) -> DescriptorModel:
+          objective: UnsupervisedObjective | None = None,
+          ops: tuple[DiffusionOperators, DiffusionOperators] | None = None) -> DescriptorModel:
     """A copy of ``model`` fine-tuned for ``steps`` Adam steps on the unsupervised loss of one pair.
 
     No ground truth is used. The original model is left untouched.
@@ -35,12 +37,13 @@ def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, ba
             preferred, else recomputed).
         steps, lr: optimisation budget.
         objective: the loss (default: the training objective's default weights).
+        ops: the network operators of x and y when already built (else made here).
     """
     tuned = copy.deepcopy(model)
     tuned.train()
     layer, k = training_layer(model)
     objective = objective or UnsupervisedObjective()
-    ops_x, ops_y = tuned.operators(mesh_x, basis_x), tuned.operators(mesh_y, basis_y)
+    ops_x, ops_y = ops or (tuned.operators(mesh_x, basis_x), tuned.operators(mesh_y, basis_y))
     dtype = next(tuned.parameters()).dtype
     bx, by = basis_x.truncate(k).to(dtype=dtype), basis_y.truncate(k).to(dtype=dtype)
     opt = torch.optim.Adam(tuned.parameters(), lr=lr)
