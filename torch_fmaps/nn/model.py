@@ -72,10 +72,6 @@ class DescriptorModel(nn.Module):
         feats = wks(ops.basis, self.config.n_wks) * ops.basis.mass.sum().sqrt()
         return self.net(feats, ops)
 
-    def describe(self, mesh: TriangleMesh, basis: SpectralBasis) -> torch.Tensor:
-        """Descriptor function for :func:`torch_fmaps.pipeline.match`: ``(mesh, basis) -> (n, P)``."""
-        return self.forward(self.operators(mesh, basis))
-
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self, meta: dict[str, Any] | None = None) -> dict[str, Any]:
         return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
