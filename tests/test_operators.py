@@ -25,7 +25,7 @@ def basis(mesh) -> SpectralBasis:
 
 
 def test_multiplicative_matches_einsum_and_is_symmetric(basis, monkeypatch):
-    monkeypatch.setattr(operators, "KR_CHUNK_ENTRIES", 500)  # many vertex chunks
+    monkeypatch.setattr(operators, "BLOCK_ENTRIES", 500)  # many column blocks and vertex chunks
     F = random_features(basis.n, 5, 0)
     X = multiplicative_operators(F, basis)
     ref = torch.einsum("n,na,np,nb->pab", basis.mass, basis.evecs, F, basis.evecs)
@@ -48,7 +48,7 @@ def test_multiplicative_batched_and_padded(basis):
 
 
 def test_multiplicative_gradcheck_features_and_basis(basis, monkeypatch):
-    monkeypatch.setattr(operators, "KR_CHUNK_ENTRIES", 40)
+    monkeypatch.setattr(operators, "BLOCK_ENTRIES", 40)
     n, k = 30, 4
     F = random_features(n, 3, 2).requires_grad_()
     evecs = basis.evecs[:n, :k].clone().requires_grad_()

@@ -45,7 +45,7 @@ def l2_normalise(desc: torch.Tensor, mass: torch.Tensor) -> torch.Tensor:
     Returns:
         same shape as ``desc``; zero columns stay zero.
     """
-    norm2 = (mass.unsqueeze(-1) * desc.square()).sum(dim=-2, keepdim=True)
+    norm2 = mass.unsqueeze(-2).to(desc.dtype) @ desc.square()  # (…, 1, P), one GEMV
     return desc / norm2.sqrt().clamp_min(torch.finfo(desc.dtype).tiny ** 0.5)
 
 

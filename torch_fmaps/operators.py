@@ -4,10 +4,10 @@ Two families, both ``(P, k, k)`` (or batched ``(B, P, k, k)``) stacks with one o
 descriptor channel ``f_p``:
 
 - **multiplicative** (Nogneng & Ovsjanikov 2017): ``X_p = Φ⁺ Diag(f_p) Φ = Φᵀ A Diag(f_p) Φ``,
-  symmetric. All ``P`` operators come from one GEMM: the mass-weighted channels ``(A F)ᵀ`` ``(P, n)``
-  times the row-wise Khatri–Rao product ``Φ ⊙ Φ`` ``(n, k(k+1)/2)`` (row ``i`` holds the products
-  ``φ_a(i) φ_b(i)``, ``a <= b``), built in chunks of vertices so that memory stays
-  ``O(chunk · k²)``; the backward pass recomputes the chunks instead of storing them.
+  symmetric. The mass-weighted channels are first reduced to their numerical rank ``r``
+  (WKS channels are highly redundant), then blocks of columns ``φ_a ∘ (A f_q)`` ``(n, s r)`` meet
+  ``Φᵀ`` in one GEMM each (lower triangle only, mirrored), so memory stays ``O(n s r)`` beyond
+  the output; the backward pass recomputes what it needs instead of storing it.
 - **orientation-preserving** (Ren, Poulenard, Wonka & Ovsjanikov 2018): ``h ↦ ⟨n × ∇f_p, ∇h⟩``,
   discretised by Galerkin projection on piecewise-linear functions,
   ``X_p[a, b] = ∫ φ_a ⟨n × ∇f_p, ∇φ_b⟩``. On one triangle ``α ⟨n × ∇f, ∇h⟩`` is the discrete
@@ -28,23 +28,13 @@ import torch
 
 from .errors import ShapeError
 
-#: Target number of entries of one Khatri–Rao chunk (8 MB in float64).
-KR_CHUNK_ENTRIES = 1 << 20
+#: Target number of entries of one intermediate block (8 MB in float64).
+BLOCK_ENTRIES = 1 << 20
 
 
 class _HasEvecsMass(Protocol):
     evecs: torch.Tensor
     mass: torch.Tensor
-
-
-def _upper_indices(k: int, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(iu, ju, full)``: upper-triangle index pairs ``(T,)`` and the ``(k, k)`` map to them."""
-    iu, ju = torch.triu_indices(k, k, device=device)
-    full = torch.empty((k, k), dtype=torch.long, device=device)
-    t = torch.arange(iu.numel(), device=device)
-    full[iu, ju] = t
-    full[ju, iu] = t
-    return iu, ju, full
 
 
 #: Relative singular-value threshold below which channel combinations are treated as zero.
@@ -68,84 +58,88 @@ def _channel_basis(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
     return Q @ U[:, :, :r], sig[:, :r, None] * Vh[:, :r]
 
 
-def _chunk_rows(n: int, width: int) -> int:
-    return max(1, min(n, KR_CHUNK_ENTRIES // max(width, 1)))
+def _weighted_grams(w: torch.Tensor, evecs: torch.Tensor) -> torch.Tensor:
+    """``out[b, q] = Φ_bᵀ Diag(w[b, :, q]) Φ_b`` for ``w`` ``(B, n, r)``, ``evecs`` ``(B, n, k)`` → ``(B, r, k, k)``.
 
-
-def _khatri_rao_rows(phi_t: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-    """Row-wise Khatri–Rao product, transposed: ``out[b, t, i] = φ_a(i) φ_c(i)`` for ``t = (a, c)``, ``a <= c``.
-
-    ``phi_t`` is ``(B, k, m)`` (a chunk of ``m`` vertices), ``out`` ``(B, T, m)``; rows ``t`` are
-    in ``torch.triu_indices`` order. Built row block by row block (one broadcast product per
-    ``a``), so each entry is written once and nothing is gathered.
+    Blocks of ``s`` columns ``a`` of ``Φ``: ``Y = [φ_a ∘ w_q]`` ``(n, s r)`` and one GEMM
+    ``Φ[:, a0:]ᵀ Y`` give the entries ``(c, a)`` with ``c >= a0`` of every ``X_q``; the strict upper
+    triangle is mirrored at the end. ``n k² r`` multiply-adds (half of the full products, by
+    symmetry) in a few well-shaped GEMMs, memory ``O(BLOCK_ENTRIES)`` beyond the output.
     """
-    k = phi_t.shape[1]
-    t = 0
-    for a in range(k):
-        torch.mul(phi_t[:, a : a + 1], phi_t[:, a:], out=out[:, t : t + k - a])
-        t += k - a
+    B, n, r = w.shape
+    k = evecs.shape[-1]
+    evecs = evecs.contiguous()  # a truncated basis is a strided view: copy once, not per block
+    out = w.new_zeros((B, r, k, k))
+    step = max(1, min(k, BLOCK_ENTRIES // max(n * r, 1)))
+    for a0 in range(0, k, step):
+        a1 = min(k, a0 + step)
+        Y = (evecs[:, :, a0:a1, None] * w[:, :, None, :]).reshape(B, n, (a1 - a0) * r)
+        G = evecs[:, :, a0:].transpose(1, 2) @ Y  # (B, k - a0, (a1 - a0) r): rows c >= a0
+        out[:, :, a0:, a0:a1] = G.view(B, k - a0, a1 - a0, r).permute(0, 3, 1, 2)
+    lower = torch.tril(out, -1)
+    return torch.tril(out) + lower.transpose(-1, -2)
+
+
+def _quadratic_forms(G: torch.Tensor, evecs: torch.Tensor) -> torch.Tensor:
+    """``out[b, i, q] = φ_b(i)ᵀ G[b, q] φ_b(i)`` for ``G`` ``(B, r, k, k)`` → ``(B, n, r)``, chunked over ``i``."""
+    B, r, k, _ = G.shape
+    n = evecs.shape[1]
+    Gcat = G.transpose(1, 2).reshape(B, k, r * k)  # [a, (q, c)]
+    out = evecs.new_empty((B, n, r))
+    step = max(1, min(n, BLOCK_ENTRIES // max(r * k, 1)))
+    for s in range(0, n, step):
+        phi = evecs[:, s : s + step]
+        out[:, s : s + step] = ((phi @ Gcat).view(B, -1, r, k) * phi[:, :, None, :]).sum(-1)
     return out
 
 
-class _KhatriRaoGemm(torch.autograd.Function):
-    """``out[b, p, t] = Σ_i w[b, i, p] φ[b, i, a_t] φ[b, i, c_t]``, chunked over vertices ``i``.
+class _MultiplicationOperators(torch.autograd.Function):
+    """``out[b, p] = Φ_bᵀ Diag(w[b, :, p]) Φ_b`` ``(B, P, k, k)`` for ``w`` ``(B, n, P)``, ``evecs`` ``(B, n, k)``.
 
-    Each chunk is one GEMM ``(T, m) @ (m, r)`` against the chunk's Khatri–Rao rows; the backward
-    pass rebuilds the chunks instead of storing them. Redundant channels are handled exactly:
-    ``w = Q_r M`` (thin QR and SVD of ``R``, singular values below :data:`CHANNEL_RTOL` of the
-    largest dropped), the GEMM runs on the ``r`` columns of ``Q_r`` and ``M`` maps back to the ``P``
-    channels (WKS with 100 energies has ``r`` ≈ 25); the backward pass compresses ``∂L/∂out`` the
-    same way.
+    Redundant channels are handled exactly: ``w = Q_r M`` (thin QR and SVD of ``R``, singular
+    values below :data:`CHANNEL_RTOL` of the largest dropped), the products run on the ``r``
+    columns of ``Q_r`` and ``M`` maps back to the ``P`` channels (WKS with 100 energies has
+    ``r`` ≈ 25); the backward pass compresses ``∂L/∂out`` the same way and recomputes what it
+    needs instead of storing intermediates.
     """
 
     @staticmethod
-    def forward(ctx, w: torch.Tensor, evecs: torch.Tensor, iu: torch.Tensor, ju: torch.Tensor) -> torch.Tensor:
+    def forward(ctx, w: torch.Tensor, evecs: torch.Tensor) -> torch.Tensor:
         B, n, P = w.shape
-        T = iu.numel()
-        step = _chunk_rows(n, T)
-        evecs_t = evecs.transpose(1, 2).contiguous()  # (B, k, n)
+        k = evecs.shape[-1]
         basis, mix = _channel_basis(w)  # w = basis @ mix, basis (B, n, r)
-        r = basis.shape[-1]
-        buf = w.new_empty((B, T, step))
-        out_t = w.new_zeros((B, T, r))
-        for s in range(0, n, step):
-            m = min(step, n - s)
-            kr = _khatri_rao_rows(evecs_t[:, :, s : s + m], buf[:, :, :m])
-            out_t.baddbmm_(kr, basis[:, s : s + m])
-        ctx.save_for_backward(w, evecs, iu, ju)
-        return (out_t if mix is None else out_t @ mix).transpose(1, 2)
+        out = _weighted_grams(basis, evecs)
+        if mix is not None:
+            out = (mix.transpose(1, 2) @ out.reshape(B, -1, k * k)).reshape(B, P, k, k)
+        ctx.save_for_backward(evecs, basis, mix)
+        return out
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
-        w, evecs, iu, ju = ctx.saved_tensors
-        B, n, P = w.shape
-        k = evecs.shape[-1]
-        T = iu.numel()
+        evecs, basis, mix = ctx.saved_tensors
+        B, P, k, _ = grad_out.shape
+        n = evecs.shape[1]
         grad_w = grad_e = None
-        step = _chunk_rows(n, max(T, P * k))
+        # only the symmetric part of ∂L/∂X_p matters (X_p is symmetric)
+        G = 0.5 * (grad_out + grad_out.transpose(-1, -2))
         if ctx.needs_input_grad[0]:
-            grad_w = torch.empty_like(w)
-            # ∂L/∂X_p is linear in the operators, so it is as redundant as the channels: compress
-            g_basis, g_mix = _channel_basis(grad_out.transpose(1, 2))  # (B, T, P) = (B, T, r) @ (B, r, P)
-            evecs_t = evecs.transpose(1, 2).contiguous()
-            buf = w.new_empty((B, T, step))
+            # ∂L/∂w[i, p] = φ(i)ᵀ G_p φ(i); G is linear in the operators, so as redundant: compress
+            g_basis, g_mix = _channel_basis(G.reshape(B, P, k * k).transpose(1, 2))  # (B, k², r')
+            r = g_basis.shape[-1]
+            forms = _quadratic_forms(g_basis.transpose(1, 2).reshape(B, r, k, k), evecs)
+            grad_w = forms if g_mix is None else forms @ g_mix
         if ctx.needs_input_grad[1]:
-            # d out[p, (a, c)] / d φ_d = δ_ad φ_c + δ_cd φ_a  ->  Σ_p w_p (G_p + G_pᵀ) φ
-            G = grad_out.new_zeros((B, P, k, k))
-            G[:, :, iu, ju] = grad_out
-            Gs = (G + G.transpose(-1, -2)).transpose(1, 2).reshape(B, k, P * k)  # [d, (p, c)]
+            # ∂L/∂φ_d(i) = 2 Σ_p w[i, p] (G_p φ(i))_d, on the compressed channels w = basis @ mix
+            Gq = G if mix is None else (mix @ G.reshape(B, P, k * k)).reshape(B, -1, k, k)
+            r = Gq.shape[1]
+            Gcat = Gq.transpose(1, 2).reshape(B, k, r * k)  # [d, (q, c)]
             grad_e = torch.empty_like(evecs)
-        for s in range(0, n, step):
-            m = min(step, n - s)
-            if grad_w is not None:
-                kr = _khatri_rao_rows(evecs_t[:, :, s : s + m], buf[:, :, :m])
-                part = kr.transpose(1, 2) @ g_basis
-                grad_w[:, s : s + m] = part if g_mix is None else part @ g_mix
-            if grad_e is not None:
-                phi = evecs[:, s : s + m]
-                wphi = (w[:, s : s + m, :, None] * phi[:, :, None, :]).flatten(2)  # (B, m, P*k)
-                grad_e[:, s : s + m] = wphi @ Gs.transpose(1, 2)
-        return grad_w, grad_e, None, None
+            step = max(1, min(n, BLOCK_ENTRIES // max(r * k, 1)))
+            for s in range(0, n, step):
+                phi = evecs[:, s : s + step]
+                wphi = (basis[:, s : s + step, :, None] * phi[:, :, None, :]).flatten(2)  # (B, m, r k)
+                grad_e[:, s : s + step] = 2.0 * (wphi @ Gcat.transpose(1, 2))
+        return grad_w, grad_e
 
 
 def _batched(feat: torch.Tensor, evecs: torch.Tensor, mass: torch.Tensor, what: str
@@ -179,10 +173,7 @@ def multiplicative_operators(feat: torch.Tensor, basis: _HasEvecsMass) -> torch.
         the eigenvectors and the mass.
     """
     f, evecs, mass, single = _batched(feat, basis.evecs, basis.mass, "multiplicative_operators")
-    k = evecs.shape[-1]
-    iu, ju, full = _upper_indices(k, f.device)
-    upper = _KhatriRaoGemm.apply(mass[..., None] * f, evecs, iu, ju)  # (B, P, T)
-    ops = upper[..., full.flatten()].unflatten(-1, (k, k))
+    ops = _MultiplicationOperators.apply(mass[..., None] * f, evecs)  # (B, P, k, k)
     return ops[0] if single else ops
 
 

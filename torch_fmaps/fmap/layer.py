@@ -39,8 +39,15 @@ class _Shape:
         return torch.where(s == 0, torch.ones_like(s), s)
 
 
-#: Relative singular-value threshold of :func:`compress_channel_pairs`.
-CHANNEL_PAIR_RTOL = {torch.float64: 1e-14, torch.float32: 1e-7}
+def _all_finite(x: torch.Tensor) -> bool:
+    """``isfinite(x).all()``, by the ~10x cheaper test of the sum first (exact: only a non-finite sum is rechecked)."""
+    return bool(torch.isfinite(x.sum())) or bool(torch.isfinite(x).all())
+
+
+#: Singular values of the channel pairs below this fraction of the largest are dropped by
+#: :func:`compress_channel_pairs`; every term is quadratic in the channels, so the energy moves by
+#: at most this squared, relatively (``1e-14`` in float64, below the CG tolerance by far).
+CHANNEL_PAIR_RTOL = {torch.float64: 1e-7, torch.float32: 1e-4}
 
 
 def compress_channel_pairs(sx: _Shape, sy: _Shape) -> tuple[_Shape, _Shape]:
@@ -49,13 +56,15 @@ def compress_channel_pairs(sx: _Shape, sy: _Shape) -> tuple[_Shape, _Shape]:
     Every term of the energy, its weight normalisation and hence ``C`` depend on the channels
     only through sums over ``p`` of quadratic forms in the pair ``z_p = (f_p, g_p)`` (descriptor
     fit, ``Σ_p X_p²``, ``Σ_p X_p ⊗ Y_p``, the traces and norms of the scales ``τ``), i.e. through
-    ``Z Zᵀ`` with ``Z = [F; G]`` ``(n_x + n_y, P)``. So ``Z → Z W`` with ``W`` the right singular
-    vectors of ``Z`` (rows weighted by ``√mass``, padding excluded) for the singular values above
-    :data:`CHANNEL_PAIR_RTOL` changes nothing but round-off, and the gradient through ``Z W``
-    (``W`` held fixed) is the exact one, since ``Z W Wᵀ = Z``. WKS with 100 energies on both
-    shapes has ``r`` ≈ 50 (k = 100, P = 128 on TOSCA), so the operators, the system, the implicit
-    gradient and the operators' backward all work on ``r`` instead of ``P`` channels. Skipped
-    (inputs returned) unless it saves at least a quarter of the channels.
+    ``Z Zᵀ`` with ``Z = [F; G]`` ``(n_x + n_y, P)`` (rows weighted by ``√mass``, padding excluded).
+    So ``Z → Z W`` with ``W`` the leading eigenvectors of the Gram matrix ``Zᵀ Z`` (one GEMM and a
+    ``P × P`` eigendecomposition) moves ``Z Zᵀ``, hence every term, by less than
+    ``CHANNEL_PAIR_RTOL² = 1e-14`` relatively (float64), and the gradient through ``Z W`` (``W``
+    held fixed) misses only the components along the dropped directions, of relative size below
+    ``CHANNEL_PAIR_RTOL`` (``Z W Wᵀ = Z`` up to that). WKS with 100 energies on both shapes keeps
+    ``r`` ≈ 40 (k = 50, P = 100 on TOSCA), so the operators, the system, the implicit gradient and
+    the operators' backward all work on ``r`` instead of ``P`` channels. Skipped (inputs
+    returned) unless it saves at least a quarter of the channels.
     """
     fx, fy = sx.feat, sy.feat
     B, _, P = fx.shape
@@ -64,15 +73,12 @@ def compress_channel_pairs(sx: _Shape, sy: _Shape) -> tuple[_Shape, _Shape]:
     with torch.no_grad():
         Z = torch.cat([fx * sx.basis.mass.clamp_min(0).sqrt()[..., None],
                        fy * sy.basis.mass.clamp_min(0).sqrt()[..., None]], dim=1)
-        if Z.shape[1] < P:
-            return sx, sy
-        R = torch.linalg.qr(Z, mode="r")[1]
-        _, sig, Vh = torch.linalg.svd(R)
-        rtol = CHANNEL_PAIR_RTOL.get(fx.dtype, 1e-7)
-        r = max(1, int((sig > rtol * sig[:, :1]).sum(1).max()))
+        lam, V = torch.linalg.eigh(Z.transpose(1, 2) @ Z)  # ascending
+        rtol = CHANNEL_PAIR_RTOL.get(fx.dtype, 1e-4)
+        r = max(1, int((lam > rtol**2 * lam[:, -1:]).sum(1).max()))
     if r > 0.75 * P:
         return sx, sy
-    W = Vh[:, :r].transpose(1, 2)  # (B, P, r)
+    W = V[:, :, P - r :].flip(-1)  # (B, P, r), largest first
     return replace(sx, feat=fx @ W), replace(sy, feat=fy @ W)
 
 
@@ -185,7 +191,7 @@ class CommutativeFMapLayer(nn.Module):
         if not feat.is_floating_point():
             raise ShapeError(f"feat_{name} must be floating point, got {feat.dtype}.")
         f = feat[None] if feat.ndim == 2 else feat
-        if not bool(torch.isfinite(feat).all()):
+        if not _all_finite(feat):
             raise ShapeError(f"feat_{name} contains NaN or inf values; check the network or the "
                              "descriptors that produced it (a NaN would make every entry of C NaN).")
         if self.compute_dtype is not None:
