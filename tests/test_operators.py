@@ -128,12 +128,14 @@ def test_orientation_tells_a_map_from_its_mirror_image():
 
 def test_multiplicative_with_redundant_channels_is_exact(basis):
     """12 channels spanning only 4 directions take the rank-compressed path; same result, same
-    gradient as the direct formula."""
+    gradients (features and eigenvectors) as the direct formula."""
     F = (random_features(basis.n, 4, 9) @ random_features(4, 12, 10)).requires_grad_()
-    X = multiplicative_operators(F, basis)
-    ref = torch.einsum("n,na,np,nb->pab", basis.mass, basis.evecs, F, basis.evecs)
+    evecs = basis.evecs.clone().requires_grad_()
+    X = multiplicative_operators(F, SpectralBasis(evecs, basis.evals, basis.mass))
+    ref = torch.einsum("n,na,np,nb->pab", basis.mass, evecs, F, evecs)
     assert torch.allclose(X, ref, atol=1e-12)
     G = torch.randn_like(X)
-    (g,) = torch.autograd.grad((X * G).sum(), F)
-    (g_ref,) = torch.autograd.grad((ref * G).sum(), F)
-    assert torch.allclose(g, g_ref, atol=1e-12)
+    g = torch.autograd.grad((X * G).sum(), (F, evecs))
+    g_ref = torch.autograd.grad((ref * G).sum(), (F, evecs))
+    for a, b in zip(g, g_ref):
+        assert torch.allclose(a, b, atol=1e-12)

@@ -211,3 +211,54 @@ def test_tosca_matches_pyfm_eigenvalues(data_dir):
     ours = SpectralBasis.from_mesh(TriangleMesh.load(path), k=50).evals.numpy()
     ref = pyfm_mesh.TriMesh.load(str(path)).process(k=50).eigenvalues
     assert np.max(np.abs(ours[1:] - ref[1:]) / ref[1:]) < 1e-6
+
+
+def _standard_form(mesh: TriangleMesh):
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as sla
+
+    W, mass = cotangent_laplacian(mesh.verts.numpy(), mesh.faces.numpy())
+    D = sp.diags(1.0 / np.sqrt(mass))
+    L = (D @ W @ D).tocsc()
+    sigma = -0.01 * 4 * np.pi / mass.sum()
+    lu = sla.splu((L - sigma * sp.eye(L.shape[0], format="csc")).tocsc())
+    return L, lu.solve, sigma, mass
+
+
+@pytest.mark.parametrize("k", [10, 40])
+def test_block_lanczos_matches_dense_eigh(bumpy, k):
+    """The default eigen-solver against LAPACK on the dense matrix: eigenvalues and eigenvectors."""
+    L, solve, sigma, mass = _standard_form(bumpy)
+    evals, vecs = spectral.block_lanczos(L, solve, k, sigma, np.sqrt(mass) + 0.1)
+    order = np.argsort(evals)
+    evals, vecs = evals[order], vecs[:, order]
+    ref_vals, ref_vecs = np.linalg.eigh(L.toarray())
+    assert np.allclose(evals, ref_vals[:k], rtol=1e-10, atol=1e-10)
+    assert np.allclose(vecs.T @ vecs, np.eye(k), atol=1e-12)
+    # each eigenvector equals the reference up to sign (the bumpy sphere has simple eigenvalues)
+    assert np.allclose(np.abs(np.sum(vecs * ref_vecs[:, :k], axis=0)), 1.0, atol=1e-9)
+
+
+def test_block_lanczos_deflates_an_exact_eigenvector_start(bumpy):
+    """Starting from the constant mode itself (an invariant subspace) still finds all k pairs."""
+    L, solve, sigma, mass = _standard_form(bumpy)
+    evals, _ = spectral.block_lanczos(L, solve, 20, sigma, np.sqrt(mass))
+    assert np.allclose(np.sort(evals), np.linalg.eigvalsh(L.toarray())[:20], rtol=1e-10, atol=1e-10)
+
+
+def test_block_lanczos_finds_sevenfold_eigenvalues():
+    """Multiplicity 7 > the block size 4 (the sphere's l = 3): all copies found, none skipped."""
+    sphere = icosphere(3)
+    L, solve, sigma, mass = _standard_form(sphere)
+    evals, _ = spectral.block_lanczos(L, solve, 25, sigma, np.sqrt(mass) + 0.1)
+    assert np.allclose(np.sort(evals), np.linalg.eigvalsh(L.toarray())[:25], rtol=1e-9, atol=1e-9)
+
+
+def test_arpack_fallback_gives_the_same_basis(bumpy, monkeypatch):
+    """When the block solver gives up (returns None) ARPACK takes over with the same result."""
+    W, mass = cotangent_laplacian(bumpy.verts.numpy(), bumpy.faces.numpy())
+    evals, evecs = spectral.eigenbasis(W, mass, 30)
+    monkeypatch.setattr(spectral, "block_lanczos", lambda *a, **kw: None)
+    evals_a, evecs_a = spectral.eigenbasis(W, mass, 30)
+    assert np.allclose(evals, evals_a, rtol=1e-10, atol=1e-12)
+    assert np.allclose(np.abs(np.sum(mass[:, None] * evecs * evecs_a, axis=0)), 1.0, atol=1e-8)
