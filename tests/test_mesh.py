@@ -187,3 +187,26 @@ def test_wrong_array_shapes():
 
 def test_mesh_error_is_value_error():
     assert issubclass(MeshError, ValueError)
+
+
+def test_fast_off_reader_matches_trimesh(tmp_path):
+    """The numpy OFF path gives trimesh's arrays; anything unusual is left to trimesh."""
+    import trimesh
+
+    from torch_fmaps.mesh import _read_ascii_off
+
+    mesh = bumpy_sphere(2).permuted(torch.randperm(162, generator=torch.Generator().manual_seed(1)))
+    path = tmp_path / "m.off"
+    mesh.save(path)
+    text = path.read_text().splitlines()
+    path.write_text("\n".join([text[0], "# a comment", *text[1:3], "   " + text[3] + "  # trailing"] + text[4:]))
+    verts, faces = _read_ascii_off(path)
+    ref = trimesh.load(path, process=False, maintain_order=True, force="mesh")
+    assert np.array_equal(verts, np.asarray(ref.vertices)) and np.array_equal(faces, np.asarray(ref.faces))
+    assert torch.equal(TriangleMesh.load(path).faces, mesh.faces)
+    quad = write(tmp_path, "quad.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
+    coff = write(tmp_path, "c.off", "COFF\n3 1 0\n0 0 0 1 1 1 1\n1 0 0 1 1 1 1\n0 1 0 1 1 1 1\n3 0 1 2\n")
+    short = write(tmp_path, "short.off", "OFF\n3 2 0\n" + TRI + "3 0 1 2\n")
+    for p in (quad, coff, short):
+        assert _read_ascii_off(p) is None
+    assert TriangleMesh.load(quad).n_faces == 2  # trimesh triangulates the quad

@@ -322,3 +322,17 @@ def test_sinkhorn_zoomout_recovers_permutation(iso_pair):
     C, p2p = sinkhorn_zoomout(C0, basis_x, basis_y, k_final=K, step=3)
     assert C.shape == (K, K)
     assert torch.equal(p2p, perm)
+
+
+def test_orientation_agreement_tells_a_map_from_its_mirror_image():
+    from torch_fmaps.pointwise import orientation_agreement
+
+    x = bumpy_sphere(2)
+    ident = torch.arange(x.n_verts)
+    rotated = TriangleMesh(x.verts @ random_rotation(0).T, x.faces)
+    # a mirror image, re-wound so that its normals point outwards again
+    mirror = TriangleMesh(x.verts * torch.tensor([-1.0, 1.0, 1.0], dtype=x.verts.dtype), x.faces[:, [0, 2, 1]])
+    assert orientation_agreement(ident, x, rotated) == pytest.approx(1.0)
+    assert orientation_agreement(ident, x, mirror) == pytest.approx(0.0)
+    # a map that collapses everything to one vertex has no oriented image at all
+    assert orientation_agreement(torch.zeros(x.n_verts, dtype=torch.long), x, rotated) == 0.5

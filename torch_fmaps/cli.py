@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from typing import Sequence
@@ -59,7 +60,7 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", default=None,
                    help="cache directory for eigenbases and geodesics (default $TORCH_FMAPS_CACHE)")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch threads (default 1: on a small or busy machine more threads are slower)")
+                   help="torch and BLAS threads (default 1: on a small or busy machine more threads are slower)")
 
 
 def _config(args: argparse.Namespace):
@@ -232,12 +233,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``torch-fmaps`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    limits = contextlib.nullcontext()
     if getattr(args, "threads", None):
         import torch
+        from threadpoolctl import threadpool_limits
 
         torch.set_num_threads(args.threads)
+        # numpy/scipy's BLAS too: unlimited, its threads fight the eigen-solver's small GEMMs
+        # (a 5k-vertex basis took 20 s instead of 0.5 s on a busy 2-core machine)
+        limits = threadpool_limits(limits=args.threads)
     try:
-        return int(args.func(args) or 0)
+        with limits:
+            return int(args.func(args) or 0)
     except TorchFmapsError as exc:
         print(f"torch-fmaps {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -41,6 +41,7 @@ from typing import NamedTuple
 import torch
 
 from .errors import BasisError, TorchFmapsError
+from .mesh import TriangleMesh
 from .spectral import SpectralBasis
 
 #: Default budget for one block of the distance matrix, in elements (2**23 float64 = 64 MiB).
@@ -528,3 +529,33 @@ def sinkhorn_zoomout(
         soft = sinkhorn_soft_map(C_xy, basis_x, basis_y, **options)
         C_xy = soft_map_to_fmap(soft, basis_x, basis_y, k_x=max(k, k_x), k_y=max(k, k_y))
     return RefinedMap(C_xy, sinkhorn_soft_map(C_xy, basis_x, basis_y, **options).hard())
+
+
+def orientation_agreement(p2p_yx: torch.Tensor, mesh_x: TriangleMesh, mesh_y: TriangleMesh) -> float:
+    """Area fraction of ``y``'s triangles that the point map carries to consistently oriented ones.
+
+    Face ``(i, j, l)`` of ``y`` goes to the triangle ``(p(i), p(j), p(l))`` of ``x``'s vertices;
+    it agrees when that triangle's normal points the same way as ``x``'s area-weighted vertex
+    normals there. An orientation-preserving map (the true map between consistently oriented
+    meshes) scores near 1; its mirror image (a left-right flip of a symmetric shape) near 0.
+    Faces whose three images are not distinct are skipped. Needs no ground truth.
+
+    Args:
+        p2p_yx: ``(n_y,)`` index of the vertex of ``x`` matched to each vertex of ``y``.
+        mesh_x, mesh_y: the two shapes.
+
+    Returns:
+        a fraction in ``[0, 1]`` (0.5 when no face keeps distinct images).
+    """
+    p2p = _check_p2p(p2p_yx, mesh_x.n_verts, mesh_y.n_verts)
+    vx = mesh_x.verts
+    face_n = mesh_x.face_normals() * mesh_x.face_areas()[:, None]
+    vert_n = torch.zeros_like(vx).index_add_(0, mesh_x.faces.reshape(-1), face_n.repeat_interleave(3, 0))
+    img = p2p[mesh_y.faces]  # (m_y, 3)
+    distinct = (img[:, 0] != img[:, 1]) & (img[:, 1] != img[:, 2]) & (img[:, 0] != img[:, 2])
+    tri = vx[img]
+    normal = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], dim=1)
+    agree = (normal * vert_n[img].sum(1)).sum(1) > 0
+    w = mesh_y.face_areas() * distinct
+    total = float(w.sum())
+    return 0.5 if total == 0 else float((w * agree).sum()) / total
