@@ -86,6 +86,21 @@ def test_dense_and_cg_agree(other_pair, options):
     assert rel(C_cg, C_dense) < 1e-8
 
 
+@pytest.mark.parametrize("laplacian", ["squared", "resolvent"])
+@pytest.mark.parametrize("fix_constant", [False, True])
+def test_value_preservation_takes_the_exact_row_solver(other_pair, laplacian, fix_constant):
+    """No commutativity terms: "auto" solves row by row, equal to dense Cholesky, with gradients."""
+    p = other_pair
+    opts = dict(w_comm=0.0, laplacian=laplacian, fix_constant=fix_constant)
+    args = (p["fx"][:, :1], p["fy"][:, :1], p["bx"], p["by"])  # one descriptor: under-determined
+    auto = CommutativeFMapLayer(**opts)
+    C = auto(*args)
+    assert auto.last_info[0]["solver"] == "rows"
+    assert rel(C, CommutativeFMapLayer(solver="dense", **opts)(*args)) < 1e-9
+    bx, by, fx, fy = tiny_problem()
+    assert torch.autograd.gradcheck(lambda a, b: auto(a, b, bx, by), (fx, fy))
+
+
 @pytest.mark.parametrize("fix_constant", [False, True])
 def test_minimiser_has_zero_energy_gradient(other_pair, fix_constant):
     p = other_pair

@@ -46,6 +46,33 @@ def choose_solver(n_unknowns: int, n_pairs: int) -> Literal["dense", "cg"]:
     return "dense" if n_unknowns <= DENSE_MAX_UNKNOWNS else "cg"
 
 
+def is_row_separable(system: QuadraticSystem) -> bool:
+    """No cross terms and a diagonal ``S_y``: every row of ``C`` then solves its own ``k_x × k_x`` system.
+
+    The case of descriptor preservation with a Laplacian term only (``w_comm = w_orient = 0``,
+    the paper's "value preservation" baseline): ``H(C)_i = c_i (S_x + S_y,ii I + Diag(Q_i))``.
+    """
+    if system.left.shape[1] != 0:
+        return False
+    S_y = system.S_y
+    return bool((S_y - torch.diag_embed(torch.diagonal(S_y, dim1=1, dim2=2))).abs().max() == 0)
+
+
+def solve_rows(system: QuadraticSystem) -> torch.Tensor | None:
+    """Exact, differentiable solve of a row-separable system (:func:`is_row_separable`).
+
+    ``k_y`` Cholesky factorisations of ``k_x × k_x`` (one batched call, ``O(k_y k_x³ / 3)``);
+    autograd differentiates the factorisation and solve directly. ``None`` if one is not
+    positive definite (the caller then uses the general solvers).
+    """
+    S_x, S_y, Q, _, _, rhs = system.tensors
+    M = S_x[:, None] + torch.diag_embed(Q + torch.diagonal(S_y, dim1=1, dim2=2)[:, :, None])  # (B, k_y, k_x, k_x)
+    factor, info = torch.linalg.cholesky_ex(M)
+    if bool((info != 0).any()):
+        return None
+    return torch.cholesky_solve(rhs[..., None], factor)[..., 0]
+
+
 def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: float | None = None,
                  max_iter: int = 1000, x0: torch.Tensor | None = None, info: dict | None = None,
                  mixed_precision: bool | str = "auto") -> torch.Tensor:
@@ -53,7 +80,10 @@ def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: f
 
     Args:
         system: the structured system (gradients flow to all its tensors).
-        solver: ``"dense"`` (Cholesky), ``"cg"`` (matrix-free PCG) or ``"auto"``.
+        solver: ``"dense"`` (Cholesky), ``"cg"`` (matrix-free PCG) or ``"auto"`` (by
+            :func:`choose_solver`, after :func:`solve_rows` for row-separable systems, which
+            CG would need thousands of iterations for: the under-determined value-preservation
+            energy with few descriptors has a condition number near ``1 / eps``).
         tol: CG relative-residual tolerance (default :func:`default_tol`), also for the adjoint.
         max_iter: CG iteration cap; a :class:`~torch_fmaps.fmap.cg.ConvergenceWarning` is issued
             when it is hit first.
@@ -67,6 +97,12 @@ def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: f
             ``adjoint_*`` after the backward pass).
     """
     B, ky, kx = system.shape
+    if solver == "auto" and is_row_separable(system):
+        C = solve_rows(system)
+        if C is not None:
+            if info is not None:
+                info["solver"] = "rows"
+            return C
     kind = choose_solver(ky * kx, system.left.shape[1]) if solver == "auto" else solver
     if kind not in ("dense", "cg"):
         raise TorchFmapsError(f"solver must be 'auto', 'dense' or 'cg', got {solver!r}.")
