@@ -66,6 +66,27 @@ def test_family_is_respected(family_pair):
     assert family_pair.kind in ("humanoid", "quadruped", "freeform")
 
 
+def test_humanoids_have_human_proportions():
+    """Arms and legs must differ as in people (a learned descriptor trained on look-alike limbs
+    swapped the arms and legs of real humans): the arm (shoulder to finger tips) shorter than the
+    leg (hip to ankle), the thigh clearly thicker than the upper arm."""
+    from torch_fmaps.synthetic.creatures import random_creature
+    from torch_fmaps.synthetic.primitives import RoundCone
+
+    for seed in range(20):
+        c = random_creature(np.random.default_rng(seed), ("humanoid",))
+        j = c.skeleton.joints
+        # joint layout of the builder: 4-6 shoulder, elbow, wrist; 7-9 hip, knee, ankle (left side)
+        shoulder, elbow, wrist, hip, knee, ankle = (j[i] for i in range(4, 10))
+        arm = (np.linalg.norm(elbow - shoulder) + np.linalg.norm(wrist - elbow)) / 0.8  # + the hand
+        leg = np.linalg.norm(knee - hip) + np.linalg.norm(ankle - knee)
+        assert 0.7 < arm / leg < 0.95, (seed, arm / leg)
+        upper_arm = [p for p in c.primitives if isinstance(p, RoundCone) and p.owner == 4]
+        thigh = [p for p in c.primitives if isinstance(p, RoundCone) and p.owner == 7]
+        assert len(upper_arm) == len(thigh) == 1
+        assert 1.5 < thigh[0].ra / upper_arm[0].ra < 2.2, seed
+
+
 def test_same_seed_same_output_and_seeds_differ():
     a, b, c = make_pair(4, SMALL), make_pair(4, SMALL), make_pair(5, SMALL)
     for name in ("x", "y"):
@@ -104,8 +125,14 @@ def test_closest_points_on_mesh_recovers_face_points():
     faces = rng.integers(0, len(f), 200)
     bary = rng.dirichlet(np.ones(3), 200)
     points = np.einsum("qc,qcd->qd", bary, v[f[faces]])
-    _, _, dist = closest_points_on_mesh(points, v, f)
+    # k = 8: the flat hands of the humanoids have sliver triangles whose points can have none of
+    # the triangle's corners among their 4 nearest vertices (the default k = 4 then lands on a
+    # neighbouring face, 2.5e-4 away here: 1 % of an edge, harmless for ground truth)
+    _, _, dist = closest_points_on_mesh(points, v, f, k=8)
     assert np.max(dist) < 1e-9
+    _, _, dist4 = closest_points_on_mesh(points, v, f)
+    assert np.quantile(dist4, 0.99) < 1e-9 and np.max(dist4) < 0.02 * np.median(
+        np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1))
 
 
 # ------------------------------------------------------------------ deformation

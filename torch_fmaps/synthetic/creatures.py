@@ -2,7 +2,8 @@
 
 Three families, all with random proportions drawn from one ``numpy.random.Generator``:
 
-- ``"humanoid"``: biped with torso, neck, head, arms and legs (sometimes a tail), arms spread;
+- ``"humanoid"``: biped with human proportions (legs longer and thicker than arms, long feet,
+  flat hands), arms hanging to raised, sometimes a tail;
 - ``"quadruped"``: horizontal spine, four legs, neck and head (sometimes ears), a tail of 0-5
   segments; from dachshund to giraffe proportions;
 - ``"freeform"``: one to three body blobs with 2-7 limbs of 1-4 segments, thin tentacles or
@@ -121,49 +122,67 @@ class _Builder:
 
 
 def _humanoid(rng: np.random.Generator) -> Creature:
+    """A biped with human proportions (Vitruvian canon, with random spread).
+
+    What tells arms from legs intrinsically is kept as in people: the leg (hip joint to sole) is
+    clearly longer than the arm (shoulder to finger tips: 0.72-0.86 of it), the thigh about twice
+    as thick as the upper arm, the foot a long forward lever and the hand a flat paddle. Arms are
+    laid out anywhere from hanging (-60 deg) to raised (+30 deg) in the rest pose, and the joint
+    limits allow bent knees and elbows, so re-posing covers standing, walking and reaching poses.
+    """
     b = _Builder(blend=rng.uniform(0.5, 0.9))
-    fat = rng.uniform(0.75, 1.35)
-    leg = rng.uniform(0.40, 0.55)
-    torso = rng.uniform(0.26, 0.38)
-    r_thigh = rng.uniform(0.045, 0.065) * fat
-    hip_w = r_thigh * rng.uniform(1.25, 1.7)
-    shoulder_w = rng.uniform(0.13, 0.20) * max(fat, 1.0)
+    fat = rng.uniform(0.75, 1.3)
+    leg = rng.uniform(0.44, 0.56)          # hip joint to ankle is 0.95 leg
+    torso = rng.uniform(0.27, 0.36)
+    r_thigh = rng.uniform(0.05, 0.068) * fat
+    hip_w = r_thigh * rng.uniform(1.2, 1.6)
+    shoulder_w = rng.uniform(0.13, 0.19) * max(fat, 1.0)
     depth = rng.uniform(0.55, 0.8)
     pelvis = b.joint([0.0, leg + 0.04, 0.0], -1, 0.0)
-    spine = b.joint(b.joints[pelvis] + [0, 0.45 * torso, 0], pelvis, np.radians(20))
-    chest = b.joint(b.joints[spine] + [0, 0.55 * torso, 0], spine, np.radians(20))
+    spine = b.joint(b.joints[pelvis] + [0, 0.45 * torso, 0], pelvis, np.radians(25))
+    chest = b.joint(b.joints[spine] + [0, 0.55 * torso, 0], spine, np.radians(25))
     b.blob(b.joints[pelvis] + [0, 0.02, 0], [hip_w + r_thigh, 0.07 * fat, (hip_w + r_thigh) * depth], pelvis)
     b.bone(pelvis, spine, 0.07 * fat, 0.075 * fat)
     b.blob(b.joints[chest] - [0, 0.25 * torso, 0], [shoulder_w, 0.3 * torso, shoulder_w * depth], spine)
-    neck_len, head_r = rng.uniform(0.04, 0.11), rng.uniform(0.07, 0.11)
+    neck_len, head_r = rng.uniform(0.04, 0.09), rng.uniform(0.068, 0.092)
     neck = b.chain(chest, [np.array([0, 1.0, 0.1 * rng.standard_normal()])], [neck_len],
                    [0.035 * fat, 0.03 * fat], [np.radians(25)])[0]
-    b.limits[neck] = np.radians(30)
+    b.limits[neck] = np.radians(35)
     head_axes = _frame(np.array([0, 1.0, 0]))
     b.blob(b.joints[neck] + [0, 0.8 * head_r, 0.1 * head_r],
-           head_r * np.array([rng.uniform(1.0, 1.3), 1.0, rng.uniform(0.85, 1.05)]), neck, head_axes)
-    arm_len = rng.uniform(0.32, 0.45) * (leg / 0.47)
-    r_arm = rng.uniform(0.028, 0.042) * fat
-    elevation = np.radians(rng.uniform(-35, 10))
+           head_r * np.array([rng.uniform(1.1, 1.35), 1.0, rng.uniform(0.85, 1.05)]), neck, head_axes)
+    # shoulder joint to finger tips, against hip joint to sole (0.95 leg + foot height)
+    arm_len = rng.uniform(0.72, 0.86) * leg
+    r_arm = r_thigh * rng.uniform(0.48, 0.62)
+    elevation = np.radians(rng.uniform(-60, 30))
+    foot_len = rng.uniform(0.22, 0.3) * leg
     for side in (-1.0, 1.0):
         shoulder = b.joint(b.joints[chest] + [side * shoulder_w * 0.9, -0.03, 0], chest, np.radians(50))
         b.bone(chest, shoulder, 0.05 * fat, r_arm * 1.1)
         up = np.array([side * np.cos(elevation), np.sin(elevation), 0.0])
-        fore = _rotate_towards(up, rng, np.radians(20))
+        up = _rotate_towards(up, rng, np.radians(15))
+        fore = _rotate_towards(up, rng, np.radians(30))
         hand = _rotate_towards(fore, rng, np.radians(10))
-        b.chain(shoulder, [up, fore, hand], [0.45 * arm_len, 0.4 * arm_len, 0.15 * arm_len],
-                [r_arm, 0.8 * r_arm, 0.65 * r_arm, 0.55 * r_arm],
-                [np.radians(60), np.radians(70), np.radians(35)])
-        hip = b.joint(b.joints[pelvis] + [side * hip_w, -0.02, 0], pelvis, np.radians(45))
-        splay = np.radians(rng.uniform(3, 12))
+        ids = b.chain(shoulder, [up, fore], [0.44 * arm_len, 0.36 * arm_len],
+                      [r_arm, 0.8 * r_arm, 0.62 * r_arm],
+                      [np.radians(75), np.radians(80)])
+        wrist = ids[-1]
+        b.limits[wrist] = np.radians(35)
+        # the hand: a flat paddle (palm and fingers) continuing the forearm
+        hand_len = 0.2 * arm_len
+        palm_axes = _frame(hand)
+        b.blob(b.joints[wrist] + 0.5 * hand_len * hand,
+               np.array([0.5 * hand_len, 1.25 * r_arm, 0.45 * r_arm]), wrist, palm_axes)
+        hip = b.joint(b.joints[pelvis] + [side * hip_w, -0.02, 0], pelvis, np.radians(55))
+        splay = np.radians(rng.uniform(2, 12))
         down = np.array([side * np.sin(splay), -np.cos(splay), 0.0])
         ids = b.chain(hip, [down, down], [0.5 * leg, 0.45 * leg],
-                      [r_thigh, 0.7 * r_thigh, 0.5 * r_thigh], [np.radians(45), np.radians(60)])
+                      [r_thigh, 0.72 * r_thigh, 0.48 * r_thigh], [np.radians(55), np.radians(75)])
         ankle = ids[-1]
         b.limits[ankle] = np.radians(25)
-        b.chain(ankle, [np.array([0, -0.3, 1.0])], [rng.uniform(0.08, 0.12)],
+        b.chain(ankle, [np.array([0, -0.35, 1.0])], [foot_len],
                 [0.5 * r_thigh, 0.4 * r_thigh], [np.radians(25)])
-    if rng.random() < 0.25:  # a tail
+    if rng.random() < 0.15:  # a tail
         n_seg = int(rng.integers(2, 5))
         dirs = [_rotate_towards(np.array([0, -0.6, -1.0]), rng, np.radians(30)) for _ in range(n_seg)]
         b.chain(pelvis, dirs, [rng.uniform(0.06, 0.12)] * n_seg,

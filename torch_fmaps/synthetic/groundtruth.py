@@ -64,7 +64,9 @@ def closest_points_on_mesh(points: np.ndarray, verts: np.ndarray, faces: np.ndar
     """Closest surface point of a mesh to each query point.
 
     Candidates are the faces around the ``k`` nearest vertices (exact for queries on or near
-    the surface, which is how the library uses it).
+    the surface, which is how the library uses it, except next to a long sliver triangle none of
+    whose corners is among the ``k``: then a neighbouring face is returned, a small fraction of an
+    edge away).
 
     Args:
         points: ``(q, 3)`` queries.
