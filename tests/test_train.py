@@ -15,8 +15,8 @@ from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from train.unsupervised import (Objective, PairModel, load_config, make_layer, pair_step,  # noqa: E402
-                                train)
+from train.unsupervised import (Objective, PairModel, learning_rate, load_config, make_layer,  # noqa: E402
+                                pair_config, pair_step, train)
 
 TINY = ROOT / "train" / "configs" / "tiny.yaml"
 
@@ -130,3 +130,18 @@ def test_two_process_ddp_run(tmp_path, cfg):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert '"world_size": 2' in proc.stdout
     assert len(_losses(tmp_path / "ddp")) == 4
+
+
+def test_cosine_schedule_warms_up_then_decays_to_the_floor():
+    tc = {"lr": 1e-3, "lr_schedule": "cosine", "warmup": 10, "lr_min_factor": 0.05, "steps": 110}
+    lrs = [learning_rate(tc, s) for s in range(110)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:]))
+    assert learning_rate(tc, 110) == pytest.approx(5e-5)
+    assert learning_rate({"lr": 1e-3, "steps": 5}, 3) == 1e-3  # constant by default
+
+
+def test_data_section_sets_the_pair_config():
+    pc = pair_config({"n_verts": 4000, "n_verts_jitter": 0.25, "kinds": ["humanoid", "quadruped", "humanoid"]})
+    assert (pc.n_verts, pc.n_verts_jitter, pc.kinds) == (4000, 0.25, ("humanoid", "quadruped", "humanoid"))
+    assert pair_config({"n_verts": 800}).kinds == ("humanoid", "quadruped", "freeform")

@@ -60,6 +60,33 @@ def _seeds(spec: list[int]) -> range:
     return range(lo, hi)
 
 
+def pair_config(dc: dict[str, Any]) -> PairConfig:
+    """The synthetic-pair settings of a ``data`` section: ``n_verts`` and, optionally, the
+    vertex-count ``n_verts_jitter`` and the family cycle ``kinds`` (a family listed twice is drawn
+    twice as often)."""
+    pc = replace(PairConfig(), n_verts=int(dc["n_verts"]))
+    if "n_verts_jitter" in dc:
+        pc = replace(pc, n_verts_jitter=float(dc["n_verts_jitter"]))
+    if "kinds" in dc:
+        pc = replace(pc, kinds=tuple(dc["kinds"]))
+    return pc
+
+
+def learning_rate(tc: dict[str, Any], step: int) -> float:
+    """Learning rate for optimiser step ``step`` (0-based): constant ``lr``, or with
+    ``lr_schedule: cosine`` a linear warm-up over ``warmup`` steps then a cosine decay to
+    ``lr_min_factor · lr`` at ``steps``. A function of the step alone, so resume stays exact."""
+    lr = float(tc["lr"])
+    if tc.get("lr_schedule", "constant") != "cosine":
+        return lr
+    warmup, total = int(tc.get("warmup", 0)), int(tc["steps"])
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    t = min(1.0, (step - warmup) / max(1, total - warmup))
+    floor = float(tc.get("lr_min_factor", 0.05))
+    return lr * (floor + (1 - floor) * 0.5 * (1 + np.cos(np.pi * t)))
+
+
 # ------------------------------------------------------------------ the model in training
 class PairModel(torch.nn.Module):
     """Descriptors of both shapes in one forward (one DDP forward per backward)."""
@@ -134,8 +161,11 @@ def pair_step(item: dict[str, Any], pair_model: torch.nn.Module, layer: Commutat
 
 @torch.no_grad()
 def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: CommutativeFMapLayer, k_fmap: int,
-             cache_dir) -> float:
-    """Mean geodesic error ×100 of the layer's point maps on held-out synthetic pairs."""
+             cache_dir, per_kind: dict[str, list[float]] | None = None) -> float:
+    """Mean geodesic error ×100 of the layer's point maps on held-out synthetic pairs.
+
+    With ``per_kind`` (a dict), each pair's error ×100 is also appended under its family.
+    """
     model.eval()
     errors = []
     for i in range(len(dataset)):
@@ -148,6 +178,8 @@ def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: Commu
         p2p = fmap_to_p2p(C_xy, bx, by)
         gt_y = torch.arange(item["y"].n_verts)
         errors.append(geodesic_errors(p2p, item["x"], item["p2p_yx"], gt_y).mean())
+        if per_kind is not None:
+            per_kind.setdefault(item["kind"], []).append(100.0 * float(errors[-1]))
     model.train()
     return 100.0 * float(torch.stack(errors).mean())
 
@@ -171,7 +203,13 @@ def plot_history(history: list[dict], path: Path) -> None:
     axes[0].legend()
     val = [(h["step"], h["val_error"]) for h in history if "val_error" in h]
     if val:
-        axes[1].plot(*zip(*val), marker="o")
+        axes[1].plot(*zip(*val), marker="o", label="all")
+        kinds = sorted({k[len("val_error_"):] for h in history for k in h if k.startswith("val_error_")})
+        for kind in kinds:
+            pts = [(h["step"], h[f"val_error_{kind}"]) for h in history if f"val_error_{kind}" in h]
+            axes[1].plot(*zip(*pts), marker=".", lw=0.8, label=kind)
+        if kinds:
+            axes[1].legend()
     axes[1].set_xlabel("step")
     axes[1].set_title("validation: mean geodesic error x100")
     fig.tight_layout()
@@ -201,7 +239,7 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
     torch.manual_seed(seed)
     out.mkdir(parents=True, exist_ok=True)
     cache_dir = Path(dc["cache_dir"]).expanduser()
-    pair_cfg = replace(PairConfig(), n_verts=int(dc["n_verts"]))
+    pair_cfg = pair_config(dc)
     k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
     train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
     val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
@@ -237,6 +275,8 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
         order = np.random.default_rng(seed + epoch).permutation(len(train_set))
         item = train_set[int(order[pos])]
         t0 = time.perf_counter()
+        for group in optimiser.param_groups:
+            group["lr"] = learning_rate(tc, step)
         loss, terms, _ = pair_step(item, pair_model, layer, objective, model, k_fmap, cache_dir / "ops")
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
@@ -250,8 +290,15 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
         val_now = step % int(tc["val_every"]) == 0 or step == steps
         over_budget = budget_minutes is not None and (time.perf_counter() - t_start) > 60 * budget_minutes
         if main_rank and val_now:
-            history.append({"step": step, "val_error": validate(val_set, model, layer, k_fmap, cache_dir / "ops")})
-            bar.write(f"step {step}: validation error x100 {history[-1]['val_error']:.2f}")
+            per_kind: dict[str, list[float]] = {}
+            entry = {"step": step, "val_error": validate(val_set, model, layer, k_fmap, cache_dir / "ops", per_kind)}
+            entry.update({f"val_error_{k}": float(np.mean(v)) for k, v in sorted(per_kind.items())})
+            previous = [h["val_error"] for h in history if "val_error" in h]
+            history.append(entry)
+            bar.write(f"step {step}: validation error x100 {entry['val_error']:.2f} ("
+                      + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in sorted(per_kind.items())) + ")")
+            if not previous or entry["val_error"] < min(previous):  # best synthetic validation so far
+                model.save(out / "model_best.pt", meta={"config": cfg, "step": step, "val": entry})
         if main_rank and (step % int(tc["checkpoint_every"]) == 0 or val_now or over_budget or step == steps):
             save_state(state_path, model, optimiser, step, history, cfg)
             _write_logs(out, history)
@@ -310,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(args.config, overrides)
     if args.fill_workers:
         dc = cfg["data"]
-        pc = replace(PairConfig(), n_verts=int(dc["n_verts"]))
+        pc = pair_config(dc)
         for spec in (dc["train_seeds"], dc["val_seeds"]):
             SyntheticPairDataset(_seeds(spec), pc, cache_dir=Path(dc["cache_dir"]).expanduser()).fill_cache(args.fill_workers)
     summary = train(cfg, Path(args.out), resume=args.resume, budget_minutes=args.budget_minutes,
