@@ -38,6 +38,7 @@ def main() -> None:
     parser.add_argument("--adapt", type=int, default=0, help="also run with this many adaptation steps")
     parser.add_argument("--cache", default=None, help="spectral/geodesic cache directory")
     parser.add_argument("--out", default="out")
+    parser.add_argument("--per-pair", action="store_true", help="also print each pair's error x100")
     args = parser.parse_args()
     if not Path(args.data, "off").is_dir():
         print(f"{args.data} not found: nothing to benchmark")
@@ -53,15 +54,19 @@ def main() -> None:
         from dataclasses import replace
 
         runs[f"learned + {args.adapt} adaptation steps"] = (replace(config, adapt_steps=args.adapt), model)
-    rows, curves = [], {}
+    rows, curves, per_pair = [], {}, {}
     for label, (cfg, descriptor) in runs.items():
         ev = evaluate_pairs(dataset, pairs, config=cfg, descriptor=descriptor, cache_dir=args.cache)
         thr, frac = pck_curve(ev.strict)
         curves[label] = (thr, frac)
+        per_pair[label] = ev.per_pair
         rows.append([label, ev.mean_x100(), ev.mean_x100("init"), ev.mean_x100("symmetric"),
                      pck_auc(thr, frac), float(np.mean(ev.seconds))])
     print(f"{len(pairs)} TOSCA_r pairs, k = {config.k} -> ZoomOut {config.k_final}")
     print_table(["descriptor", "error x100", "before ZoomOut", "sym-allowed", "PCK AUC", "s / pair"], rows)
+    if args.per_pair:
+        print_table(["pair"] + list(per_pair), [[f"{x}-{y}"] + [v[i] for v in per_pair.values()]
+                                                 for i, (x, y) in enumerate(pairs)])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     plot_pck(curves, out / "learned_pck.png", title=f"TOSCA_r, {len(pairs)} pairs")
