@@ -145,3 +145,18 @@ def test_data_section_sets_the_pair_config():
     pc = pair_config({"n_verts": 4000, "n_verts_jitter": 0.25, "kinds": ["humanoid", "quadruped", "humanoid"]})
     assert (pc.n_verts, pc.n_verts_jitter, pc.kinds) == (4000, 0.25, ("humanoid", "quadruped", "humanoid"))
     assert pair_config({"n_verts": 800}).kinds == ("humanoid", "quadruped", "freeform")
+
+
+def test_init_from_fine_tunes_a_trained_model(tmp_path, cfg):
+    """train.init_from starts from the given model's weights; a foreign architecture is refused."""
+    base = tmp_path / "base"
+    train({**cfg, "train": {**cfg["train"], "steps": 2}}, base, progress=False, threads=1)
+    tuned = tmp_path / "tuned"
+    zero = {**cfg, "train": {**cfg["train"], "steps": 0, "init_from": str(base / "model.pt")}}
+    train(zero, tuned, progress=False, threads=1)  # no step: the saved model is the initial one
+    a, b = DescriptorModel.load(base / "model.pt"), DescriptorModel.load(tuned / "model.pt")
+    for (name, pa), (_, pb) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert torch.equal(pa, pb), name
+    other = {**zero, "model": {**cfg["model"], "width": cfg["model"]["width"] + 8}}
+    with pytest.raises(ValueError, match="init_from.*model config"):
+        train(other, tmp_path / "other", progress=False, threads=1)
