@@ -229,7 +229,7 @@ def _standard_form(mesh: TriangleMesh):
 def test_block_lanczos_matches_dense_eigh(bumpy, k):
     """The default eigen-solver against LAPACK on the dense matrix: eigenvalues and eigenvectors."""
     L, solve, sigma, mass = _standard_form(bumpy)
-    evals, vecs = spectral.block_lanczos(L, solve, k, sigma, np.sqrt(mass) + 0.1)
+    evals, vecs = spectral.block_lanczos(solve, k, sigma, np.sqrt(mass) + 0.1)
     order = np.argsort(evals)
     evals, vecs = evals[order], vecs[:, order]
     ref_vals, ref_vecs = np.linalg.eigh(L.toarray())
@@ -242,7 +242,7 @@ def test_block_lanczos_matches_dense_eigh(bumpy, k):
 def test_block_lanczos_deflates_an_exact_eigenvector_start(bumpy):
     """Starting from the constant mode itself (an invariant subspace) still finds all k pairs."""
     L, solve, sigma, mass = _standard_form(bumpy)
-    evals, _ = spectral.block_lanczos(L, solve, 20, sigma, np.sqrt(mass))
+    evals, _ = spectral.block_lanczos(solve, 20, sigma, np.sqrt(mass))
     assert np.allclose(np.sort(evals), np.linalg.eigvalsh(L.toarray())[:20], rtol=1e-10, atol=1e-10)
 
 
@@ -250,7 +250,7 @@ def test_block_lanczos_finds_sevenfold_eigenvalues():
     """Multiplicity 7 > the block size 4 (the sphere's l = 3): all copies found, none skipped."""
     sphere = icosphere(3)
     L, solve, sigma, mass = _standard_form(sphere)
-    evals, _ = spectral.block_lanczos(L, solve, 25, sigma, np.sqrt(mass) + 0.1)
+    evals, _ = spectral.block_lanczos(solve, 25, sigma, np.sqrt(mass) + 0.1)
     assert np.allclose(np.sort(evals), np.linalg.eigvalsh(L.toarray())[:25], rtol=1e-9, atol=1e-9)
 
 

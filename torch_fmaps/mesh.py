@@ -30,8 +30,8 @@ def _read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """Vertices and faces of a plain ASCII triangle ``OFF`` file, or ``None`` if it needs trimesh.
 
     The common case (``OFF`` header, ``#`` comments, one ``3 i j k`` line per face) read with
-    numpy alone: ~20x faster than importing trimesh and parsing with it, same arrays in the
-    same order. Anything else (``COFF``/``NOFF``/binary variants, polygons, extra columns,
+    numpy alone: 10 ms for a 5k-vertex TOSCA_r file against trimesh's 38 ms plus its 0.2 s import,
+    same arrays in the same order (all 100 meshes of ``../shared/data``). Anything else (``COFF``/``NOFF``/binary variants, polygons, extra columns,
     truncated files) returns ``None`` and goes through trimesh, which also reports the errors.
     """
     try:

@@ -98,14 +98,14 @@ class _MultiplicationOperators(torch.autograd.Function):
 
     Redundant channels are handled exactly: ``w = Q_r M`` (thin QR and SVD of ``R``, singular
     values below :data:`CHANNEL_RTOL` of the largest dropped), the products run on the ``r``
-    columns of ``Q_r`` and ``M`` maps back to the ``P`` channels (WKS with 100 energies has
-    ``r`` ≈ 25); the backward pass compresses ``∂L/∂out`` the same way and recomputes what it
+    columns of ``Q_r`` and ``M`` maps back to the ``P`` channels (WKS with 100 energies on a
+    5k-vertex TOSCA shape, k = 50: ``r`` = 30); the backward pass compresses ``∂L/∂out`` the same way and recomputes what it
     needs instead of storing intermediates.
     """
 
     @staticmethod
     def forward(ctx, w: torch.Tensor, evecs: torch.Tensor) -> torch.Tensor:
-        B, n, P = w.shape
+        B, _, P = w.shape
         k = evecs.shape[-1]
         basis, mix = _channel_basis(w)  # w = basis @ mix, basis (B, n, r)
         out = _weighted_grams(basis, evecs)

@@ -117,14 +117,14 @@ def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis
     the sparse LU, which release the GIL): 0.96 -> 0.45 s for two 5k-vertex meshes at k = 150
     on this project's 2-core machine.
     """
+    usable = [g is not None and g.k >= k for g in given]
+
     def build(i: int) -> SpectralBasis:
-        g = given[i]
-        if g is not None and g.k >= k:
-            return g.truncate(k)
+        if usable[i]:
+            return given[i].truncate(k)
         return SpectralBasis.from_mesh(meshes[i], k, laplacian=laplacian, cache_dir=cache_dir)
 
-    missing = sum(g is None or g.k < k for g in given)
-    if missing == 2 and (os.cpu_count() or 1) > 1:
+    if not any(usable) and (os.cpu_count() or 1) > 1:
         with ThreadPoolExecutor(max_workers=2) as pool:
             return list(pool.map(build, (0, 1)))
     return [build(0), build(1)]

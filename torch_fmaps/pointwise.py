@@ -38,9 +38,11 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .errors import BasisError, TorchFmapsError
+from .geometry import face_cross, vertex_normals
 from .mesh import TriangleMesh
 from .spectral import SpectralBasis
 
@@ -547,15 +549,12 @@ def orientation_agreement(p2p_yx: torch.Tensor, mesh_x: TriangleMesh, mesh_y: Tr
     Returns:
         a fraction in ``[0, 1]`` (0.5 when no face keeps distinct images).
     """
-    p2p = _check_p2p(p2p_yx, mesh_x.n_verts, mesh_y.n_verts)
-    vx = mesh_x.verts
-    face_n = mesh_x.face_normals() * mesh_x.face_areas()[:, None]
-    vert_n = torch.zeros_like(vx).index_add_(0, mesh_x.faces.reshape(-1), face_n.repeat_interleave(3, 0))
-    img = p2p[mesh_y.faces]  # (m_y, 3)
+    p2p = _check_p2p(p2p_yx, mesh_x.n_verts, mesh_y.n_verts).cpu().numpy()
+    vx = mesh_x.verts.cpu().numpy()
+    img = p2p[mesh_y.faces.cpu().numpy()]  # (m_y, 3) image triangles in x
     distinct = (img[:, 0] != img[:, 1]) & (img[:, 1] != img[:, 2]) & (img[:, 0] != img[:, 2])
-    tri = vx[img]
-    normal = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], dim=1)
-    agree = (normal * vert_n[img].sum(1)).sum(1) > 0
-    w = mesh_y.face_areas() * distinct
+    vert_n = vertex_normals(vx, mesh_x.faces.cpu().numpy())
+    agree = np.einsum("fc,fc->f", face_cross(vx, img), vert_n[img].sum(1)) > 0
+    w = mesh_y.face_areas().cpu().numpy() * distinct
     total = float(w.sum())
     return 0.5 if total == 0 else float((w * agree).sum()) / total

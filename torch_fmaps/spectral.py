@@ -9,7 +9,8 @@ Eigen-solver: because ``A`` is diagonal the problem is rewritten in standard for
 ``A^{-1/2} W A^{-1/2} ψ = λ ψ`` and solved in shift-invert mode around a small negative shift
 (scaled by the mesh's Weyl constant ``4π / area``), with a symmetric sparse LU of the shifted
 matrix (minimum-degree ordering on ``AᵀA``), by our block Lanczos (:func:`block_lanczos`: BLAS-3
-reorthogonalisation, 2-2.5x faster than ARPACK at the same accuracy on 5k-vertex meshes).
+reorthogonalisation; 1.8-2.5x faster than ARPACK at the same eigenvalues on 5k-vertex meshes,
+k = 100-200).
 Fallbacks: ARPACK (``scipy.sparse.linalg.eigsh``) on the same factorisation when the block solver
 breaks down or does not converge (and for meshes with fewer than ``4k`` vertices); if the
 factorisation or ARPACK fails, the solve is retried with a larger shift and a larger Krylov
@@ -122,9 +123,9 @@ LANCZOS_BLOCK = 4
 LANCZOS_TOL = 1e-10
 
 
-def block_lanczos(L: sp.spmatrix, solve, k: int, sigma: float, v0: np.ndarray, *,
+def block_lanczos(solve, k: int, sigma: float, v0: np.ndarray, *,
                   block: int = LANCZOS_BLOCK, tol: float = LANCZOS_TOL) -> tuple[np.ndarray, np.ndarray] | None:
-    """``k`` eigenpairs of symmetric ``L`` nearest above ``sigma`` by shift-invert block Lanczos.
+    """``k`` eigenpairs of a symmetric ``L`` nearest above ``sigma`` by shift-invert block Lanczos.
 
     Builds an orthonormal block Krylov basis ``Q`` of ``A = (L − σ I)^{-1}`` (``solve``) with full
     reorthogonalisation (the block three-term recurrence, then one block Gram–Schmidt pass
@@ -137,8 +138,7 @@ def block_lanczos(L: sp.spmatrix, solve, k: int, sigma: float, v0: np.ndarray, *
     needed (5k-vertex meshes, k = 100: ~300 solves, as ARPACK).
 
     Args:
-        L: ``(n, n)`` symmetric sparse matrix.
-        solve: ``X (n, b) -> (L − σ I)^{-1} X``.
+        solve: ``X (n, b) -> (L − σ I)^{-1} X`` (``L`` itself is never needed).
         k: eigenpairs wanted, ``k < n``.
         sigma: shift below the wanted end of the spectrum.
         v0: ``(n,)`` first start vector (the rest of the start block is seeded, so results are
@@ -150,7 +150,7 @@ def block_lanczos(L: sp.spmatrix, solve, k: int, sigma: float, v0: np.ndarray, *
     """
     import scipy.linalg as dense_la
 
-    n = L.shape[0]
+    n = v0.shape[0]
     d_max = min(n, 6 * k + 16 * block)
     Q = np.empty((min(d_max, int(3.3 * k) + 16 * block), n))  # rows: basis vectors (grown if needed)
     T = np.zeros((d_max, d_max))
@@ -184,7 +184,7 @@ def block_lanczos(L: sp.spmatrix, solve, k: int, sigma: float, v0: np.ndarray, *
             theta, S = theta[d - k :], S[:, d - k :]
             if theta[0] <= 0:
                 return None
-            Qn, B = np.linalg.qr(Y.T)
+            B = np.linalg.qr(Y.T, mode="r")
             est = np.linalg.norm(B @ S[d - b : d], axis=0)  # ‖A v − θ v‖ by the Lanczos relation
             worst = float(np.log(max(np.max(est / (tol * theta)), 1e-300)))
             if worst <= 0:
@@ -202,14 +202,12 @@ def block_lanczos(L: sp.spmatrix, solve, k: int, sigma: float, v0: np.ndarray, *
                 step = int(1.1 * worst * (d - last[0]) / (last[1] - worst)) + block
             last = (d, worst)
             check = min(d_max, d + min(max(step, 2 * block), k // 2 + 4 * block))
-            X = Qn.T
-        else:
-            small = np.linalg.norm(Y, axis=1) < 1e-10 * scale
-            if np.any(small):  # deflation (an invariant subspace): continue with fresh directions
-                Y[small] = rng.standard_normal((int(small.sum()), n))
-                for _ in range(2):
-                    Y[small] -= (Y[small] @ Q[:d].T) @ Q[:d]
-            X = np.linalg.qr(Y.T)[0].T
+        small = np.linalg.norm(Y, axis=1) < 1e-10 * scale
+        if np.any(small):  # deflation (an invariant subspace): continue with fresh directions
+            Y[small] = rng.standard_normal((int(small.sum()), n))
+            for _ in range(2):
+                Y[small] -= (Y[small] @ Q[:d].T) @ Q[:d]
+        X = np.linalg.qr(Y.T)[0].T
         if d + X.shape[0] > d_max:
             X = X[: d_max - d]
         if X.shape[0] == 0:
@@ -252,7 +250,7 @@ def eigenbasis(W: sp.spmatrix, mass: np.ndarray, k: int, *, sigma: float | None 
             K = (L - s * sp.eye(n, format="csc")).tocsc()
             lu = sla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                           options=dict(SymmetricMode=True))
-            found = block_lanczos(L, lu.solve, k, s, v0) if 4 * k < n else None
+            found = block_lanczos(lu.solve, k, s, v0) if 4 * k < n else None
             if found is None:  # small meshes, breakdown or no convergence: ARPACK
                 op_inv = sla.LinearOperator(K.shape, matvec=lu.solve, dtype=np.float64)
                 found = sla.eigsh(L, k=k, sigma=s, OPinv=op_inv, ncv=ncv, tol=0.0, v0=v0)

@@ -245,13 +245,6 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
     val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
 
     model = DescriptorModel(ModelConfig(**cfg["model"]))
-    if tc.get("init_from") and not (resume and (out / "state.pt").exists()):
-        # fine-tuning: start from a trained model's weights (same architecture), fresh optimiser
-        init = DescriptorModel.load(Path(tc["init_from"]).expanduser())
-        if init.config != model.config:
-            raise ValueError(f"train.init_from {tc['init_from']}: its model config {init.config} differs "
-                             f"from this run's {model.config}; use the same model section.")
-        model.load_state_dict(init.state_dict())
     optimiser = torch.optim.Adam(model.parameters(), lr=float(tc["lr"]))
     history: list[dict] = []
     start = 0
@@ -264,6 +257,13 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
         history, start = state["history"], int(state["step"])
         if main_rank:
             print(f"resumed {state_path} at step {start}")
+    elif tc.get("init_from"):
+        # fine-tuning: start from a trained model's weights (same architecture), fresh optimiser
+        init = DescriptorModel.load(Path(tc["init_from"]).expanduser())
+        if init.config != model.config:
+            raise ValueError(f"train.init_from {tc['init_from']}: its model config {init.config} differs "
+                             f"from this run's {model.config}; use the same model section.")
+        model.load_state_dict(init.state_dict())
     pair_model: torch.nn.Module = PairModel(model)
     if distributed:
         pair_model = torch.nn.parallel.DistributedDataParallel(pair_model)

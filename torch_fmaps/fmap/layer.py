@@ -62,7 +62,7 @@ def compress_channel_pairs(sx: _Shape, sy: _Shape) -> tuple[_Shape, _Shape]:
     ``CHANNEL_PAIR_RTOL² = 1e-14`` relatively (float64), and the gradient through ``Z W`` (``W``
     held fixed) misses only the components along the dropped directions, of relative size below
     ``CHANNEL_PAIR_RTOL`` (``Z W Wᵀ = Z`` up to that). WKS with 100 energies on both shapes keeps
-    ``r`` ≈ 40 (k = 50, P = 100 on TOSCA), so the operators, the system, the implicit gradient and
+    ``r`` = 28 (TOSCA cat0/cat1, k = 50, P = 100; 37 at k = 100, P = 128), so the operators, the system, the implicit gradient and
     the operators' backward all work on ``r`` instead of ``P`` channels. Skipped (inputs
     returned) unless it saves at least a quarter of the channels.
     """
@@ -129,8 +129,8 @@ class CommutativeFMapLayer(nn.Module):
             ~1.5x faster at k = 100). ``"auto"`` (default): float64 systems of at least
             ``k_y k_x = 2000`` unknowns; ``True``/``False`` force it on/off (float64 only).
         compress_channels: replace the ``P`` channel pairs by the ``r`` orthonormal combinations
-            that span them (:func:`compress_channel_pairs`; exact up to round-off, gradients
-            included) before building operators. Default ``True``.
+            that span them up to 1e-7 of the largest singular value (:func:`compress_channel_pairs`;
+            every term moves by < 1e-14 relatively) before building operators. Default ``True``.
         compute_dtype: build and solve the system in this dtype (e.g. ``torch.float64`` for
             float32 features: the system is often ill-conditioned, cond ~1e5, so float32
             round-off alone can move ``C`` by 1e-2); ``C`` is returned in the features' dtype and
