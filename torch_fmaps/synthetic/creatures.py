@@ -90,8 +90,12 @@ class _Builder:
 
     def bone(self, j0: int, j1: int, r0: float, r1: float) -> None:
         """A round cone from joint ``j0`` to ``j1``, moved by ``j0``."""
-        self.primitives.append(RoundCone(self.joints[j0], self.joints[j1], r0, r1, owner=j0,
-                                         blend=self.blend * min(r0, r1)))
+        self.cone(self.joints[j0], self.joints[j1], r0, r1, owner=j0)
+
+    def cone(self, a: np.ndarray, b: np.ndarray, r0: float, r1: float, owner: int) -> None:
+        """A round cone between points ``a`` and ``b`` ``(3,)`` that joint ``owner`` moves."""
+        self.primitives.append(RoundCone(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64),
+                                         r0, r1, owner=owner, blend=self.blend * min(r0, r1)))
 
     def blob(self, centre: np.ndarray, radii: np.ndarray, owner: int,
              axes: np.ndarray | None = None) -> None:
@@ -129,6 +133,12 @@ def _humanoid(rng: np.random.Generator) -> Creature:
     as thick as the upper arm, the foot a long forward lever and the hand a flat paddle. Arms are
     laid out anywhere from hanging (-60 deg) to raised (+30 deg) in the rest pose, and the joint
     limits allow bent knees and elbows, so re-posing covers standing, walking and reaching poses.
+
+    Front and back differ as in people (``+z`` is forward): a nose, a chest and buttocks, thumbs on
+    the front edge of the hands, heels behind the ankles and feet pointing forward. Without these
+    a humanoid is nearly symmetric under a half turn about its vertical axis (the left-right and
+    the front-back mirror images composed), an orientation-preserving near-isometry that no
+    orientation term can reject: matching then swaps the limbs and turns the body round.
     """
     b = _Builder(blend=rng.uniform(0.5, 0.9))
     fat = rng.uniform(0.75, 1.3)
@@ -149,8 +159,22 @@ def _humanoid(rng: np.random.Generator) -> Creature:
                    [0.035 * fat, 0.03 * fat], [np.radians(25)])[0]
     b.limits[neck] = np.radians(35)
     head_axes = _frame(np.array([0, 1.0, 0]))
-    b.blob(b.joints[neck] + [0, 0.8 * head_r, 0.1 * head_r],
-           head_r * np.array([rng.uniform(1.1, 1.35), 1.0, rng.uniform(0.85, 1.05)]), neck, head_axes)
+    head_centre = b.joints[neck] + [0, 0.8 * head_r, 0.1 * head_r]
+    head_depth = rng.uniform(0.85, 1.05)
+    b.blob(head_centre, head_r * np.array([rng.uniform(1.1, 1.35), 1.0, head_depth]), neck, head_axes)
+    nose_len = rng.uniform(0.25, 0.45) * head_r
+    nose_root = head_centre + head_r * np.array([0, -0.05, 0.8 * head_depth])
+    b.cone(nose_root, nose_root + [0, -0.4 * nose_len, head_r * 0.2 * head_depth + nose_len],
+           0.22 * head_r, 0.15 * head_r, neck)
+    chest_centre = b.joints[chest] - [0, 0.25 * torso, 0]
+    r_breast = rng.uniform(0.3, 0.5) * shoulder_w
+    hip_r = hip_w + r_thigh
+    r_glute = rng.uniform(0.8, 1.05) * r_thigh
+    for side in (-1.0, 1.0):
+        b.blob(chest_centre + [side * 0.5 * shoulder_w, 0.08 * torso, 0.8 * shoulder_w * depth],
+               r_breast * np.array([1.0, 0.85, rng.uniform(0.5, 0.7)]), spine)
+        b.blob(b.joints[pelvis] + [side * 0.45 * hip_r, -0.01, -0.75 * hip_r * depth],
+               r_glute * np.array([1.0, 1.0, 0.8]), pelvis)
     # shoulder joint to finger tips, against hip joint to sole (0.95 leg + foot height)
     arm_len = rng.uniform(0.72, 0.86) * leg
     r_arm = r_thigh * rng.uniform(0.48, 0.62)
@@ -173,6 +197,10 @@ def _humanoid(rng: np.random.Generator) -> Creature:
         palm_axes = _frame(hand)
         b.blob(b.joints[wrist] + 0.5 * hand_len * hand,
                np.array([0.5 * hand_len, 1.25 * r_arm, 0.45 * r_arm]), wrist, palm_axes)
+        # the thumb, on the hand's front edge (the paddle's width lies along the forward axis)
+        front = _unit(np.array([0, 0, 1.0]) - hand[2] * hand)
+        thumb_root = b.joints[wrist] + 0.25 * hand_len * hand + 0.9 * r_arm * front
+        b.cone(thumb_root, thumb_root + 0.5 * hand_len * _unit(hand + front), 0.42 * r_arm, 0.34 * r_arm, wrist)
         hip = b.joint(b.joints[pelvis] + [side * hip_w, -0.02, 0], pelvis, np.radians(55))
         splay = np.radians(rng.uniform(2, 12))
         down = np.array([side * np.sin(splay), -np.cos(splay), 0.0])
@@ -182,6 +210,7 @@ def _humanoid(rng: np.random.Generator) -> Creature:
         b.limits[ankle] = np.radians(25)
         b.chain(ankle, [np.array([0, -0.35, 1.0])], [foot_len],
                 [0.5 * r_thigh, 0.4 * r_thigh], [np.radians(25)])
+        b.blob(b.joints[ankle] + r_thigh * np.array([0, -0.2, -0.35]), np.full(3, 0.45 * r_thigh), ankle)
     if rng.random() < 0.15:  # a tail
         n_seg = int(rng.integers(2, 5))
         dirs = [_rotate_towards(np.array([0, -0.6, -1.0]), rng, np.radians(30)) for _ in range(n_seg)]

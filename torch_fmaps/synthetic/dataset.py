@@ -25,7 +25,7 @@ from ..spectral import SpectralBasis
 from .pairs import PairConfig, SyntheticPair, make_pair
 
 #: Bumped whenever a cached pair would change for the same seed and configuration.
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 
 def _save_pair(path: Path, pair: SyntheticPair) -> None:
