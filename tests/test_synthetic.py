@@ -87,6 +87,33 @@ def test_humanoids_have_human_proportions():
         assert 1.5 < thigh[0].ra / upper_arm[0].ra < 2.2, seed
 
 
+def test_humanoids_have_a_front_and_a_back():
+    """A humanoid must not look the same after a half turn about its vertical axis (+y): that
+    turn composes the left-right and the front-back mirror images, so it keeps the orientation and
+    no orientation term rejects it. Without a nose, chest, buttocks, thumbs and heels, 5 of 8
+    synthetic humanoid pairs were matched turned round (the WKS pipeline's mean error x100 24.6,
+    11.3 with them). Measured on the rest body as the fraction of its volume that moves in or out
+    under the half turn, against the same under the left-right mirror (which arms laid out a
+    little differently on each side also move): the old generator's excess was 0.00-0.11, 0.02
+    on most seeds; this one's is 0.12-0.18."""
+    from torch_fmaps.synthetic.creatures import random_creature
+    from torch_fmaps.synthetic.primitives import body_field
+
+    def moved_fraction(creature, flip: np.ndarray, rng: np.random.Generator) -> float:
+        lo, hi = creature.bounds()
+        half = 0.5 * float(np.max(hi - lo))
+        points = np.array([0.0, 0.5 * (lo[1] + hi[1]), 0.0]) + rng.uniform(-half, half, (20000, 3))
+        inside, inside_flipped = (body_field(creature.primitives, q) < 0 for q in (points, points * flip))
+        return float(np.sum(inside ^ inside_flipped) / np.sum(inside | inside_flipped))
+
+    for seed in range(6):
+        c = random_creature(np.random.default_rng(seed), ("humanoid",))
+        rng = np.random.default_rng(0)
+        half_turn = moved_fraction(c, np.array([-1.0, 1.0, -1.0]), rng)
+        mirror = moved_fraction(c, np.array([-1.0, 1.0, 1.0]), rng)
+        assert half_turn > mirror + 0.08, (seed, half_turn, mirror)
+
+
 def test_same_seed_same_output_and_seeds_differ():
     a, b, c = make_pair(4, SMALL), make_pair(4, SMALL), make_pair(5, SMALL)
     for name in ("x", "y"):
