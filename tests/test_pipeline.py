@@ -44,6 +44,20 @@ def test_pipeline_without_zoomout_and_orientation(permuted_pair):
     assert (result.p2p_yx == perm).float().mean() > 0.95
 
 
+def test_float32_solve_agrees_with_float64(permuted_pair):
+    """``solve_dtype`` (float32 by default for learned models) moves the initial map only by
+    round-off: same C to 1e-3 of its norm, same point map; an unknown dtype is refused."""
+    mesh_x, mesh_y, _ = permuted_pair
+    cfg = replace(SMALL, zoomout=False)
+    r64 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float64"))
+    r32 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float32"))
+    assert r32.C_xy.dtype == torch.float64
+    assert torch.linalg.norm(r32.C_xy - r64.C_xy) < 1e-3 * torch.linalg.norm(r64.C_xy)
+    assert (r32.p2p_yx == r64.p2p_yx).float().mean() > 0.99
+    with pytest.raises(tf.ShapeError, match="solve_dtype must be"):
+        match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float16"))
+
+
 def _write_pair(tmp_path, permuted_pair):
     mesh_x, mesh_y, perm = permuted_pair
     mesh_x.save(tmp_path / "x.off")

@@ -16,6 +16,7 @@ from typing import Callable, Literal
 import torch
 
 from .descriptors import wks
+from .errors import ShapeError
 from .fmap import CommutativeFMapLayer
 from .mesh import TriangleMesh
 from .nn.adapt import adapt
@@ -47,6 +48,9 @@ class MatchConfig:
         laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
+        solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
+            channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
+            TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
     """
 
     k: int = 100
@@ -61,6 +65,7 @@ class MatchConfig:
     zoomout_samples: int = 1000
     laplacian: Literal["cotan", "robust"] = "cotan"
     adapt_steps: int = 0
+    solve_dtype: Literal["auto", "float64", "float32"] = "auto"
 
 
 @dataclass
@@ -180,8 +185,13 @@ def match(
             feat_x, feat_y = describe(mesh_x, small_x), describe(mesh_y, small_y)
     t = timer.lap("descriptors", t)
 
+    if cfg.solve_dtype not in ("auto", "float64", "float32"):
+        raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {cfg.solve_dtype!r}.")
+    learned = isinstance(descriptor, DescriptorModel)
+    solve_dtype = torch.float32 if cfg.solve_dtype == "float32" or (cfg.solve_dtype == "auto" and learned) \
+        else torch.float64
     layer = CommutativeFMapLayer(w_desc=cfg.w_desc, w_lap=cfg.w_lap, w_comm=cfg.w_comm,
-                                 w_orient=cfg.w_orient)
+                                 w_orient=cfg.w_orient, compute_dtype=solve_dtype)
     with torch.no_grad():
         C_init = layer(feat_x.double(), feat_y.double(), small_x, small_y, mesh_x=mesh_x, mesh_y=mesh_y)
     p2p_init = fmap_to_p2p(C_init, small_x, small_y)
