@@ -7,9 +7,9 @@ import torch
 
 import torch_fmaps as tf
 from torch_fmaps.losses import (BijectivityLoss, DescriptorCommutativityLoss, LaplacianCommutativityLoss,
-                                OrthogonalityLoss, SoftMapCouplingLoss)
+                                OrientationLoss, OrthogonalityLoss, SoftMapCouplingLoss, UnsupervisedObjective)
 
-from conftest import bumpy_sphere
+from conftest import bumpy_sphere, random_rotation
 
 
 @pytest.fixture(scope="module")
@@ -89,3 +89,44 @@ def test_losses_are_differentiable_in_C(pair):
              + DescriptorCommutativityLoss()(C, feat, feat, basis_x, basis_x) + BijectivityLoss()(C, C.T))
     total.backward()
     assert torch.isfinite(C.grad).all() and C.grad.abs().sum() > 0
+
+
+def _copy_and_map(mesh: tf.TriangleMesh, mirror: bool, k: int):
+    """A rigidly moved (or mirrored, faces rewound to stay outward) copy, and the functional map
+    ``Φ_yᵀ A_y Φ_x`` of the identity vertex correspondence."""
+    verts = mesh.verts @ random_rotation(2).T
+    faces = mesh.faces
+    if mirror:
+        verts, faces = verts * torch.tensor([-1.0, 1.0, 1.0], dtype=verts.dtype), faces[:, [0, 2, 1]]
+    copy = tf.TriangleMesh(verts, faces)
+    basis_x, basis_y = tf.SpectralBasis.from_mesh(mesh, k), tf.SpectralBasis.from_mesh(copy, k)
+    C_xy = basis_y.evecs.T @ (basis_y.mass[:, None] * basis_x.evecs)
+    return copy, basis_x, basis_y, C_xy
+
+
+@pytest.mark.parametrize("mirror, expected", [(False, 0.0), (True, 2.0)])
+def test_orientation_loss_tells_a_map_from_its_mirror_image(mirror, expected):
+    """0 for the map of a rigid copy, exactly 2 for the map of a mirror image (its orientation
+    operators are the negated ones), although every other loss is the same for both."""
+    mesh = bumpy_sphere(2)
+    copy, basis_x, basis_y, C_xy = _copy_and_map(mesh, mirror, 15)
+    feat = tf.wks(basis_x, 6)
+    loss = OrientationLoss()(C_xy, feat, feat, basis_x, basis_y, mesh.faces, copy.faces)
+    assert float(loss) == pytest.approx(expected, abs=1e-8)
+    objective = UnsupervisedObjective(orientation=1.0)
+    total, terms = objective(C_xy, C_xy.T, feat, feat, basis_x, basis_y, mesh.faces, copy.faces)
+    assert terms["orientation"] == pytest.approx(2 * expected, abs=1e-8)
+    assert terms["orthogonality"] < 1e-10 and terms["bijectivity"] < 1e-10
+    with pytest.raises(ValueError, match="needs faces_x and faces_y"):
+        objective(C_xy, C_xy.T, feat, feat, basis_x, basis_y)
+
+
+def test_orientation_loss_gradcheck():
+    mesh = bumpy_sphere(1)
+    copy, basis_x, basis_y, C_xy = _copy_and_map(mesh, False, 6)
+    feat_x = tf.wks(basis_x, 3).detach().requires_grad_(True)
+    feat_y = tf.wks(basis_y, 3)
+    C = (C_xy + 0.1 * random_orthogonal(6, 5)).requires_grad_(True)
+    loss = OrientationLoss(0.7)
+    assert torch.autograd.gradcheck(
+        lambda C, fx: loss(C, fx, feat_y, basis_x, basis_y, mesh.faces, copy.faces), (C, feat_x))

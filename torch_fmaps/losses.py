@@ -16,7 +16,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from .fmap.energy import laplacian_mask
-from .operators import multiplicative_operators
+from .operators import multiplicative_operators, orientation_operators
 from .spectral import SpectralBasis
 
 
@@ -146,25 +146,63 @@ class SoftMapCouplingLoss(nn.Module):
         return self.weight * (C_xy - C_soft).square().sum()
 
 
+class OrientationLoss(nn.Module):
+    """``w Σ_p ‖C O_x,p − O_y,p C‖² / Σ_p (‖C O_x,p‖² + ‖O_y,p C‖²)``, in ``[0, 2]``.
+
+    ``O_p`` are the orientation-preserving operators of the L²-normalised feature channels
+    (:func:`~torch_fmaps.operators.orientation_operators`, Ren et al. 2018). A map that keeps the
+    orientation commutes with them (0); a mirror image anti-commutes (2). The losses above cannot
+    tell a map of a left-right symmetric body from its mirror image (both are near-isometries);
+    this one can. The ratio makes it scale-free and keeps the features from shrinking their
+    gradients to make it small.
+    """
+
+    def __init__(self, weight: float = 1.0):
+        super().__init__()
+        self.weight = weight
+
+    def forward(self, C_xy: torch.Tensor, feat_x: torch.Tensor, feat_y: torch.Tensor,
+                basis_x: SpectralBasis, basis_y: SpectralBasis, faces_x: torch.Tensor,
+                faces_y: torch.Tensor) -> torch.Tensor:
+        """``C_xy (k_y, k_x)``, ``feat_* (n_*, P)``, ``faces_* (m_*, 3)`` consistently oriented."""
+        from .descriptors import l2_normalise
+
+        if C_xy.ndim != 2:
+            raise ValueError(f"OrientationLoss takes one pair's (k_y, k_x) map, got {tuple(C_xy.shape)}.")
+        k_y, k_x = C_xy.shape
+        O_x = orientation_operators(l2_normalise(feat_x, basis_x.mass), basis_x.truncate(k_x), faces_x)
+        O_y = orientation_operators(l2_normalise(feat_y, basis_y.mass), basis_y.truncate(k_y), faces_y)
+        CO, OC = C_xy @ O_x, O_y @ C_xy
+        return self.weight * (CO - OC).square().sum() / (CO.square().sum() + OC.square().sum())
+
+
 class UnsupervisedObjective(nn.Module):
     """The training objective: a weighted sum of the losses above for a bidirectional pair.
 
     ``forward(C_xy, C_yx, feat_x, feat_y, basis_x, basis_y) -> (total, {term: value})`` with the
-    orthogonality and Laplacian terms on both maps, bijectivity, and the soft-map coupling in
-    both directions. Weights of 0 drop a term.
+    orthogonality and Laplacian terms on both maps, bijectivity, the soft-map coupling in both
+    directions, and (weight 0 by default; it needs the faces) the orientation loss in both
+    directions. Weights of 0 drop a term.
     """
 
     def __init__(self, orthogonality: float = 1.0, bijectivity: float = 1.0, laplacian: float = 1e-3,
-                 coupling: float = 1.0, tau: float = 0.07):
+                 coupling: float = 1.0, tau: float = 0.07, orientation: float = 0.0):
         super().__init__()
         self.ortho = OrthogonalityLoss(orthogonality)
         self.bij = BijectivityLoss(bijectivity)
         self.lap = LaplacianCommutativityLoss(laplacian)
         self.couple = SoftMapCouplingLoss(coupling, tau=tau)
+        self.orient = OrientationLoss(orientation)
 
     def forward(self, C_xy: torch.Tensor, C_yx: torch.Tensor, feat_x: torch.Tensor, feat_y: torch.Tensor,
-                basis_x: SpectralBasis, basis_y: SpectralBasis) -> tuple[torch.Tensor, dict[str, float]]:
+                basis_x: SpectralBasis, basis_y: SpectralBasis, faces_x: torch.Tensor | None = None,
+                faces_y: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
         terms = {}
+        if self.orient.weight:
+            if faces_x is None or faces_y is None:
+                raise ValueError("the orientation loss needs faces_x and faces_y (the meshes' triangles).")
+            terms["orientation"] = (self.orient(C_xy, feat_x, feat_y, basis_x, basis_y, faces_x, faces_y)
+                                    + self.orient(C_yx, feat_y, feat_x, basis_y, basis_x, faces_y, faces_x))
         if self.ortho.weight:
             terms["orthogonality"] = self.ortho(C_xy) + self.ortho(C_yx)
         if self.bij.weight:

@@ -155,7 +155,7 @@ def pair_step(item: dict[str, Any], pair_model: torch.nn.Module, layer: Commutat
     bx = item["basis_x"].truncate(k_fmap).to(dtype=feat_x.dtype)
     by = item["basis_y"].truncate(k_fmap).to(dtype=feat_x.dtype)
     C_xy, C_yx = layer(feat_x, feat_y, bx, by, mesh_x=item["x"], mesh_y=item["y"])
-    loss, terms = objective(C_xy, C_yx, feat_x, feat_y, bx, by)
+    loss, terms = objective(C_xy, C_yx, feat_x, feat_y, bx, by, item["x"].faces, item["y"].faces)
     return loss, terms, C_xy.detach()
 
 
