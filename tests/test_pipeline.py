@@ -151,3 +151,20 @@ def test_cli_synth_then_eval_and_demo(tmp_path, capsys):
     lines = (tmp_path / "demo" / "map.txt").read_text().split()
     assert all(s.isdigit() for s in lines)
     assert (tmp_path / "demo" / "demo_match.png").stat().st_size > 5_000
+
+
+def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
+    """The package carries its trained model (small, versioned, with its training recipe), and
+    ``torch-fmaps match`` uses it unless ``--descriptor wks`` is given."""
+    from torch_fmaps import cli
+    from torch_fmaps.nn.model import SHIPPED_MODEL, load_default_model
+
+    assert SHIPPED_MODEL.is_file() and SHIPPED_MODEL.stat().st_size < 5_000_000
+    model = load_default_model()
+    assert not model.training
+    meta = model.meta  # the recipe travels with the weights: train/configs/front_back.yaml, best step
+    assert meta["config"]["data"]["train_seeds"] == [0, 400] and meta["step"] == meta["val"]["step"]
+    assert cli.DEFAULT_DESCRIPTOR == "learned"
+    mesh_x, mesh_y, perm = permuted_pair
+    result = match(mesh_x, mesh_y, config=SMALL, descriptor=model, gt=(perm, torch.arange(mesh_y.n_verts)))
+    assert result.errors.strict_x100 < 1.0  # intrinsic: an isometric copy is matched exactly

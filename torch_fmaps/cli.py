@@ -10,8 +10,12 @@ from typing import Sequence
 
 from .errors import TorchFmapsError
 
-#: Descriptor of ``match``/``demo``/``eval`` when none is asked for.
-DEFAULT_DESCRIPTOR = "wks"
+#: Descriptor of ``match``/``demo``/``eval`` when none is asked for: the shipped model (trained on
+#: procedural shapes only; on 32 TOSCA_r test pairs 4.48 strict error x100 against WKS's 5.88).
+DEFAULT_DESCRIPTOR = "learned"
+#: Seed of ``demo``'s pair: a humanoid held out from training (seeds 0-399) and validation
+#: (100000-100015) of the shipped model, the one shown in docs/img/synthetic_contact_sheet.png.
+DEMO_SEED = 1002
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -211,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="match a synthetic pair made on the fly; print the error, write a picture")
     demo.add_argument("--out", default="out", help="output directory (default ./out)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=int, default=DEMO_SEED,
+                      help=f"pair seed (default {DEMO_SEED}: held out from the shipped model's training)")
     demo.add_argument("--n-verts", type=int, default=5000)
     _add_pipeline_options(demo)
     demo.set_defaults(func=_cmd_demo)
