@@ -4,6 +4,7 @@ from .descriptors import hks, l2_normalise, wks
 from .errors import BasisError, CheckpointError, MeshError, ShapeError, TorchFmapsError
 from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, pad_features
 from .mesh import TriangleMesh
+from .nn.model import DescriptorModel, load_default_model
 from .operators import multiplicative_operators, orientation_operators
 from .pipeline import MatchConfig, MatchResult, match
 from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
@@ -17,6 +18,6 @@ __all__ = [
     "multiplicative_operators", "orientation_operators", "CommutativeFMapLayer",
     "BasisBatch", "pad_features", "ConvergenceWarning",
     "fmap_to_p2p", "p2p_to_fmap", "icp_refine", "zoomout",
-    "match", "MatchConfig", "MatchResult",
+    "match", "MatchConfig", "MatchResult", "DescriptorModel", "load_default_model",
     "TorchFmapsError", "MeshError", "BasisError", "ShapeError", "CheckpointError",
 ]
