@@ -45,6 +45,22 @@ def test_save_load_round_trip(tmp_path, suffix):
     assert not list(tmp_path.glob(".*tmp"))  # atomic write left no temporary file
 
 
+def test_atomic_write_gives_the_permissions_of_a_plain_write(tmp_path):
+    import os
+
+    from torch_fmaps._io import atomic_write
+
+    old = os.umask(0o022)
+    try:
+        path = atomic_write(tmp_path / "map.txt", lambda fh: fh.write(b"0\n"))
+        plain = tmp_path / "plain.txt"
+        plain.write_bytes(b"0\n")
+    finally:
+        os.umask(old)
+    assert path.read_bytes() == b"0\n"
+    assert (path.stat().st_mode & 0o777) == (plain.stat().st_mode & 0o777) == 0o644
+
+
 def test_area_centring_normalisation():
     sphere = icosphere(4, radius=2.0)
     assert abs(sphere.area - 16 * np.pi) / (16 * np.pi) < 2e-3
