@@ -99,3 +99,61 @@ def test_descriptor_model_is_scale_invariant(mesh):
     small = model(model.operators(mesh))
     big = model(model.operators(mesh.scaled(150.0)))  # TOSCA-sized: area x 22500
     assert torch.allclose(small, big, rtol=1e-6, atol=1e-8)
+
+
+def _xyz_model(augment: str = "so3"):
+    from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(inputs="xyz", k_diffusion=40, out_channels=8, width=16, n_blocks=2, augment_rotation=augment)
+    return DescriptorModel(cfg).double()
+
+
+def test_xyz_model_sees_rotation_but_not_translation_scale_or_vertex_order(mesh):
+    model = _xyz_model().eval()
+    out = model(model.operators(mesh))
+    perm = torch.randperm(mesh.n_verts, generator=torch.Generator().manual_seed(4))
+    moved = tf.TriangleMesh(mesh.verts * 3.0 + torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64),
+                            mesh.faces).permuted(perm)
+    assert torch.allclose(model(model.operators(moved)), out[perm], rtol=1e-6, atol=1e-8)
+    turned = tf.TriangleMesh(mesh.verts @ random_rotation(2).T, mesh.faces)
+    assert (model(model.operators(turned)) - out).abs().max() > 1e-3 * out.abs().max()  # extrinsic input
+
+
+def test_xyz_augmentation_rotates_the_input_in_training_mode_only(mesh):
+    from torch_fmaps.nn.model import random_rotation as draw
+
+    model = _xyz_model().train()
+    ops = model.operators(mesh)
+    torch.manual_seed(7)
+    R = draw("so3")
+    torch.manual_seed(7)
+    augmented = model(ops)
+    model.eval()
+    assert not torch.allclose(augmented, model(ops), atol=1e-6)
+    turned = tf.TriangleMesh(mesh.verts @ R.T, mesh.faces)
+    assert torch.allclose(augmented, model(model.operators(turned)), rtol=1e-6, atol=1e-8)
+    assert torch.equal(model(ops), model(ops))  # eval mode draws nothing
+
+
+@pytest.mark.parametrize("kind", ["so3", "x", "y", "z"])
+def test_random_rotation_is_proper_and_keeps_its_axis(kind):
+    from torch_fmaps.nn.model import random_rotation as draw
+
+    torch.manual_seed(3)
+    R = draw(kind)
+    assert torch.allclose(R @ R.T, torch.eye(3, dtype=R.dtype), atol=1e-12)
+    assert abs(float(torch.linalg.det(R)) - 1.0) < 1e-12
+    if kind != "so3":
+        axis = torch.eye(3, dtype=R.dtype)["xyz".index(kind)]
+        assert torch.allclose(R @ axis, axis, atol=1e-12)
+        assert not torch.allclose(R, torch.eye(3, dtype=R.dtype), atol=1e-3)
+
+
+def test_model_config_rejects_unknown_inputs():
+    from torch_fmaps.nn.model import ModelConfig
+
+    with pytest.raises(ValueError, match="inputs='normals'"):
+        ModelConfig(inputs="normals")
+    with pytest.raises(ValueError, match="augment_rotation='up'"):
+        ModelConfig(inputs="xyz", augment_rotation="up")

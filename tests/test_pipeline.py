@@ -168,3 +168,18 @@ def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
     mesh_x, mesh_y, perm = permuted_pair
     result = match(mesh_x, mesh_y, config=SMALL, descriptor=model, gt=(perm, torch.arange(mesh_y.n_verts)))
     assert result.errors.strict_x100 < 1.0  # intrinsic: an isometric copy is matched exactly
+
+
+def test_pipeline_with_an_xyz_model_on_a_moved_copy(permuted_pair):
+    from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+
+    mesh_x, _, perm = permuted_pair
+    mesh_y = tf.TriangleMesh(mesh_x.verts + 0.3, mesh_x.faces).permuted(perm)  # moved, not turned
+    torch.manual_seed(0)
+    model = DescriptorModel(ModelConfig(inputs="xyz", k_diffusion=30, out_channels=12, width=16, n_blocks=1))
+    assert model.training  # match() infers in eval mode: no random rotation of either shape
+    result = match(mesh_x, mesh_y, config=replace(SMALL, adapt_steps=2), descriptor=model,
+                   gt=(perm, torch.arange(mesh_y.n_verts)))
+    assert result.errors.strict_x100 < 1.0
+    assert model.training  # and leaves the caller's mode as it was
+

@@ -40,27 +40,31 @@ def item(cfg):
     return ds[0]
 
 
-def test_one_step_lowers_the_loss_and_reaches_every_parameter(cfg, item):
+@pytest.mark.parametrize("inputs", ["wks", "xyz"])
+def test_one_step_lowers_the_loss_and_reaches_every_parameter(cfg, item, inputs):
     torch.manual_seed(0)
-    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    model = DescriptorModel(ModelConfig(**{**cfg["model"], "inputs": inputs}))
     pair_model, layer, objective = PairModel(model), make_layer(cfg), Objective(cfg)
     opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    torch.manual_seed(1)  # the same random rotations (xyz augmentation) in both steps
     loss0, _, _ = pair_step(item, pair_model, layer, objective, model, cfg["layer"]["k"], None)
     opt.zero_grad()
     loss0.backward()
     for name, p in model.named_parameters():
         assert p.grad is not None and p.grad.abs().sum() > 0, f"no gradient reaches {name} through the layer"
     opt.step()
+    torch.manual_seed(1)
     loss1, _, _ = pair_step(item, pair_model, layer, objective, model, cfg["layer"]["k"], None)
     assert float(loss1.detach()) < float(loss0.detach())
 
 
-def test_save_load_identical_outputs(tmp_path, cfg, item):
+@pytest.mark.parametrize("inputs", ["wks", "xyz"])
+def test_save_load_identical_outputs(tmp_path, cfg, item, inputs):
     torch.manual_seed(1)
-    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    model = DescriptorModel(ModelConfig(**{**cfg["model"], "inputs": inputs})).eval()
     ops = model.operators(item["x"], item["basis_x"])
     path = model.save(tmp_path / "m.pt", meta={"note": "test"})
-    back = DescriptorModel.load(path)
+    back = DescriptorModel.load(path).eval()
     assert back.config == model.config and back.meta == {"note": "test"}
     assert torch.equal(model(ops), back(ops))
 
@@ -85,6 +89,11 @@ def test_corrupt_or_foreign_checkpoints_give_clear_errors(tmp_path, cfg):
     torch.save(payload, tmp_path / "mismatch.pt")
     with pytest.raises(CheckpointError, match="do not fit"):
         DescriptorModel.load(tmp_path / "mismatch.pt")
+    payload = model.checkpoint()
+    payload["config"]["inputs"] = "normals"
+    torch.save(payload, tmp_path / "inputs.pt")
+    with pytest.raises(CheckpointError, match="do not fit.*inputs='normals'"):
+        DescriptorModel.load(tmp_path / "inputs.pt")
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         DescriptorModel.load(tmp_path / "absent.pt")
 

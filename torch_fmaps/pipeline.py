@@ -135,6 +135,17 @@ def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis
     return [build(0), build(1)]
 
 
+def _infer(model: DescriptorModel, ops: tuple) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both shapes' descriptors in eval mode (no dropout, no augmentation), the mode restored after."""
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.no_grad():
+            return model(ops[0]), model(ops[1])
+    finally:
+        model.train(was_training)
+
+
 def match(
     mesh_x: TriangleMesh,
     mesh_y: TriangleMesh,
@@ -177,8 +188,7 @@ def match(
         if cfg.adapt_steps > 0:
             model = adapt(model, mesh_x, mesh_y, basis_x, basis_y, steps=cfg.adapt_steps, ops=ops)
             t = timer.lap("adapt", t)
-        with torch.no_grad():
-            feat_x, feat_y = model(ops[0]), model(ops[1])
+        feat_x, feat_y = _infer(model, ops)
     else:
         describe = descriptor or wks_descriptor(cfg.n_descriptors)
         with torch.no_grad():

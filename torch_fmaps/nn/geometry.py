@@ -81,19 +81,22 @@ class DiffusionOperators:
     Attributes:
         basis: eigenbasis (``evecs (n, k)``, ``evals (k,)``, ``mass (n,)``).
         grad_x, grad_y: ``(n, n)`` sparse torch tensors, frame components of vertex gradients.
+        verts: ``(n, 3)`` vertex positions (the input of extrinsic, ``inputs="xyz"`` models).
     """
 
     basis: SpectralBasis
     grad_x: torch.Tensor
     grad_y: torch.Tensor
+    verts: torch.Tensor | None = None
 
     @property
     def n(self) -> int:
         return self.basis.n
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "DiffusionOperators":
+        verts = None if self.verts is None else self.verts.to(device=device, dtype=dtype)
         return DiffusionOperators(self.basis.to(device, dtype), self.grad_x.to(device=device, dtype=dtype),
-                                  self.grad_y.to(device=device, dtype=dtype))
+                                  self.grad_y.to(device=device, dtype=dtype), verts)
 
 
 def prepare_operators(mesh: TriangleMesh, k: int = 128, *, basis: SpectralBasis | None = None,
@@ -138,4 +141,4 @@ def prepare_operators(mesh: TriangleMesh, k: int = 128, *, basis: SpectralBasis 
                 fh.write(out.getvalue())
 
             atomic_write(path, write)
-    return DiffusionOperators(basis, _sparse_to_torch(grads[0]), _sparse_to_torch(grads[1]))
+    return DiffusionOperators(basis, _sparse_to_torch(grads[0]), _sparse_to_torch(grads[1]), mesh.verts)

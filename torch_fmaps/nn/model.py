@@ -1,4 +1,4 @@
-"""A learned descriptor model: WKS in, DiffusionNet, descriptors out; saved with its settings.
+"""A learned descriptor model: WKS (or xyz) in, DiffusionNet, descriptors out; saved with its settings.
 
 :class:`DescriptorModel` is what training produces and what ``torch-fmaps match`` loads. A
 checkpoint is a dict ``{"format", "version", "config", "state_dict", "meta"}``; loading checks all
@@ -33,27 +33,71 @@ class ModelConfig:
     """Architecture of a :class:`DescriptorModel`.
 
     Attributes:
+        inputs: ``"wks"`` (intrinsic: the model is invariant to rigid motion, the default) or
+            ``"xyz"`` (vertex positions, centred on the area centroid and divided by
+            sqrt(area): invariant to translation and scale, not to rotation).
         n_wks: WKS energies fed to the network (computed on the first ``k_diffusion`` pairs).
         k_diffusion: eigenpairs used for WKS and the learned diffusion.
         out_channels: descriptor channels ``P`` given to the functional-map layer.
         width, n_blocks, dropout: :class:`DiffusionNet` settings.
+        augment_rotation: for ``inputs="xyz"``, the random rotation applied to each shape in
+            training mode: ``"so3"`` (uniform over all rotations), ``"x"``/``"y"``/``"z"`` (a
+            uniform angle about that axis, for data with a known up axis) or ``"none"``. Never
+            applied in eval mode.
     """
 
+    inputs: str = "wks"
     n_wks: int = 64
     k_diffusion: int = 96
     out_channels: int = 64
     width: int = 96
     n_blocks: int = 4
     dropout: float = 0.0
+    augment_rotation: str = "so3"
+
+    def __post_init__(self) -> None:
+        if self.inputs not in INPUTS:
+            raise ValueError(f"ModelConfig.inputs={self.inputs!r}: use one of {INPUTS}.")
+        if self.augment_rotation not in AUGMENTATIONS:
+            raise ValueError(f"ModelConfig.augment_rotation={self.augment_rotation!r}: use one of {AUGMENTATIONS}.")
+
+    @property
+    def in_channels(self) -> int:
+        return self.n_wks if self.inputs == "wks" else 3
+
+
+INPUTS = ("wks", "xyz")
+AUGMENTATIONS = ("so3", "x", "y", "z", "none")
+
+
+def random_rotation(kind: str, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """``(3, 3)`` random proper rotation drawn with torch's global generator.
+
+    Args:
+        kind: ``"so3"`` (Haar-uniform: QR of a Gaussian matrix with the sign fix) or ``"x"``,
+            ``"y"``, ``"z"`` (uniform angle about that axis).
+    """
+    if kind == "so3":
+        q, r = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64))
+        q = q * torch.sign(torch.diagonal(r))
+        if torch.linalg.det(q) < 0:
+            q[:, 0] = -q[:, 0]
+        return q.to(dtype)
+    angle = 2 * torch.pi * torch.rand((), dtype=torch.float64)
+    c, s = torch.cos(angle), torch.sin(angle)
+    i, j = [a for a in range(3) if a != "xyz".index(kind)]
+    rot = torch.eye(3, dtype=torch.float64)
+    rot[i, i], rot[i, j], rot[j, i], rot[j, j] = c, -s, s, c
+    return rot.to(dtype)
 
 
 class DescriptorModel(nn.Module):
-    """``(mesh, ops) -> (n, P)`` learned descriptors, intrinsic (rigid-motion invariant)."""
+    """``(mesh, ops) -> (n, P)`` learned descriptors; intrinsic (rigid-motion invariant) with WKS input."""
 
     def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()
         self.config = config
-        self.net = DiffusionNet(config.n_wks, config.out_channels, width=config.width,
+        self.net = DiffusionNet(config.in_channels, config.out_channels, width=config.width,
                                 n_blocks=config.n_blocks, dropout=config.dropout)
 
     def operators(self, mesh: TriangleMesh, basis: SpectralBasis | None = None,
@@ -68,9 +112,22 @@ class DescriptorModel(nn.Module):
         """``(n, P)`` descriptors of the shape whose operators are ``ops``."""
         dtype = next(self.parameters()).dtype
         ops = ops.to(dtype=dtype)
-        # unit-L²(area) WKS columns scale as 1/sqrt(area): rescale so the input is scale-free
-        feats = wks(ops.basis, self.config.n_wks) * ops.basis.mass.sum().sqrt()
-        return self.net(feats, ops)
+        return self.net(self.input_features(ops), ops)
+
+    def input_features(self, ops: DiffusionOperators) -> torch.Tensor:
+        """``(n, C)`` the network's input: scale-free WKS, or normalised (augmented) positions."""
+        mass = ops.basis.mass
+        if self.config.inputs == "wks":
+            # unit-L²(area) WKS columns scale as 1/sqrt(area): rescale so the input is scale-free
+            return wks(ops.basis, self.config.n_wks) * mass.sum().sqrt()
+        if ops.verts is None:
+            raise ValueError("an inputs='xyz' model needs the vertex positions in its operators; "
+                             "build them with DescriptorModel.operators or prepare_operators.")
+        centre = (mass[:, None] * ops.verts).sum(0) / mass.sum()
+        xyz = (ops.verts - centre) / mass.sum().sqrt()
+        if self.training and self.config.augment_rotation != "none":
+            xyz = xyz @ random_rotation(self.config.augment_rotation, xyz.dtype).T
+        return xyz
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self, meta: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -102,7 +159,7 @@ class DescriptorModel(nn.Module):
         try:
             model = cls(ModelConfig(**payload["config"]))
             model.load_state_dict(payload["state_dict"])
-        except (TypeError, KeyError, RuntimeError) as exc:
+        except (TypeError, KeyError, ValueError, RuntimeError) as exc:
             raise CheckpointError(f"{source}: the checkpoint's configuration or weights do not fit "
                                   f"({type(exc).__name__}: {str(exc)[:200]}); the file is corrupt or "
                                   "from another model.") from None
