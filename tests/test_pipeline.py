@@ -174,7 +174,7 @@ def test_pipeline_with_an_xyz_model_on_a_moved_copy(permuted_pair):
     from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 
     mesh_x, _, perm = permuted_pair
-    mesh_y = tf.TriangleMesh(mesh_x.verts + 0.3, mesh_x.faces).permuted(perm)  # moved, not turned
+    mesh_y = tf.TriangleMesh(mesh_x.verts * 2.0 + 0.3, mesh_x.faces).permuted(perm)  # moved and scaled, not turned
     torch.manual_seed(0)
     model = DescriptorModel(ModelConfig(inputs="xyz", k_diffusion=30, out_channels=12, width=16, n_blocks=1))
     assert model.training  # match() infers in eval mode: no random rotation of either shape
@@ -183,3 +183,27 @@ def test_pipeline_with_an_xyz_model_on_a_moved_copy(permuted_pair):
     assert result.errors.strict_x100 < 1.0
     assert model.training  # and leaves the caller's mode as it was
 
+
+@pytest.mark.parametrize("scale", [1e-3, 2.0, 150.0])
+def test_pipeline_is_invariant_to_the_shapes_scale(permuted_pair, scale):
+    # units differ (mm vs m): the map must not change (before unit-area matching, 2.0 gave 49 error x100)
+    mesh_x, mesh_y, perm = permuted_pair
+    big_y = mesh_y.scaled(scale)
+    assert torch.equal(match(mesh_x, big_y, config=SMALL).p2p_yx, perm)
+    given = tf.SpectralBasis.from_mesh(big_y, SMALL.k_final)  # a basis of the mesh as given
+    assert torch.equal(match(mesh_x, big_y, config=SMALL, basis_y=given).p2p_yx, perm)
+    # keeping the relative size is invariant to a common scale of both shapes
+    keep = replace(SMALL, unit_area=False)
+    assert torch.equal(match(mesh_x.scaled(scale), big_y, config=keep).p2p_yx, perm)
+
+
+def test_basis_scaled_is_the_basis_of_the_scaled_mesh(permuted_pair):
+    mesh = permuted_pair[0]
+    basis = tf.SpectralBasis.from_mesh(mesh, 8)
+    direct = tf.SpectralBasis.from_mesh(mesh.scaled(3.0), 8)
+    scaled = basis.scaled(3.0)
+    assert torch.allclose(scaled.evals, direct.evals, rtol=1e-8, atol=1e-10)
+    assert torch.allclose(scaled.mass, direct.mass, rtol=1e-10)
+    gram = scaled.evecs.T @ (scaled.mass[:, None] * scaled.evecs)  # orthonormal in the scaled mass
+    assert torch.allclose(gram, torch.eye(8, dtype=gram.dtype), atol=1e-10)
+    assert abs(basis.normalised().area - 1.0) < 1e-12

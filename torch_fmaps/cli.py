@@ -59,6 +59,9 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default=None, help="descriptor model checkpoint (default: the shipped one)")
     p.add_argument("--adapt", type=int, default=0, metavar="STEPS",
                    help="test-time adaptation steps of the learned model on the pair (default 0)")
+    p.add_argument("--keep-relative-scale", action="store_true",
+                   help="scale both shapes by X's factor instead of each to unit area (for shapes known "
+                        "to share units)")
     p.add_argument("--w-orient", type=float, default=d.w_orient,
                    help=f"orientation term weight, 0 = off (default {d.w_orient})")
     p.add_argument("--cache", default=None,
@@ -76,7 +79,7 @@ def _config(args: argparse.Namespace):
         raise TorchFmapsError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {args.k_final}.")
     return replace(MatchConfig(), k=args.k, k_final=args.k_final, zoomout=not args.no_zoomout,
                    w_orient=args.w_orient, adapt_steps=args.adapt, zoomout_samples=args.zoomout_samples,
-                   zoomout_step=args.zoomout_step)
+                   zoomout_step=args.zoomout_step, unit_area=not args.keep_relative_scale)
 
 
 def _descriptor(args: argparse.Namespace):

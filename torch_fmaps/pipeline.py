@@ -48,6 +48,10 @@ class MatchConfig:
         laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
+        unit_area: scale each shape to unit surface area before matching (the default), so the
+            map does not depend on either shape's units; ``False`` scales both by x's factor,
+            keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
+            5.88 strict error ×100 with it, 6.11 with per-shape unit area; learned 4.48 / 4.52).
         solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
             channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
             TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
@@ -65,6 +69,7 @@ class MatchConfig:
     zoomout_samples: int = 1000
     laplacian: Literal["cotan", "robust"] = "cotan"
     adapt_steps: int = 0
+    unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
 
 
@@ -135,6 +140,11 @@ def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis
     return [build(0), build(1)]
 
 
+def _rescaled(mesh: TriangleMesh, s: float) -> TriangleMesh:
+    """``mesh`` with coordinates times ``s`` (itself when ``s`` is 1 to round-off)."""
+    return mesh if abs(s - 1.0) < 1e-12 else mesh.scaled(s)
+
+
 def _infer(model: DescriptorModel, ops: tuple) -> tuple[torch.Tensor, torch.Tensor]:
     """Both shapes' descriptors in eval mode (no dropout, no augmentation), the mode restored after."""
     was_training = model.training
@@ -160,13 +170,17 @@ def match(
 ) -> MatchResult:
     """Match ``mesh_x`` to ``mesh_y``.
 
+    The result does not depend on the shapes' scale or units: both are matched at unit surface
+    area (given bases are rescaled to match; ``config.unit_area=False`` keeps their relative size).
+
     Args:
         mesh_x, mesh_y: the source and target shapes.
         config: pipeline settings (:class:`MatchConfig`).
-        descriptor: per-vertex channels, ``(mesh, basis) -> (n, P)``, or a trained
-            :class:`~torch_fmaps.nn.model.DescriptorModel`; default WKS (``config.n_descriptors``
-            energies).
-        basis_x, basis_y: precomputed bases with at least ``max(k, k_final)`` eigenpairs.
+        descriptor: per-vertex channels, ``(mesh, basis) -> (n, P)`` (called on the unit-area
+            mesh and its basis), or a trained :class:`~torch_fmaps.nn.model.DescriptorModel`;
+            default WKS (``config.n_descriptors`` energies).
+        basis_x, basis_y: precomputed bases (of the meshes as given) with at least
+            ``max(k, k_final)`` eigenpairs.
         gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
         sym_gt_x: the left-right mirrored ground truth of x, for the symmetric-allowed error.
         cache_dir: cache directory for eigenbases and geodesics (default ``$TORCH_FMAPS_CACHE``).
@@ -176,6 +190,15 @@ def match(
     """
     cfg = config
     k_basis = max(cfg.k, cfg.k_final if cfg.zoomout else cfg.k)
+    # The energy and the point-map recovery compare eigenvalues and eigenvector values across the
+    # two shapes, which depend on scale (a copy scaled by 2 gave 49 error x100): match unit-area
+    # shapes. Vertex indices, hence the map, are unchanged; errors are relative to sqrt(area).
+    mesh_x_in = mesh_x
+    s_x = mesh_x.area ** -0.5
+    s_y = mesh_y.area ** -0.5 if cfg.unit_area else s_x
+    mesh_x, mesh_y = _rescaled(mesh_x, s_x), _rescaled(mesh_y, s_y)
+    basis_x = None if basis_x is None else basis_x.scaled(s_x)
+    basis_y = None if basis_y is None else basis_y.scaled(s_y)
     timer = _Timer()
     t = time.perf_counter()
     basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir)
@@ -223,8 +246,8 @@ def match(
     if gt is not None:
         gt_x, gt_y = gt
         geodesics = default_geodesic_cache(cache_dir)
-        result.errors = evaluate_map(p2p, mesh_x, gt_x, gt_y, sym_gt_x=sym_gt_x, geodesics=geodesics)
-        result.errors_init = evaluate_map(p2p_init, mesh_x, gt_x, gt_y, sym_gt_x=sym_gt_x, geodesics=geodesics)
+        result.errors = evaluate_map(p2p, mesh_x_in, gt_x, gt_y, sym_gt_x=sym_gt_x, geodesics=geodesics)
+        result.errors_init = evaluate_map(p2p_init, mesh_x_in, gt_x, gt_y, sym_gt_x=sym_gt_x, geodesics=geodesics)
         t = timer.lap("evaluate", t)
     result.timings = timer.total()
     return result
