@@ -193,6 +193,8 @@ def pyfm_match(mesh_x, mesh_y, cfg: MatchConfig, n_descr: int) -> tuple[np.ndarr
 
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
+    if cfg.unit_area:  # the same scale handling as ours: each shape at unit area
+        mesh_x, mesh_y = mesh_x.normalised(), mesh_y.normalised()
     m1 = TriMesh(mesh_x.verts.numpy(), mesh_x.faces.numpy())
     m2 = TriMesh(mesh_y.verts.numpy(), mesh_y.faces.numpy())
     model = FunctionalMapping(m1, m2)
