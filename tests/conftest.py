@@ -39,12 +39,10 @@ def bumpy_sphere(subdivisions: int = 3, seed: int = 0) -> TriangleMesh:
 
 
 def random_rotation(seed: int = 0) -> torch.Tensor:
-    """``(3, 3)`` proper rotation from a seeded QR decomposition."""
-    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return torch.from_numpy(q)
+    """``(3, 3)`` seeded uniformly random proper rotation."""
+    from torch_fmaps.geometry import random_rotation as draw
+
+    return torch.from_numpy(draw(np.random.default_rng(seed)))
 
 
 @pytest.fixture(scope="session")

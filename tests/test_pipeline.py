@@ -206,4 +206,3 @@ def test_basis_scaled_is_the_basis_of_the_scaled_mesh(permuted_pair):
     assert torch.allclose(scaled.mass, direct.mass, rtol=1e-10)
     gram = scaled.evecs.T @ (scaled.mass[:, None] * scaled.evecs)  # orthonormal in the scaled mass
     assert torch.allclose(gram, torch.eye(8, dtype=gram.dtype), atol=1e-10)
-    assert abs(basis.normalised().area - 1.0) < 1e-12

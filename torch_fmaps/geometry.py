@@ -31,3 +31,20 @@ def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = int(faces.max()) + 1 if faces.size else 1
     keys, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)  # 1-D keys sort fast
     return np.stack([keys // n, keys % n], axis=1), counts
+
+
+def random_rotation(rng: np.random.Generator, axis: int | None = None) -> np.ndarray:
+    """A random proper ``(3, 3)`` rotation: uniform over SO(3) (QR of a Gaussian matrix with the
+    sign fix), or by a uniform angle about coordinate ``axis`` (0, 1, 2) when one is given."""
+    if axis is None:
+        q, r = np.linalg.qr(rng.standard_normal((3, 3)))
+        q = q * np.sign(np.diag(r))
+        if np.linalg.det(q) < 0:
+            q[:, 0] = -q[:, 0]
+        return q
+    angle = rng.uniform(0.0, 2 * np.pi)
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [a for a in range(3) if a != axis]
+    rot = np.eye(3)
+    rot[i, i], rot[i, j], rot[j, i], rot[j, j] = c, -s, s, c
+    return rot

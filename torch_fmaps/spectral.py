@@ -455,10 +455,6 @@ class SpectralBasis:
         """The basis of the shape with all coordinates multiplied by ``s``: ``Φ / s``, ``λ / s²``, ``A s²``."""
         return SpectralBasis(self.evecs / s, self.evals / s**2, self.mass * s**2)
 
-    def normalised(self) -> "SpectralBasis":
-        """The basis of the shape scaled to unit total area (as :meth:`TriangleMesh.normalised`)."""
-        return self.scaled(self.area ** -0.5)
-
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "SpectralBasis":
         """Copy on another device and/or floating dtype."""
         return SpectralBasis(self.evecs.to(device=device, dtype=dtype),

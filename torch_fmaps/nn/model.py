@@ -13,12 +13,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
 from .._io import atomic_write
 from ..descriptors import wks
 from ..errors import CheckpointError
+from ..geometry import random_rotation as draw_rotation
 from ..mesh import TriangleMesh
 from ..spectral import SpectralBasis
 from .diffusion_net import DiffusionNet
@@ -71,24 +73,16 @@ AUGMENTATIONS = ("so3", "x", "y", "z", "none")
 
 
 def random_rotation(kind: str, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """``(3, 3)`` random proper rotation drawn with torch's global generator.
+    """``(3, 3)`` random proper rotation (:func:`torch_fmaps.geometry.random_rotation`), drawn from
+    torch's global generator so that seeded and resumed training runs see the same rotations.
 
     Args:
-        kind: ``"so3"`` (Haar-uniform: QR of a Gaussian matrix with the sign fix) or ``"x"``,
-            ``"y"``, ``"z"`` (uniform angle about that axis).
+        kind: ``"so3"`` (uniform over all rotations) or ``"x"``, ``"y"``, ``"z"`` (uniform angle
+            about that axis).
     """
-    if kind == "so3":
-        q, r = torch.linalg.qr(torch.randn(3, 3, dtype=torch.float64))
-        q = q * torch.sign(torch.diagonal(r))
-        if torch.linalg.det(q) < 0:
-            q[:, 0] = -q[:, 0]
-        return q.to(dtype)
-    angle = 2 * torch.pi * torch.rand((), dtype=torch.float64)
-    c, s = torch.cos(angle), torch.sin(angle)
-    i, j = [a for a in range(3) if a != "xyz".index(kind)]
-    rot = torch.eye(3, dtype=torch.float64)
-    rot[i, i], rot[i, j], rot[j, i], rot[j, j] = c, -s, s, c
-    return rot.to(dtype)
+    rng = np.random.default_rng(int(torch.randint(0, 2**62, ())))
+    rot = draw_rotation(rng, None if kind == "so3" else "xyz".index(kind))
+    return torch.from_numpy(rot).to(dtype)
 
 
 class DescriptorModel(nn.Module):

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..geometry import surface_area, unique_edges, vertex_normals
+from ..geometry import random_rotation, surface_area, unique_edges, vertex_normals
 from .creatures import Creature
 from .isosurface import marching_tetrahedra
 from .primitives import body_field, nearby_points, sample_body_field
@@ -25,15 +25,6 @@ _PROJECTION_MARGIN = 0.1
 
 class NotASphereError(RuntimeError):
     """The extracted surface is not one closed genus-0 surface (parts fused into a handle)."""
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """A uniformly random ``(3, 3)`` rotation matrix."""
-    q, r = np.linalg.qr(rng.standard_normal((3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
 
 
 def _grid_box(creature: Creature, rotation: np.ndarray, pad: float) -> tuple[np.ndarray, np.ndarray]:
