@@ -1,4 +1,4 @@
-"""Unsupervised losses: zero exactly where theory says, positive elsewhere, chunking exact."""
+"""Losses (unsupervised and ground-truth): zero exactly where theory says, positive elsewhere, chunking exact."""
 
 from __future__ import annotations
 
@@ -7,9 +7,11 @@ import torch
 
 import torch_fmaps as tf
 from torch_fmaps.losses import (BijectivityLoss, DescriptorCommutativityLoss, LaplacianCommutativityLoss,
-                                OrientationLoss, OrthogonalityLoss, SoftMapCouplingLoss, UnsupervisedObjective)
+                                OrientationLoss, OrthogonalityLoss, SoftCorrespondenceLoss, SoftMapCouplingLoss,
+                                SupervisedFMapLoss, SupervisedObjective, UnsupervisedObjective)
+from torch_fmaps.pointwise import p2p_to_fmap
 
-from conftest import bumpy_sphere, random_rotation
+from conftest import bumpy_sphere, icosphere, random_rotation
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +132,106 @@ def test_orientation_loss_gradcheck():
     loss = OrientationLoss(0.7)
     assert torch.autograd.gradcheck(
         lambda C, fx: loss(C, fx, feat_y, basis_x, basis_y, mesh.faces, copy.faces), (C, feat_x))
+
+
+# ------------------------------------------------------------------ ground-truth losses
+def mirror_symmetric_shape() -> tuple[tf.TriangleMesh, torch.Tensor]:
+    """A bumpy ellipsoid symmetric under x -> -x (its bumps come in mirrored pairs; the icosphere's
+    vertices are mapped onto vertices by the reflection), and the mirror map ``(n,)``."""
+    sphere = icosphere(3)
+    v = sphere.verts
+    dirs = torch.tensor([[0.6, 0.7, 0.2], [-0.6, 0.7, 0.2], [0.0, -0.5, 0.8]], dtype=torch.float64)
+    dirs = dirs / dirs.norm(dim=1, keepdim=True)
+    radius = 1.0 + (torch.tensor([0.3, 0.3, 0.2], dtype=torch.float64) * torch.exp(4.0 * (v @ dirs.T - 1.0))).sum(1)
+    verts = v * radius[:, None] * torch.tensor([1.0, 1.3, 0.8], dtype=torch.float64)
+    reflected = verts * torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)
+    dist, mirror = torch.cdist(reflected, verts).min(1)
+    assert float(dist.max()) < 1e-6
+    return tf.TriangleMesh(verts, sphere.faces), mirror
+
+
+def test_supervised_fmap_loss_is_zero_for_the_ground_truth(pair):
+    """A permuted copy: the ground truth is the identity in the spectral domain, so the loss of
+    ``I`` is 0 and of any other orthogonal map positive."""
+    basis_x, basis_y, perm = pair
+    eye = torch.eye(20, dtype=torch.float64)
+    loss = SupervisedFMapLoss()
+    assert float(loss(eye, eye, perm, basis_x, basis_y)) < 1e-18
+    assert float(loss(eye[:12, :15], None, perm, basis_x, basis_y)) < 1e-18  # truncated, one direction
+    Q = random_orthogonal(20, 7)
+    assert float(loss(Q, Q.T, perm, basis_x, basis_y)) > 1.0
+
+
+def test_supervised_fmap_loss_tells_a_map_from_its_mirror_image():
+    """On a left-right symmetric shape the mirror map's C is ``diag(±1)`` (–1 on antisymmetric
+    eigenfunctions): orthogonal, so the unsupervised terms cannot tell it from the truth, while the
+    supervised loss is exactly ``4`` per antisymmetric function and direction."""
+    mesh, mirror = mirror_symmetric_shape()
+    basis = tf.SpectralBasis.from_mesh(mesh, 12)
+    identity = torch.arange(mesh.n_verts)
+    C_true = p2p_to_fmap(identity, basis, basis)
+    C_mirror = p2p_to_fmap(mirror, basis, basis)
+    signs = C_mirror.diagonal()
+    assert torch.allclose(C_mirror, torch.diag(signs), atol=1e-9) and torch.allclose(signs.abs(), torch.ones_like(signs))
+    n_odd = int((signs < 0).sum())
+    assert n_odd >= 2
+    loss = SupervisedFMapLoss(0.5)
+    assert float(loss(C_true, C_true.T, identity, basis, basis)) < 1e-18
+    assert float(loss(C_mirror, C_mirror.T, identity, basis, basis)) == pytest.approx(0.5 * 2 * 4 * n_odd)
+    assert float(OrthogonalityLoss()(C_mirror)) < 1e-16 and float(BijectivityLoss()(C_mirror, C_mirror.T)) < 1e-16
+
+
+def test_soft_correspondence_closed_form():
+    """One-hot features: every similarity is 1 (the true vertex) or 0, so the cross-entropy per row
+    is ``log(1 + (n-1) e^{-1/τ})`` at the truth and ``log(e^{1/τ} + n - 1)`` at a wrong vertex;
+    the loss is their area-weighted mean."""
+    mesh, mirror = mirror_symmetric_shape()
+    n, tau = mesh.n_verts, 0.5
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(2))
+    feat_x = torch.eye(n, dtype=torch.float64)
+    feat_y = feat_x[perm]
+    mass = tf.SpectralBasis.from_mesh(mesh, 4).mass[perm]
+    loss = SoftCorrespondenceLoss(2.0, tau=tau, chunk=100)
+    right = torch.log1p(torch.tensor((n - 1) * torch.e ** (-1 / tau), dtype=torch.float64))
+    wrong = torch.log(torch.tensor(torch.e ** (1 / tau) + n - 1, dtype=torch.float64))
+    assert float(loss(feat_x, feat_y, perm, mass)) == pytest.approx(2.0 * float(right), rel=1e-12)
+    target = mirror[perm]  # the mirror image of each vertex's truth
+    moved = (target != perm).to(torch.float64)
+    expected = 2.0 * float((mass * (moved * wrong + (1 - moved) * right)).sum() / mass.sum())
+    assert float(loss(feat_x, feat_y, target, mass)) == pytest.approx(expected, rel=1e-12)
+    with pytest.raises(ValueError, match="one entry per vertex of y"):
+        loss(feat_x, feat_y, perm[:-1], mass)
+
+
+def test_ground_truth_losses_gradcheck():
+    g = torch.Generator().manual_seed(3)
+    mesh = bumpy_sphere(1)
+    basis = tf.SpectralBasis.from_mesh(mesh, 6)
+    perm = torch.randperm(mesh.n_verts, generator=g)
+    C_xy = torch.randn(6, 6, dtype=torch.float64, generator=g, requires_grad=True)
+    C_yx = torch.randn(6, 6, dtype=torch.float64, generator=g, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b: SupervisedFMapLoss(0.3)(a, b, perm, basis, basis), (C_xy, C_yx))
+    n = 30
+    feat_x = torch.randn(n, 4, dtype=torch.float64, generator=g, requires_grad=True)
+    feat_y = torch.randn(n, 4, dtype=torch.float64, generator=g, requires_grad=True)
+    target = torch.randint(0, n, (n,), generator=g)
+    mass = torch.rand(n, dtype=torch.float64, generator=g) + 0.5
+    loss = SoftCorrespondenceLoss(0.7, tau=0.3, chunk=7)  # several chunks, checkpointed
+    assert torch.autograd.gradcheck(lambda a, b: loss(a, b, target, mass), (feat_x, feat_y))
+
+
+def test_supervised_objective_adds_the_ground_truth_terms(pair):
+    basis_x, basis_y, perm = pair
+    g = torch.Generator().manual_seed(5)
+    feat_x = torch.randn(basis_x.n, 5, dtype=torch.float64, generator=g)
+    feat_y = feat_x[perm]
+    C = random_orthogonal(20, 9)
+    unsup = dict(orthogonality=1.0, bijectivity=1.0, laplacian=1e-3, coupling=1.0, tau=0.07)
+    base_total, base_terms = UnsupervisedObjective(**unsup)(C, C.T, feat_x, feat_y, basis_x, basis_y)
+    objective = SupervisedObjective(fmap_supervision=0.5, soft_correspondence=0.2, tau_correspondence=0.1, **unsup)
+    total, terms = objective(C, C.T, feat_x, feat_y, basis_x, basis_y, p2p_yx=perm)
+    assert terms["fmap_supervision"] == pytest.approx(float(SupervisedFMapLoss(0.5)(C, C.T, perm, basis_x, basis_y)))
+    assert terms["soft_correspondence"] == pytest.approx(
+        float(SoftCorrespondenceLoss(0.2, tau=0.1)(feat_x, feat_y, perm, basis_y.mass)))
+    assert float(total) == pytest.approx(float(base_total) + terms["fmap_supervision"] + terms["soft_correspondence"])
+    assert {k: terms[k] for k in base_terms} == pytest.approx(base_terms)

@@ -248,3 +248,26 @@ def test_tosca_pair_identity_and_mirror(data_dir):
     assert r.symmetric_x100 == pytest.approx(0.0, abs=1e-3)
     assert r.strict_x100 > 5.0
     assert np.isfinite(r.strict_x100)
+
+
+def test_side_swap_rate_counts_lateral_vertices_sent_to_the_other_side():
+    """On an icosphere (symmetric under x -> -x) with sides sign(x): the identity swaps nothing,
+    the mirror map swaps every lateral vertex, and a map mirrored on one side only swaps that side."""
+    from conftest import icosphere
+
+    from torch_fmaps.metrics import side_swap_rate
+
+    verts = icosphere(2).verts
+    side = torch.sign(torch.where(verts[:, 0].abs() < 1e-9, torch.zeros(()), verts[:, 0])).long()
+    mirror = torch.cdist(verts * torch.tensor([-1.0, 1.0, 1.0], dtype=verts.dtype), verts).argmin(1)
+    identity = torch.arange(len(verts))
+    n_left, n_lateral = int((side < 0).sum()), int((side != 0).sum())
+    assert 0 < n_left < n_lateral and n_lateral < len(verts)  # some midline vertices
+    assert side_swap_rate(identity, side, side) == 0.0
+    assert side_swap_rate(mirror, side, side) == 1.0
+    half = torch.where(side < 0, mirror, identity)  # the left side lands on the right
+    assert side_swap_rate(half, side, side) == pytest.approx(n_left / n_lateral)
+    with pytest.raises(metrics.EvaluationError, match="no vertex of y has a side label"):
+        side_swap_rate(identity, side, torch.zeros_like(side))
+    with pytest.raises(metrics.EvaluationError, match="one entry per vertex of y"):
+        side_swap_rate(identity[:-1], side, side)

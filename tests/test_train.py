@@ -16,7 +16,7 @@ from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from train.unsupervised import (Objective, PairModel, learning_rate, load_config, make_layer,  # noqa: E402
-                                pair_config, pair_step, train)
+                                pair_config, pair_step, train, validate, validation_points)
 
 TINY = ROOT / "train" / "configs" / "tiny.yaml"
 
@@ -169,3 +169,46 @@ def test_init_from_fine_tunes_a_trained_model(tmp_path, cfg):
     other = {**zero, "model": {**cfg["model"], "width": cfg["model"]["width"] + 8}}
     with pytest.raises(ValueError, match="init_from.*model config"):
         train(other, tmp_path / "other", progress=False, threads=1)
+
+
+def test_supervised_loss_section_trains_with_the_ground_truth(cfg, item):
+    """fmap_supervision / soft_correspondence > 0 switch the objective to the supervised one; its
+    terms reach every parameter and one step lowers the loss. The default section stays unsupervised."""
+    from torch_fmaps.losses import SupervisedObjective, UnsupervisedObjective
+
+    assert type(Objective(cfg)) is UnsupervisedObjective
+    sup = {**cfg, "loss": {**cfg["loss"], "fmap_supervision": 0.5, "soft_correspondence": 0.2}}
+    objective = Objective(sup)
+    assert isinstance(objective, SupervisedObjective)
+    torch.manual_seed(0)
+    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    pair_model, layer = PairModel(model), make_layer(cfg)
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    loss0, terms, _ = pair_step(item, pair_model, layer, objective, model, cfg["layer"]["k"], None)
+    assert terms["fmap_supervision"] > 0 and terms["soft_correspondence"] > 0
+    opt.zero_grad()
+    loss0.backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, f"no gradient reaches {name}"
+    opt.step()
+    loss1, _, _ = pair_step(item, pair_model, layer, objective, model, cfg["layer"]["k"], None)
+    assert float(loss1.detach()) < float(loss0.detach())
+
+
+def test_validation_on_sampled_points_and_modes(cfg):
+    from torch_fmaps.synthetic.dataset import SyntheticPairDataset
+
+    pts = validation_points(1000, 100, seed=7)
+    assert len(pts) == 100 == len(set(pts.tolist())) and torch.equal(pts, validation_points(1000, 100, seed=7))
+    assert torch.equal(validation_points(50, 100, seed=7), torch.arange(50))
+    dc = cfg["data"]
+    ds = SyntheticPairDataset(range(*dc["val_seeds"]), pair_config(dc), k=max(cfg["model"]["k_diffusion"],
+                              cfg["layer"]["k"]), cache_dir=dc["cache_dir"])
+    model, layer, k = DescriptorModel(ModelConfig(**cfg["model"])), make_layer(cfg), cfg["layer"]["k"]
+    per_kind: dict = {}
+    full = validate(ds, model, layer, k, None, per_kind)
+    sampled = validate(ds, model, layer, k, None, n_points=200)
+    assert 0 < full < 100 and list(per_kind) == [ds.pair(0).kind]
+    assert abs(sampled - full) < 0.25 * full + 1.0  # 200 of ~800 vertices estimate the same mean
+    with pytest.raises(ValueError, match="val_mode='zoom'"):
+        validate(ds, model, layer, k, None, mode="zoom")

@@ -404,3 +404,31 @@ def pck_auc(thresholds: torch.Tensor, fractions: torch.Tensor) -> float:
     if thresholds.numel() < 2 or span <= 0:
         raise EvaluationError("pck_auc: need at least two increasing thresholds.")
     return float(torch.trapezoid(torch.as_tensor(fractions, dtype=torch.float64), thresholds)) / span
+
+
+# --------------------------------------------------------------------- limb swaps
+def side_swap_rate(p2p_yx: torch.Tensor, side_x: torch.Tensor, side_y: torch.Tensor) -> float:
+    """Fraction of the lateral vertices of y that a map sends to the opposite side of x.
+
+    Args:
+        p2p_yx: ``(n_y,)`` integer map, vertex of x for each vertex of y.
+        side_x, side_y: ``(n_x,)``, ``(n_y,)`` side labels: ``+1`` / ``-1`` on the two sides of a
+            left-right symmetric body (arms, legs, ...), ``0`` on the midline parts.
+
+    Returns:
+        ``#{j : side_y[j] ≠ 0 and side_x[p2p_yx[j]] = −side_y[j]} / #{j : side_y[j] ≠ 0}``, in
+        ``[0, 1]``: 0 for a map that keeps every limb on its side, 1 for a mirror image (midline
+        targets count as not swapped).
+
+    Raises:
+        EvaluationError: wrong sizes, or no lateral vertex on y.
+    """
+    p2p_yx, side_x, side_y = (torch.as_tensor(t).cpu() for t in (p2p_yx, side_x, side_y))
+    if p2p_yx.shape != side_y.shape or side_x.ndim != 1:
+        raise EvaluationError(f"side_swap_rate: p2p_yx {tuple(p2p_yx.shape)} and side_y {tuple(side_y.shape)} "
+                              "need one entry per vertex of y, side_x one per vertex of x.")
+    lateral = side_y != 0
+    if not bool(lateral.any()):
+        raise EvaluationError("side_swap_rate: no vertex of y has a side label (+1 or -1); nothing to count.")
+    swapped = side_x[p2p_yx.long()] == -side_y
+    return float((swapped & lateral).sum()) / float(lateral.sum())

@@ -4,10 +4,13 @@
     python -m train.unsupervised --config train/configs/default.yaml --out runs/default --resume
     torchrun --nproc_per_node 2 -m train.unsupervised --config ... --out ...   # DDP, gloo on CPU
 
-No ground truth enters the loss: orthogonality and bijectivity of the two maps of a bidirectional
-CommutativeFMapLayer, Laplacian commutativity, and the coupling of the maps with the soft point
-map of the features. Ground truth of held-out synthetic pairs is used only for validation (mean
-geodesic error). Checkpoints (model, optimiser, RNG states, history) are written atomically every
+By default no ground truth enters the loss: orthogonality and bijectivity of the two maps of a
+bidirectional CommutativeFMapLayer, Laplacian commutativity, and the coupling of the maps with the
+soft point map of the features. With ``loss.fmap_supervision`` and/or ``loss.soft_correspondence``
+above 0 the generator's own ground truth is used too (losses.SupervisedObjective: the map against
+the ground truth's functional map, the features' soft map against the true vertices), which tells
+left from right. Ground truth of held-out synthetic pairs gives the validation (mean geodesic
+error, and the limb-swap rate of families with side labels). Checkpoints (model, optimiser, RNG states, history) are written atomically every
 ``checkpoint_every`` steps and when the wall-clock budget runs out; ``--resume`` continues exactly.
 Real meshes are never read.
 """
@@ -34,8 +37,8 @@ import yaml
 from torch_fmaps._io import atomic_write
 from torch_fmaps.errors import CheckpointError
 from torch_fmaps.fmap import CommutativeFMapLayer
-from torch_fmaps.losses import UnsupervisedObjective
-from torch_fmaps.metrics import geodesic_errors
+from torch_fmaps.losses import SupervisedObjective, UnsupervisedObjective
+from torch_fmaps.metrics import geodesic_errors, side_swap_rate
 from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 from torch_fmaps.pointwise import fmap_to_p2p
 from torch_fmaps.synthetic import PairConfig
@@ -99,9 +102,17 @@ class PairModel(torch.nn.Module):
         return self.model(ops_x), self.model(ops_y)
 
 
-def Objective(cfg: dict[str, Any]) -> UnsupervisedObjective:
-    """The loss of the ``loss`` section of a config."""
-    return UnsupervisedObjective(**cfg["loss"])
+#: Keys of a ``loss`` section that use the ground truth (losses.SupervisedObjective).
+SUPERVISED_KEYS = ("fmap_supervision", "soft_correspondence", "tau_correspondence")
+
+
+def Objective(cfg: dict[str, Any]) -> UnsupervisedObjective | SupervisedObjective:
+    """The loss of the ``loss`` section of a config: unsupervised unless a ground-truth weight
+    (``fmap_supervision``, ``soft_correspondence``) is above 0."""
+    lc = dict(cfg["loss"])
+    if any(float(lc.get(key, 0.0)) > 0 for key in SUPERVISED_KEYS[:2]):
+        return SupervisedObjective(**lc)
+    return UnsupervisedObjective(**{k: v for k, v in lc.items() if k not in SUPERVISED_KEYS})
 
 
 def make_layer(cfg: dict[str, Any]) -> CommutativeFMapLayer:
@@ -155,31 +166,61 @@ def pair_step(item: dict[str, Any], pair_model: torch.nn.Module, layer: Commutat
     bx = item["basis_x"].truncate(k_fmap).to(dtype=feat_x.dtype)
     by = item["basis_y"].truncate(k_fmap).to(dtype=feat_x.dtype)
     C_xy, C_yx = layer(feat_x, feat_y, bx, by, mesh_x=item["x"], mesh_y=item["y"])
-    loss, terms = objective(C_xy, C_yx, feat_x, feat_y, bx, by, item["x"].faces, item["y"].faces)
+    supervised = {"p2p_yx": item["p2p_yx"]} if isinstance(objective, SupervisedObjective) else {}
+    loss, terms = objective(C_xy, C_yx, feat_x, feat_y, bx, by, item["x"].faces, item["y"].faces, **supervised)
     return loss, terms, C_xy.detach()
+
+
+def validation_points(n_y: int, n_points: int, seed: int) -> torch.Tensor:
+    """``(g,)`` the vertices of y whose geodesic errors are measured: all (``n_points`` 0 or at
+    least ``n_y``) or ``n_points`` drawn without replacement, fixed by the pair's ``seed``."""
+    if n_points <= 0 or n_points >= n_y:
+        return torch.arange(n_y)
+    return torch.randperm(n_y, generator=torch.Generator().manual_seed(seed))[:n_points].sort().values
+
+
+def validation_map(item: dict[str, Any], model: DescriptorModel, layer: CommutativeFMapLayer, k_fmap: int,
+                   cache_dir, mode: str) -> torch.Tensor:
+    """``(n_y,)`` the point map of a validation pair: ``"layer"``, the training layer's map at
+    ``k_fmap`` (no refinement), or ``"match"``, the inference pipeline (``torch_fmaps.match`` with
+    the model and the default MatchConfig: k = 100, orientation term, ZoomOut)."""
+    if mode == "match":
+        from torch_fmaps.pipeline import match
+
+        return match(item["x"], item["y"], descriptor=model, cache_dir=str(cache_dir)).p2p_yx
+    if mode != "layer":
+        raise ValueError(f"train.val_mode={mode!r}: use 'layer' (the training layer) or 'match' (the pipeline).")
+    ops_x = model.operators(item["x"], item["basis_x"], cache_dir)
+    ops_y = model.operators(item["y"], item["basis_y"], cache_dir)
+    feat_x, feat_y = model(ops_x), model(ops_y)
+    bx, by = item["basis_x"].truncate(k_fmap), item["basis_y"].truncate(k_fmap)
+    C_xy, _ = layer(feat_x.double(), feat_y.double(), bx, by, mesh_x=item["x"], mesh_y=item["y"])
+    return fmap_to_p2p(C_xy, bx, by)
 
 
 @torch.no_grad()
 def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: CommutativeFMapLayer, k_fmap: int,
-             cache_dir, per_kind: dict[str, list[float]] | None = None) -> float:
-    """Mean geodesic error ×100 of the layer's point maps on held-out synthetic pairs.
+             cache_dir, per_kind: dict[str, list[float]] | None = None, *, mode: str = "layer",
+             n_points: int = 0, swaps: dict[str, list[float]] | None = None) -> float:
+    """Mean geodesic error ×100 of the point maps (:func:`validation_map`) on held-out synthetic pairs.
 
-    With ``per_kind`` (a dict), each pair's error ×100 is also appended under its family.
+    With ``per_kind`` (a dict), each pair's error ×100 is also appended under its family; with
+    ``swaps``, each pair whose family has per-vertex side labels (``side_x``, ``side_y``: +1 / -1
+    on lateral body parts, 0 elsewhere) appends its limb-swap rate ×100
+    (:func:`~torch_fmaps.metrics.side_swap_rate`). ``n_points`` > 0 measures the error on that many
+    fixed random vertices of y instead of all (the geodesics cost ~1.5 ms per vertex).
     """
     model.eval()
     errors = []
     for i in range(len(dataset)):
         item = dataset[i]
-        ops_x = model.operators(item["x"], item["basis_x"], cache_dir)
-        ops_y = model.operators(item["y"], item["basis_y"], cache_dir)
-        feat_x, feat_y = model(ops_x), model(ops_y)
-        bx, by = item["basis_x"].truncate(k_fmap), item["basis_y"].truncate(k_fmap)
-        C_xy, _ = layer(feat_x.double(), feat_y.double(), bx, by, mesh_x=item["x"], mesh_y=item["y"])
-        p2p = fmap_to_p2p(C_xy, bx, by)
-        gt_y = torch.arange(item["y"].n_verts)
-        errors.append(geodesic_errors(p2p, item["x"], item["p2p_yx"], gt_y).mean())
+        p2p = validation_map(item, model, layer, k_fmap, cache_dir, mode)
+        gt_y = validation_points(item["y"].n_verts, n_points, int(item["seed"]))
+        errors.append(geodesic_errors(p2p, item["x"], item["p2p_yx"][gt_y], gt_y).mean())
         if per_kind is not None:
             per_kind.setdefault(item["kind"], []).append(100.0 * float(errors[-1]))
+        if swaps is not None and item.get("side_x") is not None:
+            swaps.setdefault(item["kind"], []).append(100.0 * side_swap_rate(p2p, item["side_x"], item["side_y"]))
     model.train()
     return 100.0 * float(torch.stack(errors).mean())
 
@@ -191,7 +232,8 @@ def plot_history(history: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     steps = [h["step"] for h in history if "loss" in h]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    swap_kinds = sorted({k[len("val_swap_"):] for h in history for k in h if k.startswith("val_swap_")})
+    fig, axes = plt.subplots(1, 3 if swap_kinds else 2, figsize=(15 if swap_kinds else 10, 3.6))
     axes[0].plot(steps, [h["loss"] for h in history if "loss" in h], lw=0.6, alpha=0.5, label="loss")
     if len(steps) > 20:
         w = max(5, len(steps) // 50)
@@ -199,7 +241,7 @@ def plot_history(history: list[dict], path: Path) -> None:
         axes[0].plot(steps[w - 1:], sm, lw=1.5, label=f"running mean ({w})")
     axes[0].set_yscale("log")
     axes[0].set_xlabel("step")
-    axes[0].set_title("unsupervised loss")
+    axes[0].set_title("training loss")
     axes[0].legend()
     val = [(h["step"], h["val_error"]) for h in history if "val_error" in h]
     if val:
@@ -212,6 +254,13 @@ def plot_history(history: list[dict], path: Path) -> None:
             axes[1].legend()
     axes[1].set_xlabel("step")
     axes[1].set_title("validation: mean geodesic error x100")
+    for kind in swap_kinds:
+        pts = [(h["step"], h[f"val_swap_{kind}"]) for h in history if f"val_swap_{kind}" in h]
+        axes[2].plot(*zip(*pts), marker="o", label=kind)
+    if swap_kinds:
+        axes[2].set_xlabel("step")
+        axes[2].set_title("validation: limb-swap rate (% of lateral vertices of y)")
+        axes[2].legend()
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
@@ -298,12 +347,17 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
         over_budget = budget_minutes is not None and (time.perf_counter() - t_start) > 60 * budget_minutes
         if main_rank and val_now:
             per_kind: dict[str, list[float]] = {}
-            entry = {"step": step, "val_error": validate(val_set, model, layer, k_fmap, cache_dir / "ops", per_kind)}
+            swaps: dict[str, list[float]] = {}
+            error = validate(val_set, model, layer, k_fmap, cache_dir / "ops", per_kind, swaps=swaps,
+                             mode=tc.get("val_mode", "layer"), n_points=int(tc.get("val_points", 0)))
+            entry = {"step": step, "val_error": error}
             entry.update({f"val_error_{k}": float(np.mean(v)) for k, v in sorted(per_kind.items())})
+            entry.update({f"val_swap_{k}": float(np.mean(v)) for k, v in sorted(swaps.items())})
             previous = [h["val_error"] for h in history if "val_error" in h]
             history.append(entry)
             bar.write(f"step {step}: validation error x100 {entry['val_error']:.2f} ("
-                      + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in sorted(per_kind.items())) + ")")
+                      + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in sorted(per_kind.items())) + ")"
+                      + "".join(f"; {k} limb swaps {np.mean(v):.1f} %" for k, v in sorted(swaps.items())))
             if not previous or entry["val_error"] < min(previous):  # best synthetic validation so far
                 model.save(out / "model_best.pt", meta={"config": cfg, "step": step, "val": entry})
         if main_rank and (step % int(tc["checkpoint_every"]) == 0 or val_now or over_budget or step == steps):
