@@ -1,76 +1,248 @@
-"""The shipped descriptor model against the axiomatic WKS pipeline on TOSCA_r, in one run.
+"""A descriptor model against the axiomatic WKS pipeline: TOSCA_r per class, and held-out synthetic humans.
 
-    python benchmarks/learned.py                       # 32 evenly spaced test pairs
-    python benchmarks/learned.py --pairs 0 --model runs/default/model.pt   # all 284 pairs
+    python benchmarks/learned.py                       # 32 evenly spaced TOSCA_r test pairs
+    python benchmarks/learned.py --pairs 0 --model runs/x/model_best.pt   # all 284 pairs
+    python benchmarks/learned.py --pairs 0 --synthetic-humans 24          # plus 24 synthetic humans
+    python benchmarks/learned.py --pairs 0 --descriptors wks              # WKS only (kept for later runs)
 
-Both use the same layer (weights, orientation term, k) and the same ZoomOut; only the
-per-vertex descriptors differ (100 WKS energies vs the network, trained on procedural shapes
-only, so TOSCA_r is zero-shot). Reports the mean strict geodesic error ×100 after and before
-refinement, the symmetric-allowed error, PCK AUC, and the pipeline time per pair; writes a PCK
-figure.
+Both descriptors go through the same `torch_fmaps.match` (same layer weights, orientation term, k
+and ZoomOut); only the per-vertex channels differ: `pipeline.wks_descriptor(100)` against the model
+(trained on synthetic shapes only, so TOSCA_r is zero-shot). Each is passed explicitly, whatever
+`match` defaults to. Reports the mean strict geodesic error ×100 after and before refinement, the
+symmetric-allowed error, PCK AUC, the count of pairs above 10 and the pipeline time per pair,
+overall and per TOSCA_r class (david, michael, victoria, cat, dog, horse, centaur, wolf).
+
+Held-out synthetic humans (``--synthetic-humans N``): the pairs of seeds ``SYNTHETIC_HUMAN_SEED``,
+``+1``, ... of the ``human`` family (5000 ± 10 % vertices per shape). These seeds are far outside
+every training and validation range in train/configs (below 200 000), so their bodies and poses
+were never seen. The error is measured on 1000 fixed random vertices of y; the limb-swap rate is
+the share of lateral vertices of y (side label ±1) mapped to the other side.
+
+Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
+reused by later runs, so a new model costs only its own half.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import io
+import re
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _common import print_table  # noqa: E402
 
 TOSCA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "TOSCA_r"
+#: First seed of the held-out synthetic humans (training and validation seeds are below 200 000).
+SYNTHETIC_HUMAN_SEED = 5_000_000
+#: Vertices of y whose geodesic error is measured on a synthetic pair.
+SYNTHETIC_POINTS = 1000
+HUMAN_CLASSES = ("david", "michael", "victoria")
+
+
+def shape_class(name: str) -> str:
+    """TOSCA class of a shape name: ``victoria12`` -> ``victoria``."""
+    return re.sub(r"\d+$", "", name)
+
+
+def descriptor_key(model_path: str | None) -> str:
+    """Results key of a descriptor: ``wks`` or ``model-<sha256 of the checkpoint file, 12 hex>``."""
+    if model_path is None:
+        return "wks"
+    return "model-" + hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:12]
+
+
+def load_results(path: Path) -> dict:
+    return torch.load(path, weights_only=False) if path.is_file() else {}
+
+
+def save_results(path: Path, results: dict) -> None:
+    from torch_fmaps._io import atomic_write
+
+    buf = io.BytesIO()
+    torch.save(results, buf)
+    atomic_write(path, lambda fh: fh.write(buf.getvalue()))
+
+
+def run_pairs(jobs, descriptor, config, cache, store: dict, results: dict, results_path: Path, label: str) -> None:
+    """Match every job ``(name, make) -> (mesh_x, mesh_y, gt, sym_gt_x, sides)`` missing from ``store``."""
+    from tqdm.auto import tqdm
+
+    from torch_fmaps.metrics import side_swap_rate
+    from torch_fmaps.pipeline import match
+
+    todo = [(name, make) for name, make in jobs if name not in store]
+    for name, make in tqdm(todo, desc=label, unit="pair"):
+        mesh_x, mesh_y, gt, sym_gt_x, sides = make()
+        res = match(mesh_x, mesh_y, config=config, descriptor=descriptor, gt=gt, sym_gt_x=sym_gt_x,
+                    cache_dir=cache)
+        store[name] = {"strict": res.errors.strict.float(), "init": res.errors_init.strict.float(),
+                       "sym": None if res.errors.symmetric is None else res.errors.symmetric.float(),
+                       "seconds": res.timings["total"] - res.timings.get("evaluate", 0.0),
+                       "swap": None if sides is None else side_swap_rate(res.p2p_yx, *sides)}
+        save_results(results_path, results)  # after every pair: an interrupted run loses nothing
+
+
+def summary_row(label: str, entries: list[dict]) -> list:
+    """Pooled means ×100 (all points of the pairs), PCK AUC, pairs above 10, s / pair."""
+    from torch_fmaps.metrics import pck_auc, pck_curve
+
+    strict = torch.cat([e["strict"] for e in entries]).double()
+    init = torch.cat([e["init"] for e in entries]).double()
+    sym = [e["sym"] for e in entries]
+    sym_mean = 100 * float(torch.cat(sym).double().mean()) if all(s is not None for s in sym) else float("nan")
+    above = sum(100 * float(e["strict"].double().mean()) > 10 for e in entries)
+    return [label, 100 * float(strict.mean()), 100 * float(init.mean()), sym_mean,
+            pck_auc(*pck_curve(strict)), above, float(np.mean([e["seconds"] for e in entries]))]
+
+
+def pair_mean(entry: dict) -> float:
+    return 100 * float(entry["strict"].double().mean())
+
+
+def compare_tables(names: list[str], stores: dict[str, dict], group) -> None:
+    """Per-group table: pooled error and pairs above 10 of each descriptor; wins of the last over the first."""
+    labels = list(stores)
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        groups.setdefault(group(name), []).append(name)
+    rows = []
+    for g, members in groups.items():
+        row = [g, len(members)]
+        for label in labels:
+            row.append(100 * float(torch.cat([stores[label][n]["strict"] for n in members]).double().mean()))
+        for label in labels:
+            row.append(sum(pair_mean(stores[label][n]) > 10 for n in members))
+        if len(labels) == 2:
+            row.append(sum(pair_mean(stores[labels[1]][n]) < pair_mean(stores[labels[0]][n]) for n in members))
+        rows.append(row)
+    headers = ["class", "pairs"] + [f"{lb} x100" for lb in labels] + [f"{lb} >10" for lb in labels]
+    if len(labels) == 2:
+        headers.append(f"{labels[1]} better")
+    print_table(headers, rows)
+
+
+def tosca_jobs(dataset, pairs):
+    def make(x, y):
+        def build():
+            p = dataset.pair(x, y)
+            return p.mesh_x, p.mesh_y, (p.gt_x, p.gt_y), p.sym_gt_x, None
+        return build
+
+    return [(f"{x}-{y}", make(x, y)) for x, y in pairs]
+
+
+def synthetic_human_jobs(n: int, cache_dir: str | None):
+    from torch_fmaps.synthetic import PairConfig
+    from torch_fmaps.synthetic.dataset import SyntheticPairDataset
+    from train.unsupervised import validation_points
+
+    config = replace(PairConfig(), n_verts=5000, kinds=("human",))
+    seeds = range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + n)
+    dataset = SyntheticPairDataset(seeds, config, cache_dir=None if cache_dir is None else Path(cache_dir) / "synthetic")
+
+    def make(i):
+        def build():
+            pair = dataset.pair(i)
+            gt_y = validation_points(pair.y.n_verts, SYNTHETIC_POINTS, pair.seed)
+            sides = getattr(pair, "side_x", None), getattr(pair, "side_y", None)
+            return pair.x, pair.y, (pair.p2p_yx[gt_y], gt_y), None, None if sides[0] is None else sides
+        return build
+
+    return [(f"human{seed}", make(i)) for i, seed in enumerate(seeds)]
 
 
 def main() -> None:
     from torch_fmaps.data import ShapeDataset
-    from torch_fmaps.metrics import pck_auc, pck_curve
-    from torch_fmaps.nn.model import DescriptorModel, load_default_model
-    from torch_fmaps.pipeline import MatchConfig, evaluate_pairs
+    from torch_fmaps.metrics import pck_curve
+    from torch_fmaps.nn.model import SHIPPED_MODEL, DescriptorModel
+    from torch_fmaps.pipeline import MatchConfig, wks_descriptor
     from torch_fmaps.viz import plot_pck
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default=str(TOSCA))
-    parser.add_argument("--pairs", type=int, default=32, help="evenly spaced subset size (0 = all)")
+    parser.add_argument("--pairs", type=int, default=32, help="evenly spaced TOSCA_r subset size (0 = all 284)")
     parser.add_argument("--model", default=None, help="checkpoint (default: the shipped model)")
+    parser.add_argument("--descriptors", default="wks,learned", help="comma list of wks, learned")
     parser.add_argument("--adapt", type=int, default=0, help="also run with this many adaptation steps")
+    parser.add_argument("--synthetic-humans", type=int, default=0, metavar="N",
+                        help="also evaluate N held-out synthetic human pairs (the anny family)")
     parser.add_argument("--cache", default=None, help="spectral/geodesic cache directory")
     parser.add_argument("--out", default="out")
+    parser.add_argument("--results", default=None, help="per-pair results store (default OUT/learned_results.pt)")
     parser.add_argument("--per-pair", action="store_true", help="also print each pair's error x100")
     args = parser.parse_args()
-    if not Path(args.data, "off").is_dir():
-        print(f"{args.data} not found: nothing to benchmark")
-        return
-    dataset = ShapeDataset(args.data)
-    pairs = dataset.pairs
-    if args.pairs:
-        pairs = pairs[:: max(1, len(pairs) // args.pairs)][: args.pairs]
-    model = load_default_model() if args.model is None else DescriptorModel.load(args.model).eval()
-    config = MatchConfig()
-    runs = {"WKS (axiomatic)": (config, None), "learned": (config, model)}
-    if args.adapt:
-        from dataclasses import replace
-
-        runs[f"learned + {args.adapt} adaptation steps"] = (replace(config, adapt_steps=args.adapt), model)
-    rows, curves, per_pair = [], {}, {}
-    for label, (cfg, descriptor) in runs.items():
-        ev = evaluate_pairs(dataset, pairs, config=cfg, descriptor=descriptor, cache_dir=args.cache)
-        thr, frac = pck_curve(ev.strict)
-        curves[label] = (thr, frac)
-        per_pair[label] = ev.per_pair
-        rows.append([label, ev.mean_x100(), ev.mean_x100("init"), ev.mean_x100("symmetric"),
-                     pck_auc(thr, frac), float(np.mean(ev.seconds))])
-    print(f"{len(pairs)} TOSCA_r pairs, k = {config.k} -> ZoomOut {config.k_final}")
-    print_table(["descriptor", "error x100", "before ZoomOut", "sym-allowed", "PCK AUC", "s / pair"], rows)
-    if args.per_pair:
-        print_table(["pair"] + list(per_pair), [[f"{x}-{y}"] + [v[i] for v in per_pair.values()]
-                                                 for i, (x, y) in enumerate(pairs)])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plot_pck(curves, out / "learned_pck.png", title=f"TOSCA_r, {len(pairs)} pairs")
-    print(f"wrote {out / 'learned_pck.png'}")
+    results_path = Path(args.results) if args.results else out / "learned_results.pt"
+    results = load_results(results_path)
+
+    config = MatchConfig()
+    model_path = str(SHIPPED_MODEL) if args.model is None else args.model
+    runs = {}
+    for name in args.descriptors.split(","):
+        if name == "wks":
+            runs["WKS"] = ("wks", config, wks_descriptor(config.n_descriptors))
+        elif name == "learned":
+            model = DescriptorModel.load(model_path).eval()
+            runs["learned"] = (descriptor_key(model_path), config, model)
+            if args.adapt:
+                runs[f"learned + {args.adapt} adapt"] = (f"{descriptor_key(model_path)}-adapt{args.adapt}",
+                                                         replace(config, adapt_steps=args.adapt), model)
+        else:
+            raise SystemExit(f"--descriptors: unknown {name!r}; use wks and/or learned")
+    if "learned" in runs:
+        print(f"model: {model_path} ({runs['learned'][0]})")
+
+    sections = []
+    if Path(args.data, "off").is_dir():
+        dataset = ShapeDataset(args.data)
+        pairs = dataset.pairs
+        if args.pairs:
+            pairs = pairs[:: max(1, len(pairs) // args.pairs)][: args.pairs]
+        sections.append(("TOSCA_r", tosca_jobs(dataset, pairs), lambda n: shape_class(n.split("-")[0])))
+    else:
+        print(f"{args.data} not found: no TOSCA_r")
+    if args.synthetic_humans:
+        sections.append(("synthetic humans", synthetic_human_jobs(args.synthetic_humans, args.cache),
+                         lambda n: "human"))
+
+    for title, jobs, group in sections:
+        stores = {}
+        for label, (key, cfg, descriptor) in runs.items():
+            store = results.setdefault(key, {})
+            run_pairs(jobs, descriptor, cfg, args.cache, store, results, results_path, f"{title}, {label}")
+            stores[label] = {name: store[name] for name, _ in jobs}
+        names = [name for name, _ in jobs]
+        print(f"\n{title}: {len(names)} pairs, k = {config.k} -> ZoomOut {config.k_final}")
+        rows = [summary_row(label, list(st.values())) for label, st in stores.items()]
+        headers = ["descriptor", "error x100", "before ZoomOut", "sym-allowed", "PCK AUC", "pairs > 10", "s / pair"]
+        swaps = {label: [e["swap"] for e in st.values()] for label, st in stores.items()}
+        if all(s is not None for v in swaps.values() for s in v):
+            headers.append("limb swaps %")
+            for row, v in zip(rows, swaps.values()):
+                row.append(100 * float(np.mean(v)))
+        print_table(headers, rows)
+        if title == "TOSCA_r":
+            compare_tables(names, stores, group)
+            humans = [n for n in names if group(n) in HUMAN_CLASSES]
+            if humans:
+                print(f"human classes ({', '.join(HUMAN_CLASSES)}):")
+                compare_tables(humans, stores, lambda n: "humans")
+        if args.per_pair:
+            print_table(["pair"] + list(stores), [[n] + [pair_mean(st[n]) for st in stores.values()] for n in names])
+        if title == "TOSCA_r":
+            curves = {label: pck_curve(torch.cat([e["strict"] for e in st.values()]).double())
+                      for label, st in stores.items()}
+            plot_pck(curves, out / "learned_pck.png", title=f"TOSCA_r, {len(names)} pairs")
+            print(f"wrote {out / 'learned_pck.png'}")
 
 
 if __name__ == "__main__":

@@ -212,3 +212,24 @@ def test_validation_on_sampled_points_and_modes(cfg):
     assert abs(sampled - full) < 0.25 * full + 1.0  # 200 of ~800 vertices estimate the same mean
     with pytest.raises(ValueError, match="val_mode='zoom'"):
         validate(ds, model, layer, k, None, mode="zoom")
+
+
+def test_fill_only_then_validation_at_start(tmp_path, cfg):
+    """--fill-only makes every pair, basis and operator of a run; with train.val_at_start the
+    initial model is validated (step 0) and is model_best.pt until a later one beats it."""
+    import json
+
+    from train.unsupervised import fill_caches
+
+    cache = tmp_path / "cache"
+    local = {**cfg, "data": {**cfg["data"], "cache_dir": str(cache)}}
+    fill_caches(local, progress=False)
+    n_pairs = len(range(*cfg["data"]["train_seeds"])) + len(range(*cfg["data"]["val_seeds"]))
+    assert len(list(cache.glob("synthetic-*/*.npz"))) == n_pairs
+    assert len(list((cache / "ops").glob("gradients-*.npz"))) == 2 * n_pairs
+    run = {**local, "train": {**cfg["train"], "steps": 1, "val_every": 5, "val_at_start": True}}
+    train(run, tmp_path / "run", progress=False, threads=1)
+    vals = [h for h in json.loads((tmp_path / "run" / "history.json").read_text()) if "val_error" in h]
+    assert [h["step"] for h in vals] == [0, 1]
+    best = DescriptorModel.load(tmp_path / "run" / "model_best.pt").meta["step"]
+    assert best == (0 if vals[0]["val_error"] <= vals[1]["val_error"] else 1)

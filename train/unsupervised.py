@@ -225,6 +225,48 @@ def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: Commu
     return 100.0 * float(torch.stack(errors).mean())
 
 
+def validation_entry(val_set: SyntheticPairDataset, model: DescriptorModel, layer: CommutativeFMapLayer,
+                     k_fmap: int, cache_dir: Path, tc: dict[str, Any], step: int, history: list[dict],
+                     out: Path, cfg: dict[str, Any], write=print) -> dict[str, Any]:
+    """Validate at ``step``, append the entry to ``history`` and keep ``model_best.pt`` (lowest
+    mean validation error so far; limb swaps count through the error they cause)."""
+    per_kind: dict[str, list[float]] = {}
+    swaps: dict[str, list[float]] = {}
+    error = validate(val_set, model, layer, k_fmap, cache_dir / "ops", per_kind, swaps=swaps,
+                     mode=tc.get("val_mode", "layer"), n_points=int(tc.get("val_points", 0)))
+    entry = {"step": step, "val_error": error}
+    entry.update({f"val_error_{k}": float(np.mean(v)) for k, v in sorted(per_kind.items())})
+    entry.update({f"val_swap_{k}": float(np.mean(v)) for k, v in sorted(swaps.items())})
+    previous = [h["val_error"] for h in history if "val_error" in h]
+    history.append(entry)
+    write(f"step {step}: validation error x100 {error:.2f} ("
+          + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in sorted(per_kind.items())) + ")"
+          + "".join(f"; {k} limb swaps {np.mean(v):.1f} %" for k, v in sorted(swaps.items())))
+    if not previous or error < min(previous):  # best synthetic validation so far
+        model.save(out / "model_best.pt", meta={"config": cfg, "step": step, "val": entry})
+    return entry
+
+
+def fill_caches(cfg: dict[str, Any], progress: bool = True) -> None:
+    """Make the pairs, bases and network operators of a run in the order its first epoch reads them
+    (then the validation pairs), so that a second process can run ahead of the training one."""
+    from tqdm.auto import tqdm
+
+    dc = cfg["data"]
+    cache_dir = Path(dc["cache_dir"]).expanduser()
+    pair_cfg = pair_config(dc)
+    model = DescriptorModel(ModelConfig(**cfg["model"]))
+    k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
+    train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
+    val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
+    order = np.random.default_rng(int(cfg["train"]["seed"])).permutation(len(train_set))  # epoch 0
+    jobs = [(train_set, int(i)) for i in order] + [(val_set, i) for i in range(len(val_set))]
+    for dataset, i in tqdm(jobs, desc="fill", unit="pair", disable=not progress):
+        item = dataset[i]
+        model.operators(item["x"], item["basis_x"], cache_dir / "ops")
+        model.operators(item["y"], item["basis_y"], cache_dir / "ops")
+
+
 def plot_history(history: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -325,6 +367,8 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
 
     bar = tqdm(total=steps, initial=start, desc="train", unit="step", disable=not (progress and main_rank))
     step = start
+    if main_rank and start == 0 and tc.get("val_at_start", False):  # the initial (e.g. init_from) model
+        validation_entry(val_set, model, layer, k_fmap, cache_dir, tc, 0, history, out, cfg, bar.write)
     stopped_early = False
     while step < steps:
         epoch, pos = divmod(step * world + rank, len(train_set))
@@ -343,23 +387,10 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
             history.append({"step": step, "loss": float(loss.detach()), **terms, "seconds": time.perf_counter() - t0})
             bar.update(1)
             bar.set_postfix(loss=f"{float(loss.detach()):.4g}")
-        val_now = step % int(tc["val_every"]) == 0 or step == steps
         over_budget = budget_minutes is not None and (time.perf_counter() - t_start) > 60 * budget_minutes
+        val_now = step % int(tc["val_every"]) == 0 or step == steps or over_budget  # the last model too
         if main_rank and val_now:
-            per_kind: dict[str, list[float]] = {}
-            swaps: dict[str, list[float]] = {}
-            error = validate(val_set, model, layer, k_fmap, cache_dir / "ops", per_kind, swaps=swaps,
-                             mode=tc.get("val_mode", "layer"), n_points=int(tc.get("val_points", 0)))
-            entry = {"step": step, "val_error": error}
-            entry.update({f"val_error_{k}": float(np.mean(v)) for k, v in sorted(per_kind.items())})
-            entry.update({f"val_swap_{k}": float(np.mean(v)) for k, v in sorted(swaps.items())})
-            previous = [h["val_error"] for h in history if "val_error" in h]
-            history.append(entry)
-            bar.write(f"step {step}: validation error x100 {entry['val_error']:.2f} ("
-                      + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in sorted(per_kind.items())) + ")"
-                      + "".join(f"; {k} limb swaps {np.mean(v):.1f} %" for k, v in sorted(swaps.items())))
-            if not previous or entry["val_error"] < min(previous):  # best synthetic validation so far
-                model.save(out / "model_best.pt", meta={"config": cfg, "step": step, "val": entry})
+            validation_entry(val_set, model, layer, k_fmap, cache_dir, tc, step, history, out, cfg, bar.write)
         if main_rank and (step % int(tc["checkpoint_every"]) == 0 or val_now or over_budget or step == steps):
             save_state(state_path, model, optimiser, step, history, cfg)
             _write_logs(out, history)
@@ -410,12 +441,19 @@ def main(argv: list[str] | None = None) -> int:
                         help="torch threads per process (default: cores / processes)")
     parser.add_argument("--fill-workers", type=int, default=0,
                         help="make all synthetic pairs first with this many processes")
+    parser.add_argument("--fill-only", action="store_true",
+                        help="only make the pairs, bases and operators, in training order, and exit "
+                             "(run beside the training process so that it finds them made)")
     args = parser.parse_args(argv)
     overrides = {}
     for item in args.set:
         key, _, value = item.partition("=")
         overrides[key] = yaml.safe_load(value)
     cfg = load_config(args.config, overrides)
+    if args.fill_only:
+        torch.set_num_threads(args.threads or 1)
+        fill_caches(cfg)
+        return 0
     if args.fill_workers:
         dc = cfg["data"]
         pc = pair_config(dc)
