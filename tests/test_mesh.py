@@ -152,9 +152,26 @@ def test_non_manifold_edge(tmp_path):
     # three triangles share the edge (0, 1)
     text = "OFF\n5 3 0\n0 0 0\n1 0 0\n0 1 0\n0 -1 0\n0 0 1\n3 0 1 2\n3 1 0 3\n3 0 1 4\n"
     path = write(tmp_path, "fin.off", text)
+    mesh = TriangleMesh.load(path)  # accepted: match() repairs it (torch_fmaps.prepare)
+    assert mesh.n_faces == 3
     with pytest.raises(MeshError, match="fin.off: 1 non-manifold edges.*allow_nonmanifold"):
-        TriangleMesh.load(path)
+        mesh.validate()  # the strict check, for those who ask for it
+    with pytest.raises(MeshError, match="fin.off: 1 non-manifold edges"):
+        TriangleMesh.load(path, allow_nonmanifold=False)
     assert TriangleMesh.load(path, allow_nonmanifold=True).n_faces == 3
+
+
+def test_load_accepts_what_match_repairs_and_strict_options_still_refuse(tmp_path):
+    """Several components and an isolated vertex load as they are; asking for strictness refuses them."""
+    mesh = two_spheres()
+    path = tmp_path / "two.off"
+    TriangleMesh(torch.cat([mesh.verts, torch.zeros(1, 3, dtype=torch.float64)]), mesh.faces).save(path)
+    loaded = TriangleMesh.load(path)
+    assert loaded.n_verts == 205 and torch.equal(loaded.faces, mesh.faces)
+    with pytest.raises(MeshError, match="1 isolated vertices"):
+        TriangleMesh.load(path, components="error")
+    with pytest.raises(MeshError, match="2 connected components"):
+        loaded.validate(allow_isolated=True)
 
 
 def test_isolated_vertex():

@@ -194,8 +194,9 @@ class ShapeDataset:
     def mesh(self, name: str) -> TriangleMesh:
         """The mesh of a shape, loaded on first use (vertex order kept; see ``TriangleMesh.load``)."""
         if name not in self._meshes:
-            # Benchmark meshes may be open or have several parts (victoria10): evaluation keeps them.
-            self._meshes[name] = TriangleMesh.load(self.mesh_path(name), components="warn")
+            # Meshes are kept as they are (open, several parts, ...): match() repairs them for the
+            # solve and maps every input vertex, so the ground truth indices stay valid.
+            self._meshes[name] = TriangleMesh.load(self.mesh_path(name))
         return self._meshes[name]
 
     def _read_gt(self, name: str, symmetric: bool) -> torch.Tensor | None:

@@ -1,7 +1,11 @@
 """Triangle meshes: loading without reordering, validation with clear errors, normalisation.
 
 Vertex order is the ground truth of every correspondence benchmark (``.vts`` files index
-vertices), so :meth:`TriangleMesh.load` never merges, drops or reorders vertices.
+vertices), so :meth:`TriangleMesh.load` never merges, drops or reorders vertices. Loading refuses
+only what can never be matched (:meth:`TriangleMesh.check_matchable`); several components,
+non-manifold edges, duplicate or isolated vertices are repaired for the spectral solve by
+:func:`torch_fmaps.prepare.prepare_mesh`, and :meth:`TriangleMesh.validate` keeps the strict checks
+for those who ask for them.
 """
 
 from __future__ import annotations
@@ -91,20 +95,21 @@ class TriangleMesh:
         path: str | os.PathLike,
         *,
         validate: bool = True,
-        components: ComponentPolicy = "error",
-        allow_nonmanifold: bool = False,
+        components: ComponentPolicy | None = None,
+        allow_nonmanifold: bool | None = None,
     ) -> "TriangleMesh":
         """Read an OFF/OBJ/PLY (any format trimesh reads) without touching vertex order.
 
         Args:
             path: mesh file.
-            validate: run :meth:`validate` (recommended; see it for the checks).
-            components: what to do with several connected components, see :meth:`validate`.
-            allow_nonmanifold: accept edges shared by more than two faces (use the robust
-                Laplacian, ``SpectralBasis.from_mesh(..., laplacian="robust")``, on such meshes).
+            validate: refuse what can never be matched (:meth:`check_matchable`: no faces, NaN/inf
+                coordinates, face indices out of range). Several components, non-manifold edges
+                and isolated vertices are accepted: :func:`torch_fmaps.match` repairs them.
+            components, allow_nonmanifold: when either is given, run the strict :meth:`validate`
+                with it instead (``components="error"`` refuses several components, ...).
 
         Raises:
-            MeshError: unreadable or empty file, or any failed validation check.
+            MeshError: unreadable or empty file, or a failed check.
         """
         path = Path(path)
         name = path.name
@@ -129,8 +134,10 @@ class TriangleMesh:
         if verts.shape[0] == 0:
             raise MeshError(f"{path}: the file holds no vertices; re-export the mesh.")
         mesh = cls(torch.from_numpy(verts.copy()), torch.from_numpy(faces.reshape(-1, 3).copy()), name=name)
+        if components is not None or allow_nonmanifold is not None:
+            return mesh.validate(components=components or "error", allow_nonmanifold=bool(allow_nonmanifold))
         if validate:
-            mesh = mesh.validate(components=components, allow_nonmanifold=allow_nonmanifold)
+            mesh.check_matchable()
         return mesh
 
     def save(self, path: str | os.PathLike) -> None:
@@ -244,9 +251,12 @@ class TriangleMesh:
     ) -> "TriangleMesh":
         """Check the mesh and return it (or its largest component), raising on problems.
 
-        Checks, in order: no faces; NaN/inf coordinates; face indices out of range; faces that
+        Checks, in order: :meth:`check_matchable` (no faces, NaN/inf coordinates, face indices
+        out of range); faces that
         repeat a vertex or have (near) zero area; non-manifold edges (shared by more than two
-        faces); isolated (unreferenced) vertices; several connected components.
+        faces); isolated (unreferenced) vertices; several connected components. (:func:`torch_fmaps.match`
+        does not need these strict checks: it repairs what they refuse, see
+        :func:`torch_fmaps.prepare.prepare_mesh`.)
 
         Component policy: ``"error"`` (default) raises, because a disconnected mesh has one zero
         eigenvalue per component and its functional maps are ill-posed; ``"warn"`` keeps the mesh
@@ -257,21 +267,10 @@ class TriangleMesh:
         Raises:
             MeshError: naming the mesh, the problem and a fix.
         """
+        self.check_matchable()
         name = self.name
-        v = self.verts
         f = self.faces
         n = self.n_verts
-        if f.shape[0] == 0:
-            raise MeshError(f"{name}: the mesh has no faces (a point cloud?); use "
-                            "SpectralBasis.from_points for point clouds, or export the faces.")
-        bad = ~torch.isfinite(v).all(dim=1)
-        if bool(bad.any()):
-            idx = torch.nonzero(bad).flatten()[:5].tolist()
-            raise MeshError(f"{name}: {int(bad.sum())} vertices have NaN/inf coordinates "
-                            f"(first: {idx}); repair or re-export the mesh.")
-        if int(f.min()) < 0 or int(f.max()) >= n:
-            raise MeshError(f"{name}: face indices must lie in [0, {n - 1}] but span "
-                            f"[{int(f.min())}, {int(f.max())}]; the file is corrupt or 1-based.")
         if not allow_degenerate:
             areas = self.face_areas()
             repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
@@ -316,6 +315,29 @@ class TriangleMesh:
                               stacklevel=2)
             else:
                 raise ValueError(f"components must be 'error', 'warn' or 'largest', got {components!r}")
+        return self
+
+    def check_matchable(self) -> "TriangleMesh":
+        """Refuse what no repair can match; return the mesh.
+
+        Raises:
+            MeshError: no faces, NaN/inf coordinates, or face indices out of range, naming the fix.
+        """
+        name = self.name
+        v = self.verts
+        f = self.faces
+        n = self.n_verts
+        if f.shape[0] == 0:
+            raise MeshError(f"{name}: the mesh has no faces (a point cloud?); use "
+                            "SpectralBasis.from_points for point clouds, or export the faces.")
+        bad = ~torch.isfinite(v).all(dim=1)
+        if bool(bad.any()):
+            idx = torch.nonzero(bad).flatten()[:5].tolist()
+            raise MeshError(f"{name}: {int(bad.sum())} vertices have NaN/inf coordinates "
+                            f"(first: {idx}); repair or re-export the mesh.")
+        if int(f.min()) < 0 or int(f.max()) >= n:
+            raise MeshError(f"{name}: face indices must lie in [0, {n - 1}] but span "
+                            f"[{int(f.min())}, {int(f.max())}]; the file is corrupt or 1-based.")
         return self
 
     def check_basis_size(self, k: int) -> None:

@@ -1,0 +1,223 @@
+"""prepare_mesh: repairs for the spectral solve, and the lift of every input vertex back."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from torch_fmaps import MeshError, TriangleMesh
+from torch_fmaps.prepare import MeshRepairWarning, input_map, prepare_mesh, prepare_pair
+from torch_fmaps.synthetic.damage import add_detached_sphere, add_fins, duplicate_faces, remove_patch
+
+from conftest import bumpy_sphere, icosphere
+
+
+def with_small_sphere(mesh: TriangleMesh) -> TriangleMesh:
+    """``mesh`` plus a 42-vertex sphere of radius 0.2 beside it (its vertices last)."""
+    small = icosphere(1, radius=0.2)
+    offset = torch.tensor([3.0, 0.0, 0.0], dtype=torch.float64)
+    return TriangleMesh(torch.cat([mesh.verts, small.verts + offset]),
+                        torch.cat([mesh.faces, small.faces + mesh.n_verts]), name="two")
+
+
+def with_split_vertices(mesh: TriangleMesh, count: int = 10) -> TriangleMesh:
+    """``mesh`` with ``count`` vertices duplicated (copies appended) and one face of each rewired to its copy."""
+    f = mesh.faces.clone()
+    originals = torch.arange(count) * 7
+    for i, v in enumerate(originals.tolist()):
+        face = int(torch.nonzero((f == v).any(1))[0])
+        f[face][f[face] == v] = mesh.n_verts + i
+    return TriangleMesh(torch.cat([mesh.verts, mesh.verts[originals]]), f, name="split")
+
+
+def is_nearest(idx: torch.Tensor, points: torch.Tensor, verts: torch.Tensor) -> bool:
+    """``verts[idx]`` is a nearest vertex of each point (ties allowed: a fin's apex is equidistant)."""
+    dist = torch.cdist(points, verts)
+    return bool(torch.allclose(dist.gather(1, idx[:, None]).squeeze(1), dist.min(1).values, rtol=0, atol=1e-12))
+
+
+def test_clean_mesh_is_identity():
+    mesh = bumpy_sphere(2)
+    prepared = prepare_mesh(mesh)
+    assert prepared.identity and prepared.mesh is mesh
+    assert torch.equal(prepared.kept, torch.arange(mesh.n_verts)) and torch.equal(prepared.lift, prepared.kept)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        prepare_pair(mesh, mesh)
+
+
+def test_extra_component_keeps_the_largest_and_lifts_by_nearest_vertex():
+    big = bumpy_sphere(2)
+    mesh = with_small_sphere(big)
+    prepared = prepare_mesh(mesh)
+    assert torch.equal(prepared.mesh.verts, big.verts) and torch.equal(prepared.mesh.faces, big.faces)
+    assert torch.equal(prepared.kept, torch.arange(big.n_verts))
+    small = torch.arange(big.n_verts, mesh.n_verts)
+    assert torch.equal(prepared.lift[: big.n_verts], torch.arange(big.n_verts))
+    assert is_nearest(prepared.lift[small], mesh.verts[small], big.verts)
+    assert prepared.notes == ("2 components (162 + 42 vertices): matched the largest",
+                              "42 vertices lifted by nearest vertex")
+
+
+def test_largest_component_is_by_area_not_vertex_count():
+    coarse, fine = icosphere(1, radius=2.0), icosphere(3, radius=0.5)  # 42 vertices, 4x the area of 642
+    mesh = TriangleMesh(torch.cat([fine.verts, coarse.verts + 5.0]), torch.cat([fine.faces, coarse.faces + 642]))
+    prepared = prepare_mesh(mesh)
+    assert torch.equal(prepared.kept, torch.arange(642, 684))
+    assert "(42 + 642 vertices)" in prepared.notes[0]
+
+
+def test_duplicate_vertices_are_merged_into_the_first():
+    mesh = bumpy_sphere(2)
+    split = with_split_vertices(mesh)
+    prepared = prepare_mesh(split)
+    assert torch.equal(prepared.mesh.verts, mesh.verts) and torch.equal(prepared.mesh.faces, mesh.faces)
+    assert torch.equal(prepared.lift[mesh.n_verts:], torch.arange(10) * 7)
+    assert prepared.notes == ("merged 10 duplicate vertices (same position)",)
+
+
+def test_duplicate_faces_are_dropped():
+    mesh = bumpy_sphere(2)
+    damaged = duplicate_faces(mesh, 3)
+    assert (damaged.edges_unique()[1] > 2).sum() == 9
+    prepared = prepare_mesh(damaged)
+    assert torch.equal(prepared.mesh.faces, mesh.faces) and torch.equal(prepared.lift, torch.arange(mesh.n_verts))
+    assert prepared.notes == ("9 non-manifold edges: dropped 3 duplicate faces",)
+
+
+def test_fins_are_dropped_and_their_apex_lifted():
+    mesh = bumpy_sphere(2)
+    damaged = add_fins(mesh, 4)
+    prepared = prepare_mesh(damaged)
+    assert torch.equal(prepared.mesh.faces, mesh.faces)
+    apex = torch.arange(mesh.n_verts, damaged.n_verts)
+    assert is_nearest(prepared.lift[apex], damaged.verts[apex], mesh.verts)
+    assert prepared.notes == ("4 non-manifold edges: dropped 4 faces", "4 vertices lifted by nearest vertex")
+    assert prepare_mesh(damaged, nonmanifold="keep").mesh is damaged  # kept as given
+
+
+def test_repair_leaves_an_edge_manifold_mesh():
+    """Three sheets on one edge (a book of 3 pages) plus a duplicate: every edge ends with <= 2 faces."""
+    mesh = bumpy_sphere(2)
+    a, b, c = mesh.faces[0].tolist()
+    far = int(torch.argmax((mesh.verts - mesh.verts[c]).norm(dim=1)))
+    faces = torch.cat([mesh.faces, torch.tensor([[a, b, far], [a, b, far], [b, a, c]])])
+    prepared = prepare_mesh(TriangleMesh(mesh.verts, faces))
+    assert prepared.mesh.edges_unique()[1].max() <= 2
+    assert prepared.mesh.n_faces >= mesh.n_faces - 1
+
+
+def test_zero_area_face_is_dropped():
+    mesh = icosphere(2)
+    v = mesh.verts.clone()
+    a, b, c = mesh.faces[5].tolist()
+    v[c] = 0.5 * (v[a] + v[b])
+    prepared = prepare_mesh(TriangleMesh(v, mesh.faces))
+    assert prepared.mesh.n_faces == mesh.n_faces - 1 and prepared.mesh.n_verts == mesh.n_verts
+    assert prepared.notes == ("dropped 1 zero-area face",)
+
+
+def test_hole_leaves_unreferenced_vertices_lifted():
+    mesh = bumpy_sphere(3)
+    holed = remove_patch(mesh, 0.02)
+    prepared = prepare_mesh(holed)
+    used = torch.unique(holed.faces)
+    assert torch.equal(prepared.kept, used)
+    assert torch.equal(prepared.mesh.verts, mesh.verts[used])
+    lost = torch.from_numpy(np.setdiff1d(np.arange(mesh.n_verts), used.numpy()))
+    assert is_nearest(prepared.lift[lost], mesh.verts[lost], mesh.verts[used])
+    assert prepared.notes[0] == f"{lost.numel()} unreferenced vertices"
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_every_input_vertex_is_lifted_to_a_vertex_in_place(seed):
+    """Kept vertices keep their positions; lift is a valid index for every input vertex; kept then lift is identity."""
+    mesh = add_fins(duplicate_faces(with_split_vertices(with_small_sphere(bumpy_sphere(2))), seed=seed), 3, seed=seed)
+    prepared = prepare_mesh(mesh)
+    assert prepared.lift.shape == (mesh.n_verts,) and prepared.lift.dtype == torch.int64
+    assert int(prepared.lift.min()) >= 0 and int(prepared.lift.max()) < prepared.mesh.n_verts
+    assert torch.equal(prepared.mesh.verts, mesh.verts[prepared.kept])
+    assert torch.equal(prepared.lift[prepared.kept], torch.arange(prepared.mesh.n_verts))
+    assert bool((prepared.kept[1:] > prepared.kept[:-1]).all())
+    assert prepared.mesh.edges_unique()[1].max() <= 2
+    assert len(prepared.notes) == 4  # merged, non-manifold, components, lifted
+
+
+def test_vertex_permutation_equivariance():
+    """Permuting the input vertices permutes the prepared mesh: same stand-in position for every vertex."""
+    mesh = with_split_vertices(with_small_sphere(bumpy_sphere(2)))
+    perm = torch.randperm(mesh.n_verts, generator=torch.Generator().manual_seed(3))
+    plain, permuted = prepare_mesh(mesh), prepare_mesh(mesh.permuted(perm))
+    assert plain.notes == permuted.notes
+    assert torch.equal(permuted.mesh.verts[permuted.lift], plain.mesh.verts[plain.lift[perm]])
+    tri = lambda p: sorted(map(tuple, p.mesh.verts[p.mesh.faces].reshape(-1, 9).tolist()))  # noqa: E731
+    assert tri(plain) == tri(permuted)
+
+
+def test_input_map_of_a_mesh_to_itself_with_an_extra_component():
+    """The identity map between prepared meshes sends each extra vertex to its nearest main vertex."""
+    big = bumpy_sphere(2)
+    x, y = prepare_mesh(big), prepare_mesh(with_small_sphere(big))
+    p2p = input_map(torch.arange(big.n_verts), x, y)
+    assert p2p.shape == (big.n_verts + 42,)
+    assert torch.equal(p2p[: big.n_verts], torch.arange(big.n_verts))
+    assert is_nearest(p2p[big.n_verts:], with_small_sphere(big).verts[big.n_verts:], big.verts)
+    back = input_map(torch.arange(big.n_verts), y, x)  # y's prepared vertices are input vertices of y
+    assert torch.equal(back, torch.arange(big.n_verts))
+
+
+def test_prepare_pair_warns_once_per_repaired_mesh():
+    clean, damaged = bumpy_sphere(2), with_small_sphere(bumpy_sphere(2))
+    with pytest.warns(MeshRepairWarning) as record:
+        prepare_pair(damaged, clean)
+    assert len(record) == 1
+    assert str(record[0].message) == ("two: 2 components (162 + 42 vertices): matched the largest; "
+                                      "42 vertices lifted by nearest vertex")
+    assert issubclass(MeshRepairWarning, UserWarning)
+
+
+# ------------------------------------------------------------ refusals
+def test_policies_error_name_the_fix():
+    with pytest.raises(MeshError, match=r"two: 2 connected components \(vertex counts \[162, 42\]\).*components='largest'"):
+        prepare_mesh(with_small_sphere(bumpy_sphere(2)), components="error")
+    with pytest.raises(MeshError, match="15 non-manifold edges.*nonmanifold='repair'.*laplacian='robust'"):
+        prepare_mesh(duplicate_faces(bumpy_sphere(2)), nonmanifold="error")
+    with pytest.raises(MeshError, match="components must be"):
+        prepare_mesh(bumpy_sphere(2), components="warn")
+    with pytest.raises(MeshError, match="nonmanifold must be"):
+        prepare_mesh(bumpy_sphere(2), nonmanifold="robust")
+
+
+def test_what_cannot_be_matched_is_refused():
+    mesh = icosphere(1)
+    v = mesh.verts.clone()
+    v[3, 0] = float("nan")
+    with pytest.raises(MeshError, match="NaN/inf"):
+        prepare_mesh(TriangleMesh(v, mesh.faces))
+    with pytest.raises(MeshError, match="no faces"):
+        prepare_mesh(TriangleMesh(mesh.verts, torch.zeros(0, 3, dtype=torch.long)))
+    with pytest.raises(MeshError, match="face indices"):
+        prepare_mesh(TriangleMesh(mesh.verts, mesh.faces + 1))
+    tri = TriangleMesh(torch.eye(3, dtype=torch.float64), torch.tensor([[0, 1, 2]]), name="tri")
+    with pytest.raises(MeshError, match="tri: only 3 usable vertices"):
+        prepare_mesh(tri)
+    flat = TriangleMesh(torch.zeros(4, 3, dtype=torch.float64), torch.tensor([[0, 1, 2], [1, 2, 3]]), name="flat")
+    with pytest.raises(MeshError, match="flat: every face has zero area"):
+        prepare_mesh(flat)
+
+
+def test_lifted_checks_indices():
+    prepared = prepare_mesh(with_small_sphere(bumpy_sphere(2)))
+    assert torch.equal(prepared.lifted(torch.tensor([0, 170])), prepared.lift[[0, 170]])
+    with pytest.raises(MeshError, match="span \\[0, 204\\] but the mesh has 204 vertices"):
+        prepared.lifted(torch.tensor([0, 204]))
+
+
+def test_detached_sphere_damage_keeps_input_indices():
+    mesh = bumpy_sphere(2)
+    damaged = add_detached_sphere(mesh)
+    assert torch.equal(damaged.verts[: mesh.n_verts], mesh.verts) and damaged.n_verts == mesh.n_verts + 162
+    assert np.unique(damaged.connected_components()).size == 2

@@ -1,0 +1,296 @@
+"""Turn a mesh as given into the mesh the spectral solve sees, and say how to lift a map back.
+
+Real meshes come with small extra components, a few non-manifold edges, duplicate or unused
+vertices and zero-area faces. A functional map needs one connected surface with a well-defined
+Laplacian, so :func:`prepare_mesh` repairs the mesh in this order, each step with a note that
+gives the counts:
+
+1. duplicate vertices (the same position) are merged into the first of them;
+2. faces that repeat a vertex, or have (near) zero area, are dropped (they carry no area, and
+   their cotangent weights are undefined);
+3. non-manifold edges (shared by more than two faces): exact duplicate faces are dropped first,
+   then, while an edge still has more than two faces, the faces that make it non-manifold with
+   the fewest ties to the rest of the surface (most boundary edges: fins, flaps) go;
+4. the largest connected component (by area) is kept;
+5. vertices no kept face uses are dropped.
+
+Every input vertex is then *lifted* to a prepared vertex: a kept vertex to itself, a merged
+duplicate to its representative, a dropped vertex to the nearest prepared vertex (a KD-tree), so
+a map computed on prepared meshes gives a value for every input vertex (:func:`input_map`).
+Everything is ``O(n log n)`` (sorting and trees; no ``n × n`` array).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from .errors import MeshError
+from .geometry import face_cross
+from .mesh import DEGENERATE_REL_AREA, TriangleMesh
+
+ComponentsPolicy = Literal["largest", "error"]
+NonmanifoldPolicy = Literal["repair", "error", "keep"]
+
+#: Fewest vertices a prepared mesh may have (a tetrahedron); below it nothing can be matched.
+MIN_VERTS = 4
+
+
+class MeshRepairWarning(UserWarning):
+    """A mesh was repaired before matching (one warning per mesh, summarising the repairs)."""
+
+
+@dataclass(frozen=True)
+class PreparedMesh:
+    """A mesh ready for the spectral solve and the way back to the input vertices.
+
+    Attributes:
+        mesh: one connected, edge-manifold component (unless ``nonmanifold="keep"``), without
+            duplicate or unreferenced vertices and without degenerate faces; vertex positions are
+            the input's.
+        kept: ``(n',)`` int64, the input vertex of each prepared vertex (increasing).
+        lift: ``(n,)`` int64, the prepared vertex standing in for each input vertex.
+        notes: one human-readable line per repair done (empty: nothing changed).
+    """
+
+    mesh: TriangleMesh
+    kept: torch.Tensor
+    lift: torch.Tensor
+    notes: tuple[str, ...] = ()
+
+    @property
+    def identity(self) -> bool:
+        """``True`` when nothing was changed (``mesh`` is the input mesh itself)."""
+        return not self.notes
+
+    def lifted(self, vertices: torch.Tensor) -> torch.Tensor:
+        """The prepared vertex standing in for each input vertex index in ``vertices`` (any shape).
+
+        Raises:
+            MeshError: an index outside ``[0, n)``.
+        """
+        vertices = torch.as_tensor(vertices, dtype=torch.int64)
+        n = self.lift.numel()
+        if vertices.numel() and (int(vertices.min()) < 0 or int(vertices.max()) >= n):
+            raise MeshError(f"{self.mesh.name}: vertex indices span [{int(vertices.min())}, "
+                            f"{int(vertices.max())}] but the mesh has {n} vertices; use 0-based indices "
+                            "of this mesh.")
+        return self.lift.to(vertices.device)[vertices]
+
+    def summary(self) -> str:
+        """One line: the mesh name and every note, e.g. for a warning."""
+        return f"{self.mesh.name}: " + "; ".join(self.notes)
+
+
+def _fail(name: str, problem: str, fix: str) -> MeshError:
+    return MeshError(f"{name}: {problem}; {fix}.")
+
+
+def _merge_duplicate_verts(verts: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(n,)`` representative (the lowest index of the same position) of each vertex, and how many merged."""
+    _, first, inverse = np.unique(verts, axis=0, return_index=True, return_inverse=True)
+    rep = first[inverse.ravel()]
+    return rep, int(verts.shape[0] - first.size)
+
+
+def _degenerate_faces(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(m,)`` bool: faces that repeat a vertex or whose area is (near) zero."""
+    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0])
+    dbl_area = np.linalg.norm(face_cross(verts, faces), axis=1)
+    mean = dbl_area[~repeated].mean() if (~repeated).any() else 0.0
+    return repeated | (dbl_area <= DEGENERATE_REL_AREA * max(mean, 1e-300))
+
+
+def _face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(m, 3)`` edge id of each face side, and ``(e,)`` the number of faces using each edge."""
+    m = faces.shape[0]
+    sides = np.sort(np.stack([faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]], axis=1), axis=2)
+    n = int(faces.max()) + 1
+    keys = sides[..., 0].astype(np.int64) * n + sides[..., 1]
+    _, edge_id, counts = np.unique(keys.ravel(), return_inverse=True, return_counts=True)
+    return edge_id.reshape(m, 3), counts
+
+
+def _duplicate_faces(faces: np.ndarray) -> np.ndarray:
+    """``(m,)`` bool: faces with the vertex set of an earlier face (any order or orientation)."""
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    dup = np.ones(faces.shape[0], dtype=bool)
+    dup[first] = False
+    return dup
+
+
+def _nonmanifold_faces(faces: np.ndarray) -> np.ndarray:
+    """``(m,)`` bool: the fewest faces found whose removal leaves every edge with at most two faces.
+
+    Per non-manifold edge with ``c > 2`` faces, the faces are ranked by how loosely they hang on
+    the surface: most non-manifold sides first (one face can fix several edges), then most
+    boundary sides (a fin or flap), then the latest face; the first ``c - 2`` are dropped.
+    Repeated until no edge has more than two faces (dropping faces never adds a non-manifold edge).
+    """
+    drop = np.zeros(faces.shape[0], dtype=bool)
+    while True:
+        alive = np.flatnonzero(~drop)
+        edge_id, counts = _face_edges(faces[alive])
+        bad_edges = np.flatnonzero(counts > 2)
+        if bad_edges.size == 0:
+            return drop
+        side_counts = counts[edge_id]  # (m', 3)
+        score = np.stack([(side_counts > 2).sum(1), (side_counts == 1).sum(1), alive], axis=1)
+        on_bad = np.isin(edge_id, bad_edges)
+        rows, sides = np.nonzero(on_bad)
+        # one pass over (edge, face) incidences of bad edges, sorted by edge then by rank
+        order = np.lexsort((-score[rows, 2], -score[rows, 1], -score[rows, 0], edge_id[rows, sides]))
+        edges_sorted = edge_id[rows, sides][order]
+        start = np.searchsorted(edges_sorted, edges_sorted, side="left")
+        rank = np.arange(edges_sorted.size) - start
+        excess = counts[edges_sorted] - 2
+        drop[alive[rows[order][rank < excess]]] = True
+
+
+def _component_labels(n: int, faces: np.ndarray) -> np.ndarray:
+    """``(n,)`` connected-component label of each vertex through shared faces."""
+    rows = np.concatenate([faces[:, 0], faces[:, 1]])
+    cols = np.concatenate([faces[:, 1], faces[:, 2]])
+    adj = sp.coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n))
+    return sp.csgraph.connected_components(adj, directed=False)[1]
+
+
+def _plural(count: int, word: str, plural: str | None = None) -> str:
+    return f"{count} {word if count == 1 else plural or word + 's'}"
+
+
+def prepare_mesh(
+    mesh: TriangleMesh,
+    *,
+    components: ComponentsPolicy = "largest",
+    nonmanifold: NonmanifoldPolicy = "repair",
+) -> PreparedMesh:
+    """Repair a mesh for the spectral solve (see the module docstring for the steps).
+
+    Args:
+        mesh: the mesh as given, ``n`` vertices.
+        components: ``"largest"`` keeps the largest connected component (by area) and lifts the
+            vertices of the others to their nearest kept vertex; ``"error"`` refuses several.
+        nonmanifold: ``"repair"`` drops duplicate faces, then the fewest faces that leave every
+            edge with at most two faces; ``"keep"`` keeps such edges (for ``laplacian="robust"``);
+            ``"error"`` refuses them.
+
+    Returns:
+        :class:`PreparedMesh`; when nothing needs changing its ``mesh`` is ``mesh`` itself.
+
+    Raises:
+        MeshError: what cannot be matched (no faces, NaN/inf coordinates, bad face indices, fewer
+            than :data:`MIN_VERTS` vertices left), or what a policy ``"error"`` refuses, naming
+            the fix.
+    """
+    if components not in ("largest", "error"):
+        raise MeshError(f"components must be 'largest' or 'error', got {components!r}.")
+    if nonmanifold not in ("repair", "error", "keep"):
+        raise MeshError(f"nonmanifold must be 'repair', 'error' or 'keep', got {nonmanifold!r}.")
+    mesh.check_matchable()
+    name = mesh.name
+    verts = mesh.verts.numpy()
+    faces = mesh.faces.numpy()
+    n = verts.shape[0]
+    notes: list[str] = []
+
+    rep, n_merged = _merge_duplicate_verts(verts)
+    n_unused = n - int(np.unique(faces).size)
+    if n_unused:
+        notes.append(_plural(n_unused, "unreferenced vertex", "unreferenced vertices"))
+    if n_merged:
+        faces = rep[faces]
+        notes.append(f"merged {_plural(n_merged, 'duplicate vertex', 'duplicate vertices')} (same position)")
+
+    degenerate = _degenerate_faces(verts, faces)
+    if degenerate.any():
+        faces = faces[~degenerate]
+        notes.append(f"dropped {_plural(int(degenerate.sum()), 'zero-area face')}")
+    if faces.shape[0] == 0:
+        raise _fail(name, "every face has zero area", "re-export the mesh with its faces")
+
+    _, counts = _face_edges(faces)
+    n_bad = int((counts > 2).sum())
+    if n_bad and nonmanifold == "error":
+        raise _fail(name, f"{_plural(n_bad, 'non-manifold edge')} (shared by more than two faces)",
+                    "pass nonmanifold='repair' to drop the fewest faces that cause them, or "
+                    "nonmanifold='keep' with laplacian='robust'")
+    if n_bad and nonmanifold == "repair":
+        dup = _duplicate_faces(faces)
+        rest = _nonmanifold_faces(faces[~dup])
+        drop = dup.copy()
+        drop[np.flatnonzero(~dup)[rest]] = True
+        faces = faces[~drop]
+        what = [f"{int(dup.sum())} duplicate"] if dup.any() else []
+        what += [f"{int(rest.sum())}{' other' if dup.any() else ''}"] if rest.any() else []
+        notes.append(f"{_plural(n_bad, 'non-manifold edge')}: dropped {' + '.join(what)} "
+                     f"face{'' if drop.sum() == 1 else 's'}")
+
+    labels = _component_labels(n, faces)
+    face_label = labels[faces[:, 0]]
+    n_comp = int(np.unique(face_label).size)
+    if n_comp > 1:
+        area = np.bincount(face_label, weights=np.linalg.norm(face_cross(verts, faces), axis=1))
+        sizes = np.bincount(labels[np.unique(faces)])
+        order = np.argsort(-area[np.unique(face_label)], kind="stable")
+        comp_ids = np.unique(face_label)[order]
+        if components == "error":
+            raise _fail(name, f"{n_comp} connected components (vertex counts "
+                        f"{sizes[comp_ids][:5].tolist()}{'...' if n_comp > 5 else ''})",
+                        "a functional map needs one connected surface; pass components='largest' to "
+                        "match the largest and lift the others through their nearest vertex")
+        biggest = comp_ids[0]
+        faces = faces[face_label == biggest]
+        shown = " + ".join(str(int(s)) for s in sizes[comp_ids][:4]) + (" + ..." if n_comp > 4 else "")
+        notes.append(f"{n_comp} components ({shown} vertices): matched the largest")
+
+    used = np.zeros(n, dtype=bool)
+    used[faces.ravel()] = True
+    kept = np.flatnonzero(used)
+    if kept.size < MIN_VERTS:
+        raise _fail(name, f"only {kept.size} usable vertices are left after repair", "re-export the mesh")
+    if not notes and kept.size == n:
+        ident = torch.arange(n)
+        return PreparedMesh(mesh, ident, ident.clone(), ())
+
+    index = -np.ones(n, dtype=np.int64)
+    index[kept] = np.arange(kept.size)
+    lift = index[rep]  # kept vertices and merged duplicates of kept ones
+    lost = np.flatnonzero(lift < 0)
+    if lost.size:
+        from scipy.spatial import cKDTree
+
+        lift[lost] = cKDTree(verts[kept]).query(verts[lost])[1]
+        notes.append(f"{_plural(int(lost.size), 'vertex', 'vertices')} lifted by nearest vertex")
+    prepared = TriangleMesh(torch.from_numpy(verts[kept]), torch.from_numpy(index[faces]), name=name)
+    return PreparedMesh(prepared, torch.from_numpy(kept), torch.from_numpy(lift), tuple(notes))
+
+
+def prepare_pair(mesh_x: TriangleMesh, mesh_y: TriangleMesh, *, components: ComponentsPolicy = "largest",
+                 nonmanifold: NonmanifoldPolicy = "repair") -> tuple[PreparedMesh, PreparedMesh]:
+    """:func:`prepare_mesh` of both shapes of a pair, with one :class:`MeshRepairWarning` per repaired
+    mesh (its :meth:`PreparedMesh.summary`)."""
+    prepared = tuple(prepare_mesh(m, components=components, nonmanifold=nonmanifold) for m in (mesh_x, mesh_y))
+    for p in prepared:
+        if not p.identity:
+            warnings.warn(p.summary(), MeshRepairWarning, stacklevel=3)
+    return prepared
+
+
+def input_map(p2p_yx: torch.Tensor, prepared_x: PreparedMesh, prepared_y: PreparedMesh) -> torch.Tensor:
+    """A map between prepared meshes as a map between the input meshes.
+
+    Args:
+        p2p_yx: ``(n'_y,)`` prepared vertex of x for each prepared vertex of y.
+
+    Returns:
+        ``(n_y,)`` input vertex of x for each input vertex of y:
+        ``prepared_x.kept[p2p_yx[prepared_y.lift]]``.
+    """
+    device = p2p_yx.device
+    return prepared_x.kept.to(device)[p2p_yx[prepared_y.lift.to(device)]]

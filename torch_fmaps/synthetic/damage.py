@@ -1,0 +1,94 @@
+"""Damaged copies of a mesh, as real meshes come: an extra component, non-manifold edges, a hole.
+
+Every damage keeps the input vertices at their indices (new vertices are appended, removed
+faces leave their vertices unreferenced), so ground truth of the clean mesh (``.vts`` rows)
+still applies to the damaged one. Used by the robustness tests and ``benchmarks/damaged.py``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+
+from ..mesh import TriangleMesh
+
+DamageKind = Literal["component", "duplicate_faces", "fins", "hole"]
+DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole")
+
+
+def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return np.asarray(sphere.vertices), np.asarray(sphere.faces)
+
+
+def _with(mesh: TriangleMesh, verts: np.ndarray, faces: np.ndarray, tag: str) -> TriangleMesh:
+    return TriangleMesh(torch.from_numpy(verts), torch.from_numpy(faces), name=f"{mesh.name}+{tag}")
+
+
+def add_detached_sphere(mesh: TriangleMesh, *, subdivisions: int = 2, rel_radius: float = 0.03) -> TriangleMesh:
+    """``mesh`` plus a small icosphere (162 vertices at 2 subdivisions) just outside its bounding box.
+
+    The sphere's radius is ``rel_radius`` times the bounding-box diagonal; its vertices come last.
+    """
+    v = mesh.verts.numpy()
+    lo, hi = v.min(0), v.max(0)
+    radius = rel_radius * float(np.linalg.norm(hi - lo))
+    sv, sf = _icosphere(subdivisions)
+    centre = np.array([hi[0] + 2 * radius, 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])])
+    verts = np.concatenate([v, centre + radius * sv])
+    faces = np.concatenate([mesh.faces.numpy(), sf + v.shape[0]])
+    return _with(mesh, verts, faces, "sphere")
+
+
+def duplicate_faces(mesh: TriangleMesh, count: int = 5, *, seed: int = 0) -> TriangleMesh:
+    """``mesh`` with ``count`` random faces appended a second time: their ``3 count`` edges get 3 faces."""
+    rng = np.random.default_rng(seed)
+    f = mesh.faces.numpy()
+    picked = rng.choice(f.shape[0], size=count, replace=False)
+    return _with(mesh, mesh.verts.numpy(), np.concatenate([f, f[picked]]), "dupfaces")
+
+
+def add_fins(mesh: TriangleMesh, count: int = 5, *, seed: int = 0) -> TriangleMesh:
+    """``mesh`` with ``count`` fins: a new triangle on a random interior edge, its apex a new vertex
+    standing out along the normal by the edge length (each such edge gets 3 faces)."""
+    rng = np.random.default_rng(seed)
+    v = mesh.verts.numpy()
+    f = mesh.faces.numpy()
+    picked = f[rng.choice(f.shape[0], size=count, replace=False)]
+    a, b, c = v[picked[:, 0]], v[picked[:, 1]], v[picked[:, 2]]
+    normal = np.cross(b - a, c - a)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    apex = 0.5 * (a + b) + np.linalg.norm(b - a, axis=1, keepdims=True) * normal
+    new = v.shape[0] + np.arange(count)
+    fins = np.stack([picked[:, 0], picked[:, 1], new], axis=1)
+    return _with(mesh, np.concatenate([v, apex]), np.concatenate([f, fins]), "fins")
+
+
+def remove_patch(mesh: TriangleMesh, fraction: float = 0.01, *, seed: int = 0) -> TriangleMesh:
+    """``mesh`` with a hole: the faces touching the ``fraction`` of vertices nearest a random vertex
+    are removed (those vertices stay in the file, unreferenced, so vertex indices still apply)."""
+    rng = np.random.default_rng(seed)
+    v = mesh.verts.numpy()
+    f = mesh.faces.numpy()
+    centre = v[rng.integers(v.shape[0])]
+    d = np.linalg.norm(v - centre, axis=1)
+    inside = d <= np.quantile(d, fraction)
+    keep = ~inside[f].any(axis=1)
+    return _with(mesh, v, f[keep], "hole")
+
+
+def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0) -> TriangleMesh:
+    """One of :data:`DAMAGE_KINDS` with its default size."""
+    if kind == "component":
+        return add_detached_sphere(mesh)
+    if kind == "duplicate_faces":
+        return duplicate_faces(mesh, seed=seed)
+    if kind == "fins":
+        return add_fins(mesh, seed=seed)
+    if kind == "hole":
+        return remove_patch(mesh, seed=seed)
+    raise ValueError(f"damage kind must be one of {DAMAGE_KINDS}, got {kind!r}.")
