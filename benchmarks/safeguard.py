@@ -1,0 +1,213 @@
+"""How well ground-truth-free scores pick the better of two candidate maps (learned, WKS).
+
+    python benchmarks/safeguard.py /tmp/sg/tosca.pt /tmp/sg/synth_h.pt
+
+Reads the records of ``benchmarks/safeguard_collect.py`` (both candidates' maps and errors per
+pair), scores every map with several criteria and prints, per criterion and per class, how often
+it picks the candidate with the lower error, the mean error of the picked maps against each
+candidate alone and against the oracle (the better one of each pair), and the scoring time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import print_table  # noqa: E402
+
+TOSCA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "TOSCA_r"
+
+
+def _distortion(mesh_x, mesh_y, p2ps, n_sources=50, n_targets=200):
+    """Mean relative geodesic distortion of each map on FPS-sampled pairs of y (heat method)."""
+    import potpourri3d as pp3d
+
+    from torch_fmaps.pointwise import farthest_point_sampling
+
+    targets = farthest_point_sampling(mesh_y.verts, n_targets).numpy()
+    sources = targets[:n_sources]
+    solver_y = pp3d.MeshHeatMethodDistanceSolver(mesh_y.verts.numpy(), mesh_y.faces.numpy())
+    solver_x = pp3d.MeshHeatMethodDistanceSolver(mesh_x.verts.numpy(), mesh_x.faces.numpy())
+    d_y = np.stack([solver_y.compute_distance(int(s))[targets] for s in sources])
+    out = []
+    for p2p in p2ps:
+        p = p2p.numpy()
+        d_x = np.stack([solver_x.compute_distance(int(p[s]))[p[targets]] for s in sources])
+        d_x = d_x * (mesh_y.area / mesh_x.area) ** 0.5
+        out.append(float(np.abs(d_x - d_y).mean() / d_y.mean()))
+    return out
+
+
+def _wks_terms(mesh_x, mesh_y, basis_x, basis_y, p2ps, k=50, n_channels=32):
+    """Per map: WKS orientation-operator residual (0 keeps orientation, 2 mirror) and WKS
+    preservation residual, both of the functional map of the point map at size k."""
+    from torch_fmaps.descriptors import wks
+    from torch_fmaps.operators import orientation_operators
+    from torch_fmaps.pointwise import p2p_to_fmap
+
+    bx, by = basis_x.truncate(k), basis_y.truncate(k)
+    fx, fy = wks(basis_x, n_channels), wks(basis_y, n_channels)
+    O_x = orientation_operators(fx, bx, mesh_x.faces)
+    O_y = orientation_operators(fy, by, mesh_y.faces)
+    A_x, A_y = bx.project(fx), by.project(fy)
+    out = []
+    for p2p in p2ps:
+        C = p2p_to_fmap(p2p.long(), bx, by)
+        CO, OC = C @ O_x, O_y @ C
+        resid = float((CO - OC).square().sum() / (CO.square().sum() + OC.square().sum()))
+        desc = float((C @ A_x - A_y).square().sum() / A_y.square().sum())
+        out.append((resid, desc))
+    return out
+
+
+def _mirror_candidate(rec, mesh_x, data):
+    """The learned map followed by x's left-right symmetry (TOSCA_r ``.sym.vts``), and its
+    per-point strict errors: an exact mirror image of a good map, the failure to catch."""
+    from torch_fmaps.data import ShapeDataset
+    from torch_fmaps.metrics import default_geodesic_cache, evaluate_map
+
+    name_x, name_y = rec["label"].split("-")
+    pair = ShapeDataset(data).pair(name_x, name_y)
+    if pair.sym_gt_x is None:
+        return None
+    import potpourri3d as pp3d
+
+    sigma = torch.arange(mesh_x.n_verts)
+    sigma[pair.gt_x] = pair.sym_gt_x  # x's self-symmetry on its ground-truth vertices
+    learned = rec["candidates"]["learned"]["p2p_yx"].long()
+    full = sigma[learned]
+    # limbs swapped: the mirror only where the image lies far from the body's centre (the limbs,
+    # head and tail; the head and tail sit on the symmetry plane, so for them it changes little)
+    centre = int((mesh_x.verts - mesh_x.verts.mean(0)).norm(dim=1).argmin())
+    d = torch.from_numpy(pp3d.MeshHeatMethodDistanceSolver(mesh_x.verts.numpy(), mesh_x.faces.numpy())
+                         .compute_distance(centre))
+    far = d[learned] > d.quantile(0.6)
+    limbs = torch.where(far, full, learned)
+    geodesics = default_geodesic_cache("/tmp/sg_cache")
+    return [(p2p, evaluate_map(p2p, mesh_x, rec["gt_x"], rec["gt_y"], geodesics=geodesics).strict)
+            for p2p in (full, limbs)]
+
+
+def score_records(path: str, k_smooths=(10, 20, 30, 60, 100), data: str | None = None) -> list[dict]:
+    from tqdm.auto import tqdm
+
+    from torch_fmaps.mesh import TriangleMesh
+    from torch_fmaps.safeguard import MapScorer
+    from torch_fmaps.spectral import SpectralBasis
+
+    rows = []
+    for rec in tqdm(torch.load(path, weights_only=False), desc=Path(path).stem, unit="pair"):
+        mx = TriangleMesh(rec["verts_x"], rec["faces_x"])
+        my = TriangleMesh(rec["verts_y"], rec["faces_y"])
+        bx = SpectralBasis.from_mesh(mx, 150, cache_dir="/tmp/sg_cache")
+        by = SpectralBasis.from_mesh(my, 150, cache_dir="/tmp/sg_cache")
+        names = list(rec["candidates"])
+        p2ps = [rec["candidates"][n]["p2p_yx"].long() for n in names]
+        errors = [100 * float(rec["candidates"][n]["strict"].mean()) for n in names]
+        mirror = None if data is None or rec["kind"] not in MIRRORED else _mirror_candidate(rec, mx, data)
+        for name, (p2p, err) in zip(("learned_mirror", "learned_limbswap"), mirror or []):
+            names.append(name)
+            p2ps.append(p2p)
+            errors.append(100 * float(err.mean()))
+        row = {"label": rec["label"], "kind": rec["kind"], "names": names, "error": errors,
+               "crit": defaultdict(list), "seconds": defaultdict(float)}
+        for ks in k_smooths:
+            t0 = time.perf_counter()
+            scorer = MapScorer(mx, my, by, k_smooth=ks)
+            s = [scorer.score(p) for p in p2ps]
+            row["seconds"][f"orient{ks}"] = time.perf_counter() - t0
+            row["crit"][f"orient{ks}"] = [x.orientation for x in s]
+            row["crit"]["orient_raw"] = [x.orientation_raw for x in s]
+            row["crit"]["coverage"] = [x.coverage for x in s]
+        t0 = time.perf_counter()
+        terms = _wks_terms(mx, my, bx, by, p2ps)
+        row["seconds"]["wks_orient"] = time.perf_counter() - t0
+        row["crit"]["wks_orient"] = [-t[0] for t in terms]  # higher is better throughout
+        row["crit"]["wks_desc"] = [-t[1] for t in terms]
+        t0 = time.perf_counter()
+        row["crit"]["distortion"] = [-d for d in _distortion(mx, my, p2ps)]
+        row["seconds"]["distortion"] = time.perf_counter() - t0
+        rows.append(row)
+    return rows
+
+
+#: TOSCA_r classes whose left-right symmetry the mirror candidate uses (all have .sym.vts).
+MIRRORED = ("cat", "centaur", "david", "dog", "horse", "michael", "victoria", "wolf")
+
+
+def _criterion(row, crit: str) -> list[float]:
+    """A measured criterion, or one derived from them (``a+w*b``: a plus w times b)."""
+    if "+" in crit:
+        a, rest = crit.split("+")
+        w, b = rest.split("*")
+        return [x + float(w) * y for x, y in zip(row["crit"][a], row["crit"][b])]
+    return row["crit"][crit]
+
+
+DERIVED = ("orient30+0.5*distortion", "orient60+0.5*distortion", "orient30+1*coverage")
+
+
+def report(rows: list[dict], title: str, subset: tuple[str, ...]) -> None:
+    """Per criterion and class: how often the best-scoring of ``subset`` is the better map."""
+    rows = [r for r in rows if all(n in r["names"] for n in subset)]
+    if not rows:
+        return
+    crits = list(rows[0]["crit"]) + list(DERIVED)
+    classes = sorted({r["kind"] for r in rows})
+    print(f"\n{title}: {len(rows)} pairs; candidates {', '.join(subset)} (errors: mean strict x100)")
+    table = []
+    for crit in crits:
+        for cls in classes + ["all"]:
+            sel = [r for r in rows if cls in ("all", r["kind"])]
+            cols = [[r["names"].index(n) for n in subset] for r in sel]
+            err = np.array([[r["error"][i] for i in c] for r, c in zip(sel, cols)])  # (pairs, cands)
+            vals = np.array([[_criterion(r, crit)[i] for i in c] for r, c in zip(sel, cols)])
+            picked, best = vals.argmax(1), err.argmin(1)
+            spread = err.max(1) - err.min(1)
+            decisive = spread > 1.0  # pairs where the choice matters
+            pe = err[np.arange(len(sel)), picked]
+            table.append([crit, cls, len(sel), f"{(picked == best).sum()}/{len(sel)}",
+                          f"{(picked == best)[decisive].sum()}/{decisive.sum()}",
+                          pe.mean(), *err.mean(0), err.min(1).mean(), np.max(pe - err.min(1))])
+    print_table(["criterion", "class", "pairs", "picks better", "of decisive (>1)", "picked",
+                 *subset, "oracle", "worst regret"], table)
+    secs = defaultdict(list)
+    for r in rows:
+        for k, v in r["seconds"].items():
+            secs[k].append(v)
+    print("scoring seconds per pair (all candidates): " +
+          ", ".join(f"{k} {np.mean(v):.3f}" for k, v in secs.items()))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("records", nargs="+", help="files written by safeguard_collect.py (or --scored ones)")
+    parser.add_argument("--scored", action="store_true", help="the files hold scored rows (from --save)")
+    parser.add_argument("--save", default=None, help="save the scored rows (torch.save) here")
+    parser.add_argument("--data", default=str(TOSCA), help="TOSCA_r, for the mirror candidate")
+    parser.add_argument("--only", default=None, help="report only these criteria (comma-separated)")
+    args = parser.parse_args()
+    all_rows = {}
+    for path in args.records:
+        rows = torch.load(path, weights_only=False) if args.scored else score_records(path, data=args.data)
+        all_rows[path] = rows
+    if args.save:
+        torch.save(all_rows if len(all_rows) > 1 else rows, args.save)
+    for path, rows in all_rows.items():
+        if args.only:
+            for r in rows:
+                r["crit"] = {k: v for k, v in r["crit"].items() if k in args.only.split(",")}
+        for subset in (("learned", "wks"), ("learned", "learned_mirror"), ("wks", "learned_mirror"),
+                       ("wks", "learned_limbswap"), ("learned", "wks", "learned_mirror")):
+            report(rows, path, subset)
+
+
+if __name__ == "__main__":
+    main()
