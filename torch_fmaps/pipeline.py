@@ -22,6 +22,7 @@ from .mesh import TriangleMesh
 from .nn.adapt import adapt
 from .nn.model import DescriptorModel
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
+from .multires import check_budget, lift_map, lift_nearest, make_proxy
 from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
 from .spectral import SpectralBasis
 
@@ -52,6 +53,9 @@ class MatchConfig:
             map does not depend on either shape's units; ``False`` scales both by x's factor,
             keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
             5.88 strict error ×100 with it, 6.11 with per-shape unit area; learned 4.48 / 4.52).
+        max_verts: vertex budget of the spectral solve: a mesh with more vertices is simplified to
+            this many (a proxy, :mod:`torch_fmaps.multires`) and the map lifted back to every
+            original vertex; 0 = always match at full resolution.
         solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
             channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
             TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
@@ -71,6 +75,7 @@ class MatchConfig:
     adapt_steps: int = 0
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
+    max_verts: int = 8000
 
 
 @dataclass
@@ -201,6 +206,14 @@ def match(
     basis_y = None if basis_y is None else basis_y.scaled(s_y)
     timer = _Timer()
     t = time.perf_counter()
+    # Above the budget the spectral part runs on simplified proxies (given bases do not fit them).
+    check_budget(cfg.max_verts, k_basis)
+    full_x, full_y = mesh_x, mesh_y
+    proxy_x, proxy_y = make_proxy(mesh_x, cfg.max_verts), make_proxy(mesh_y, cfg.max_verts)
+    if proxy_x is not None or proxy_y is not None:
+        mesh_x, basis_x = (mesh_x, basis_x) if proxy_x is None else (proxy_x.mesh, None)
+        mesh_y, basis_y = (mesh_y, basis_y) if proxy_y is None else (proxy_y.mesh, None)
+        t = timer.lap("simplify", t)
     basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir)
     t = timer.lap("basis", t)
 
@@ -241,6 +254,10 @@ def match(
     else:
         C_xy, p2p = C_init, p2p_init
     t = timer.lap("refine", t)
+    if proxy_x is not None or proxy_y is not None:
+        p2p = lift_map(C_xy, basis_x.evecs, basis_y.evecs, p2p, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
+        p2p_init = lift_nearest(p2p_init, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
+        t = timer.lap("lift", t)
 
     result = MatchResult(p2p, C_xy, C_init, p2p_init)
     if gt is not None:

@@ -1,0 +1,236 @@
+"""Matching across resolutions: TOSCA_fullres (4.3k–52.6k vertices) against TOSCA_r (5k remeshings).
+
+For every class of ``TOSCA_fullres`` and every pair of its shapes, four runs of the same pipeline:
+
+- ``r-r``: both shapes from TOSCA_r (the baseline of this run);
+- ``full-full``: both at full resolution;
+- ``full-r`` / ``r-full``: full resolution against TOSCA_r, in both directions.
+
+Ground truth (data README): row ``i`` of ``TOSCA_r/corres/<shape>.vts`` is the same point on every
+shape of a class; on a full-resolution shape it is the full-resolution vertex nearest to that
+TOSCA_r vertex (TOSCA_r is a remeshing in the same coordinates), and full-resolution shapes of a
+class share their vertices (identity ground truth), so ``full-full`` uses the same rows on both.
+Every run uses the same ``--gt-points`` rows (evenly spaced among the 5000), so the groups compare
+row for row. Errors: strict mean geodesic error ×100 on x (heat method, DESIGN.md §5), the
+geodesic rows cached on disk under ``--cache``.
+
+Each match runs in a fresh process without a spectral cache (cold), so peak RSS is that of one
+match; the stage times are ``MatchResult.timings``.
+
+    python benchmarks/resolution.py --classes cat,dog --max-pairs 1 --descriptor wks
+    python benchmarks/resolution.py                      # all classes, both descriptors
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections import defaultdict
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import print_table, run_worker  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+GROUPS = ("r-r", "full-full", "full-r", "r-full")
+STAGES = ("simplify", "basis", "descriptors", "solve", "refine", "lift", "total")
+
+
+def _mesh_path(data: Path, name: str, res: str) -> Path:
+    return data / ("TOSCA_fullres" if res == "full" else "TOSCA_r") / "off" / f"{name}.off"
+
+
+def _worker(argv: list[str]) -> None:
+    """``--worker x_path y_path descriptor max_verts out.npy``: match, save the map, print JSON."""
+    from dataclasses import replace
+
+    from torch_fmaps.mesh import TriangleMesh
+    from torch_fmaps.nn.model import load_default_model
+    from torch_fmaps.pipeline import MatchConfig, match
+    from _common import peak_rss_mb
+
+    x_path, y_path, descriptor, max_verts, out = argv
+    model = load_default_model() if descriptor == "learned" else None
+    mesh_x, mesh_y = TriangleMesh.load(x_path), TriangleMesh.load(y_path)
+    result = match(mesh_x, mesh_y, config=replace(MatchConfig(), max_verts=int(max_verts)), descriptor=model)
+    np.save(out, result.p2p_yx.numpy())
+    print(json.dumps({"timings": result.timings, "peak_rss_mb": peak_rss_mb()}))
+
+
+class GroundTruth:
+    """The ``rows`` of the TOSCA_r ground truth, as vertex indices of either resolution."""
+
+    def __init__(self, data: Path, n_points: int) -> None:
+        self.data = data
+        self.rows = np.unique(np.linspace(0, 4999, n_points).round().astype(np.int64))
+        self._cache: dict[tuple[str, str], torch.Tensor] = {}
+
+    def __call__(self, name: str, res: str) -> torch.Tensor:
+        key = (name, res)
+        if key not in self._cache:
+            from scipy.spatial import cKDTree
+
+            from torch_fmaps.data import read_vts
+            from torch_fmaps.mesh import TriangleMesh
+
+            low = TriangleMesh.load(_mesh_path(self.data, name, "r"))
+            gt = read_vts(self.data / "TOSCA_r" / "corres" / f"{name}.vts", low.n_verts)[self.rows]
+            if res == "full":
+                full = TriangleMesh.load(_mesh_path(self.data, name, "full"))
+                gt = torch.from_numpy(cKDTree(full.verts.numpy()).query(low.verts[gt].numpy())[1].astype(np.int64))
+            self._cache[key] = gt
+        return self._cache[key]
+
+
+def _runs(classes: dict[str, list[str]], max_pairs: int) -> list[tuple[str, str, str, str]]:
+    """``(class, x, y, group)`` for the first ``max_pairs`` pairs of each class (0 = all)."""
+    runs = []
+    for cls, shapes in classes.items():
+        pairs = list(combinations(shapes, 2))
+        for x, y in pairs[: max_pairs or None]:
+            runs += [(cls, x, y, g) for g in GROUPS]
+    return runs
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+        _worker(sys.argv[2:])
+        return
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", default=str(DATA), help="folder holding TOSCA_r and TOSCA_fullres")
+    p.add_argument("--classes", default="", help="comma-separated classes (default: all of TOSCA_fullres)")
+    p.add_argument("--max-pairs", type=int, default=1, help="pairs per class (default 1; 0 = all 3)")
+    p.add_argument("--descriptor", choices=["learned", "wks", "both"], default="both")
+    p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
+    p.add_argument("--gt-points", type=int, default=1000, help="ground-truth rows evaluated per pair (default 1000)")
+    p.add_argument("--cache", default=os.path.join(os.environ.get("TMPDIR", "/tmp"), "torch_fmaps_resolution"),
+                   help="geodesic cache directory (default $TMPDIR/torch_fmaps_resolution)")
+    p.add_argument("--json", default=None, help="also write all per-run records to this JSON file")
+    p.add_argument("--png", default=None, help="also write a bar chart of the errors per class and group")
+    args = p.parse_args()
+
+    from tqdm.auto import tqdm
+
+    from torch_fmaps.data import shape_class
+    from torch_fmaps.mesh import TriangleMesh
+    from torch_fmaps.metrics import GeodesicCache
+    from torch_fmaps.pipeline import MatchConfig
+
+    data = Path(args.data)
+    if not (data / "TOSCA_fullres").is_dir() or not (data / "TOSCA_r").is_dir():
+        sys.exit(f"{data} must hold TOSCA_fullres/ and TOSCA_r/ (pass --data)")
+    classes: dict[str, list[str]] = defaultdict(list)
+    for f in sorted((data / "TOSCA_fullres" / "off").glob("*.off")):
+        classes[shape_class(f.stem)].append(f.stem)
+    if args.classes:
+        wanted = args.classes.split(",")
+        unknown = sorted(set(wanted) - set(classes))
+        if unknown:
+            sys.exit(f"unknown classes {unknown}; TOSCA_fullres has {sorted(classes)}")
+        classes = {c: classes[c] for c in wanted}
+    max_verts = MatchConfig().max_verts if args.max_verts is None else args.max_verts
+    descriptors = ["learned", "wks"] if args.descriptor == "both" else [args.descriptor]
+    gt = GroundTruth(data, args.gt_points)
+    geodesics = GeodesicCache(Path(args.cache) / "geodesics", max_shapes_in_memory=2)
+    Path(args.cache).mkdir(parents=True, exist_ok=True)
+    map_path = str(Path(args.cache) / f"map-{os.getpid()}.npy")
+    records = []
+    runs = [(d, *r) for d in descriptors for r in _runs(classes, args.max_pairs)]
+    for desc, cls, x, y, group in tqdm(runs, desc="matches", unit="match"):
+        res_x, res_y = group.split("-")
+        out = run_worker(__file__, [str(_mesh_path(data, x, res_x)), str(_mesh_path(data, y, res_y)), desc,
+                                    str(max_verts), map_path])
+        rec = {"descriptor": desc, "class": cls, "x": x, "y": y, "group": group, **out}
+        if "error" not in out:
+            mesh_x = TriangleMesh.load(_mesh_path(data, x, res_x))
+            p2p = torch.from_numpy(np.load(map_path))
+            gt_x = gt(x, res_x)
+            gt_y = gt_x if group == "full-full" else gt(y, res_y)  # identity within a class at full resolution
+            t0 = time.perf_counter()
+            dist = geodesics.distances(mesh_x, gt_x, p2p[gt_y]) / mesh_x.area ** 0.5
+            rec.update(error_x100=100.0 * float(dist.mean()), eval_s=time.perf_counter() - t0,
+                       n_x=mesh_x.n_verts, n_y=int(p2p.numel()))
+        else:
+            tqdm.write(f"{desc} {group} {x}-{y}: {out['error']}")
+        records.append(rec)
+    if os.path.exists(map_path):
+        os.remove(map_path)
+    _report(records, descriptors, list(classes), max_verts, len(gt.rows))
+    if args.json:
+        from torch_fmaps._io import atomic_write
+
+        atomic_write(args.json, lambda fh: fh.write(json.dumps(records, indent=1).encode()))
+    if args.png:
+        _plot(records, descriptors, list(classes), args.png)
+
+
+def _mean(values: list[float]) -> float:
+    return float(np.mean(values)) if values else float("nan")
+
+
+def _report(records: list[dict], descriptors: list[str], classes: list[str], max_verts: int, n_rows: int) -> None:
+    ok = [r for r in records if "error_x100" in r]
+    print(f"\nmax_verts = {max_verts}, {n_rows} ground-truth rows per pair; strict mean geodesic error x100 "
+          "(ratio to r-r of the same pairs)")
+    for desc in descriptors:
+        print(f"\n### {desc}: error x100")
+        rows = []
+        for cls in classes + ["overall"]:
+            sel = [r for r in ok if r["descriptor"] == desc and (cls == "overall" or r["class"] == cls)]
+            base = _mean([r["error_x100"] for r in sel if r["group"] == "r-r"])
+            cells = [cls, len({(r['x'], r['y']) for r in sel}), base]
+            for g in GROUPS[1:]:
+                e = _mean([r["error_x100"] for r in sel if r["group"] == g])
+                cells += [e, e / base if base == base and base > 0 else float("nan")]
+            rows.append(cells)
+        print_table(["class", "pairs", "r-r", "full-full", "ratio", "full-r", "ratio", "r-full", "ratio"], rows)
+        print(f"\n### {desc}: seconds per match by stage (mean), peak RSS (max)")
+        rows = []
+        for g in GROUPS:
+            sel = [r for r in ok if r["descriptor"] == desc and r["group"] == g]
+            if not sel:
+                continue
+            sizes = f"{_mean([r['n_x'] for r in sel]) / 1e3:.1f}k-{_mean([r['n_y'] for r in sel]) / 1e3:.1f}k"
+            rows.append([g, sizes] + [_mean([r["timings"].get(s, 0.0) for r in sel]) for s in STAGES]
+                        + [max(r["peak_rss_mb"] for r in sel)])
+        print_table(["group", "mean size"] + list(STAGES) + ["peak RSS MB"], rows)
+    largest = [r for r in ok if r["n_x"] > 50000 or r["n_y"] > 50000]
+    if largest:
+        print("\n### matches with a 52k side: seconds by stage, peak RSS")
+        print_table(["descriptor", "pair", "group", "size"] + list(STAGES) + ["peak RSS MB"],
+                    [[r["descriptor"], f"{r['x']}-{r['y']}", r["group"], f"{r['n_x']}-{r['n_y']}"]
+                     + [r["timings"].get(s, 0.0) for s in STAGES] + [r["peak_rss_mb"]] for r in largest])
+
+
+def _plot(records: list[dict], descriptors: list[str], classes: list[str], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torch_fmaps._io import atomic_write
+
+    fig, axes = plt.subplots(1, len(descriptors), figsize=(6 * len(descriptors), 3.5), squeeze=False)
+    width = 0.8 / len(GROUPS)
+    for ax, desc in zip(axes[0], descriptors):
+        for i, g in enumerate(GROUPS):
+            vals = [_mean([r["error_x100"] for r in records if "error_x100" in r and r["descriptor"] == desc
+                           and r["class"] == c and r["group"] == g]) for c in classes]
+            ax.bar(np.arange(len(classes)) + i * width, vals, width, label=g)
+        ax.set_xticks(np.arange(len(classes)) + 0.4 - width / 2, classes)
+        ax.set_title(desc)
+        ax.set_ylabel("strict error x100")
+    axes[0][0].legend()
+    fig.tight_layout()
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+
+
+if __name__ == "__main__":
+    main()

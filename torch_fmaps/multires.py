@@ -1,0 +1,288 @@
+"""Multi-resolution matching: solve on simplified proxies, lift the map to every original vertex.
+
+Above a vertex budget a mesh is simplified by quadric decimation (``fast-simplification``) to a
+*proxy* for the spectral part of the pipeline (basis, descriptors, solve, ZoomOut). Decimation
+moves vertices, so every original vertex keeps its **closest point on the proxy surface**
+(:class:`SurfaceProjection`: a proxy triangle and barycentric weights), found with a KD-tree over
+the proxy's face centroids and an exact point–triangle projection on a few candidate faces
+(``O(n log n)``, never ``n × n``).
+
+Lifting (:func:`lift_map`): the proxy eigenvectors are interpolated barycentrically to the
+original vertices of both shapes, and each original vertex of y is matched to the original vertex
+of x with the nearest spectral embedding (``Φ_x C_xyᵀ`` against ``Φ_y``, the last ZoomOut step at
+full resolution), searched only among the ``n_candidates`` original vertices of x nearest in 3D to
+the proxy match (a KD-tree), so the cost is ``n_y · n_candidates · k`` instead of ``n_x n_y k``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from .errors import MeshError, TorchFmapsError
+from .mesh import TriangleMesh
+
+#: Original vertices of y scored per block in :func:`lift_map` (bounds its memory).
+LIFT_BLOCK = 4096
+
+
+class MultiresError(TorchFmapsError):
+    """A vertex budget or proxy that cannot be used."""
+
+
+def check_budget(max_verts: int, k_basis: int) -> None:
+    """Raise :class:`MultiresError` unless ``max_verts`` is 0 (off) or leaves room for ``k_basis``."""
+    if not isinstance(max_verts, (int, np.integer)) or isinstance(max_verts, bool):
+        raise MultiresError(f"max_verts must be an integer (0 = never simplify), got {max_verts!r}.")
+    if max_verts != 0 and max_verts < max(4 * k_basis, 500):
+        raise MultiresError(f"max_verts = {max_verts} is too small a simplification budget for a basis of "
+                            f"{k_basis} eigenpairs; use 0 (never simplify) or at least "
+                            f"{max(4 * k_basis, 500)} (--max-verts on the command line).")
+
+
+# --------------------------------------------------------------------- closest points
+class SurfaceProjection(NamedTuple):
+    """Closest points of ``n`` query points on a proxy surface.
+
+    Attributes:
+        face: ``(n,)`` int64 proxy face holding the closest point.
+        bary: ``(n, 3)`` float64 barycentric weights of that point in the face (rows sum to 1).
+        dist: ``(n,)`` float64 distance from the query point to the surface.
+    """
+
+    face: torch.Tensor
+    bary: torch.Tensor
+    dist: torch.Tensor
+
+    def interpolate(self, faces: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """``(n, d)`` values at the closest points from per-proxy-vertex ``values (n_p, d)``."""
+        corners = faces[self.face]  # (n, 3)
+        bary = self.bary.to(values.dtype)
+        return (bary[:, :, None] * values[corners]).sum(dim=1)
+
+    def nearest_corner(self, faces: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` the proxy vertex of largest barycentric weight for each query point."""
+        return faces[self.face].gather(1, self.bary.argmax(dim=1, keepdim=True)).squeeze(1)
+
+
+def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points of ``p (N, 3)`` on triangles ``(a, b, c)`` (each ``(N, 3)``), vectorised.
+
+    The projection on the plane when its barycentric weights are all non-negative, else the best
+    of the three clamped edge projections (exact for any point and non-degenerate triangle).
+
+    Returns:
+        ``(sq_dist (N,), bary (N, 3))``.
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d00, d01, d11 = (ab * ab).sum(1), (ab * ac).sum(1), (ac * ac).sum(1)
+    d20, d21 = (ap * ab).sum(1), (ap * ac).sum(1)
+    denom = np.maximum(d00 * d11 - d01 * d01, 1e-300)
+    v = (d11 * d20 - d01 * d21) / denom
+    w = (d00 * d21 - d01 * d20) / denom
+    bary = np.stack([1.0 - v - w, v, w], axis=1)
+    inside = (bary >= 0).all(axis=1)
+    # edges (a, b), (b, c), (c, a): parameter t along the edge clamped to [0, 1]
+    best_sq = np.full(p.shape[0], np.inf)
+    best_bary = bary.copy()
+    for i, (s, e) in enumerate(((a, b), (b, c), (c, a))):
+        se = e - s
+        t = np.clip(((p - s) * se).sum(1) / np.maximum((se * se).sum(1), 1e-300), 0.0, 1.0)
+        q = s + t[:, None] * se
+        sq = ((p - q) ** 2).sum(1)
+        better = (sq < best_sq) & ~inside
+        best_sq = np.where(better, sq, best_sq)
+        edge_bary = np.zeros_like(bary)
+        edge_bary[:, i], edge_bary[:, (i + 1) % 3] = 1.0 - t, t
+        best_bary = np.where(better[:, None], edge_bary, best_bary)
+    plane = a + bary[:, 1:2] * ab + bary[:, 2:3] * ac
+    sq_inside = ((p - plane) ** 2).sum(1)
+    return np.where(inside, sq_inside, best_sq), best_bary
+
+
+def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidates: int = 12) -> SurfaceProjection:
+    """Closest point on ``proxy`` of every row of ``points``, among the faces of nearest centroids.
+
+    Args:
+        points: ``(n, 3)`` positions (e.g. the original vertices of a simplified mesh).
+        proxy: the surface to project on (``m`` faces).
+        n_candidates: faces tried per point, those with the nearest centroids (``O(n log m)``);
+            12 is exact on decimated meshes up to rare slivers, where the error is a fraction of
+            an edge length.
+
+    Returns:
+        :class:`SurfaceProjection` of the ``n`` points.
+    """
+    pts = np.asarray(torch.as_tensor(points, dtype=torch.float64))
+    verts, faces = proxy.verts.numpy(), proxy.faces.numpy()
+    tri = verts[faces]  # (m, 3, 3)
+    m = min(n_candidates, faces.shape[0])
+    _, cand = cKDTree(tri.mean(axis=1)).query(pts, k=m)
+    cand = cand.reshape(pts.shape[0], m)
+    flat = cand.ravel()
+    sq, bary = _closest_on_triangles(np.repeat(pts, m, axis=0), tri[flat, 0], tri[flat, 1], tri[flat, 2])
+    best = sq.reshape(-1, m).argmin(axis=1)
+    rows = np.arange(pts.shape[0]) * m + best
+    return SurfaceProjection(torch.from_numpy(cand[np.arange(pts.shape[0]), best].astype(np.int64)),
+                             torch.from_numpy(bary[rows]), torch.from_numpy(np.sqrt(sq[rows])))
+
+
+# --------------------------------------------------------------------- proxies
+@dataclass(frozen=True)
+class Proxy:
+    """A simplified stand-in of a mesh for the spectral solve.
+
+    Attributes:
+        mesh: the proxy (``n_p`` vertices, one connected manifold component).
+        projection: closest point on the proxy of every original vertex (``n`` rows).
+    """
+
+    mesh: TriangleMesh
+    projection: SurfaceProjection
+
+    def lift(self, values: torch.Tensor) -> torch.Tensor:
+        """``(n, d)`` per-original-vertex values from per-proxy-vertex ``values (n_p, d)``."""
+        return self.projection.interpolate(self.mesh.faces, values)
+
+
+def _without_nonmanifold_faces(faces: np.ndarray) -> np.ndarray:
+    """``faces`` without those on an edge shared by more than two faces (decimation leaves a few).
+
+    Drops every face of such an edge (a hole of a few faces in the proxy; the original vertices
+    there still project onto the faces around it).
+    """
+    for _ in range(4):  # dropping faces can leave no new non-manifold edge; a few rounds at most
+        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+        bad = (counts[inverse.ravel()] > 2).reshape(-1, 3).any(axis=1)
+        if not bad.any():
+            break
+        faces = faces[~bad]
+    return faces
+
+
+def simplify(mesh: TriangleMesh, n_target: int) -> TriangleMesh:
+    """Quadric decimation of ``mesh`` to about ``n_target`` vertices, cleaned for the spectral solve.
+
+    Drops faces that repeat a vertex, have zero area or lie on a non-manifold edge, the vertices no
+    face uses, and all but the largest connected component. Raises :class:`MultiresError` when what remains is not one
+    manifold surface with more than half the target (then raise the budget, ``--max-verts``).
+    """
+    import fast_simplification
+
+    verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
+    reduction = 1.0 - n_target / mesh.n_verts
+    v, f = fast_simplification.simplify(verts, faces.astype(np.int32), target_reduction=reduction)
+    v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
+    area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    f = _without_nonmanifold_faces(
+        f[(area > 1e-12 * area.mean()) & (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])])
+    used = np.unique(f)
+    remap = np.full(v.shape[0], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    proxy = TriangleMesh(torch.from_numpy(v[used]), torch.from_numpy(remap[f]), name=f"{mesh.name} (proxy)")
+    if np.unique(proxy.connected_components()).size > 1:
+        proxy, _ = proxy.largest_component()
+    try:
+        proxy = proxy.validate()
+    except MeshError as exc:
+        raise MultiresError(f"{mesh.name}: the simplified mesh ({proxy.n_verts} vertices) cannot be used for "
+                            f"the spectral solve ({exc}); raise the budget (--max-verts) or 0 to "
+                            "match at full resolution.") from None
+    if proxy.n_verts < n_target // 2:
+        raise MultiresError(f"{mesh.name}: simplification to {n_target} vertices kept only {proxy.n_verts}; "
+                            "raise the budget (--max-verts) or 0 to match at full resolution.")
+    return proxy
+
+
+def make_proxy(mesh: TriangleMesh, max_verts: int) -> Proxy | None:
+    """A :class:`Proxy` of ``max_verts`` vertices when ``mesh`` has more (``None`` otherwise or when 0)."""
+    if max_verts == 0 or mesh.n_verts <= max_verts:
+        return None
+    proxy = simplify(mesh, max_verts)
+    return Proxy(proxy, project_to_surface(mesh.verts, proxy))
+
+
+# --------------------------------------------------------------------- lifting
+def _lifted(evecs: torch.Tensor, proxy: Proxy | None) -> torch.Tensor:
+    return evecs if proxy is None else proxy.lift(evecs)
+
+
+def _proxy_vertex(n: int, proxy: Proxy | None) -> torch.Tensor:
+    """``(n,)`` the proxy vertex standing for each original vertex (itself without a proxy)."""
+    return torch.arange(n) if proxy is None else proxy.projection.nearest_corner(proxy.mesh.faces)
+
+
+def _candidates(centres: torch.Tensor, tree: cKDTree, m: int) -> torch.Tensor:
+    """``(c, m)`` int64 the ``m`` tree points nearest to each row of ``centres (c, 3)``."""
+    _, idx = tree.query(centres.numpy(), k=m)
+    return torch.from_numpy(np.asarray(idx, dtype=np.int64).reshape(centres.shape[0], m))
+
+
+def lift_nearest(p2p_proxy_yx: torch.Tensor, verts_x: torch.Tensor, proxy_x: Proxy | None,
+                 proxy_y: Proxy | None, n_y: int) -> torch.Tensor:
+    """``(n_y,)`` a proxy map lifted by nearest vertices only (no spectral step).
+
+    Each original vertex of y takes its proxy vertex's match on x's proxy, then the original
+    vertex of x nearest to it in 3D.
+    """
+    matched = p2p_proxy_yx[_proxy_vertex(n_y, proxy_y)]  # (n_y,) proxy vertex of x
+    if proxy_x is None:
+        return matched
+    used, inverse = torch.unique(matched, return_inverse=True)
+    nearest = _candidates(proxy_x.mesh.verts[used], cKDTree(verts_x.numpy()), 1)[:, 0]
+    return nearest[inverse]
+
+
+def lift_map(
+    C_xy: torch.Tensor,
+    evecs_x: torch.Tensor,
+    evecs_y: torch.Tensor,
+    p2p_proxy_yx: torch.Tensor,
+    verts_x: torch.Tensor,
+    proxy_x: Proxy | None,
+    proxy_y: Proxy | None,
+    n_y: int,
+    *,
+    n_candidates: int = 32,
+) -> torch.Tensor:
+    """Point map between the original meshes from a functional map between their proxies.
+
+    Each original vertex ``j`` of y is matched to the original vertex ``i`` of x minimising
+    ``‖(Φ̃_x C_xyᵀ)[i] − Φ̃_y[j]‖`` (``Φ̃``: proxy eigenvectors interpolated to the original
+    vertices), among the ``n_candidates`` vertices of x nearest in 3D to the proxy match of ``j``.
+
+    Args:
+        C_xy: ``(k_y, k_x)`` functional map between the proxies.
+        evecs_x, evecs_y: ``(n_px, ≥k_x)``, ``(n_py, ≥k_y)`` proxy eigenvectors (the original
+            meshes' own when a side has no proxy).
+        p2p_proxy_yx: ``(n_py,)`` the point map of ``C_xy`` between the proxies.
+        verts_x: ``(n_x, 3)`` original vertices of x.
+        proxy_x, proxy_y: the proxies, or ``None`` for a side matched at its own resolution.
+        n_y: number of original vertices of y.
+        n_candidates: vertices of x scored per vertex of y.
+
+    Returns:
+        ``(n_y,)`` int64 ``p2p_yx`` on the original vertices.
+    """
+    k_y, k_x = C_xy.shape
+    emb_x = _lifted(evecs_x[:, :k_x] @ C_xy.T.to(evecs_x.dtype), proxy_x)  # (n_x, k_y); linear, so lift after
+    emb_y = _lifted(evecs_y[:, :k_y], proxy_y)  # (n_y, k_y)
+    matched = p2p_proxy_yx[_proxy_vertex(n_y, proxy_y)]  # (n_y,) proxy vertex of x
+    centres_x = verts_x if proxy_x is None else proxy_x.mesh.verts
+    used, inverse = torch.unique(matched, return_inverse=True)
+    m = min(n_candidates, verts_x.shape[0])
+    cand_used = _candidates(centres_x[used], cKDTree(verts_x.numpy()), m)  # (u, m)
+    sq_x = emb_x.square().sum(dim=1)  # ‖e_x‖²: the score is ‖e_x‖² − 2 ⟨e_x, e_y⟩, ranked per row
+    out = torch.empty(n_y, dtype=torch.int64)
+    for start in range(0, n_y, LIFT_BLOCK):
+        rows = slice(start, min(start + LIFT_BLOCK, n_y))
+        cand, query = cand_used[inverse[rows]], emb_y[rows]  # (b, m), (b, k_y)
+        # one candidate slot at a time: row gathers, 8x faster than a (b, m, k) gather here
+        score = torch.stack([sq_x[c] - 2.0 * (emb_x.index_select(0, c) * query).sum(dim=1) for c in cand.T], dim=1)
+        out[rows] = cand.gather(1, score.argmin(dim=1, keepdim=True)).squeeze(1)
+    return out
