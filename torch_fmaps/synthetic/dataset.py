@@ -26,15 +26,20 @@ from .pairs import PairConfig, SyntheticPair, make_pair
 
 #: Bumped whenever a cached pair would change for the same seed and configuration.
 CACHE_VERSION = 3
+#: Optional per-pair arrays (``None`` for the creatures), stored only when present.
+_OPTIONAL = ("side_x", "side_y", "p2p_sym_yx")
 
 
 def _save_pair(path: Path, pair: SyntheticPair) -> None:
+    optional = {name: getattr(pair, name).numpy() for name in _OPTIONAL if getattr(pair, name) is not None}
+
     def write(fh) -> None:
         buf = io.BytesIO()
         np.savez(buf, version=CACHE_VERSION, verts_x=pair.x.verts.numpy(), faces_x=pair.x.faces.numpy(),
                  verts_y=pair.y.verts.numpy(), faces_y=pair.y.faces.numpy(), p2p_yx=pair.p2p_yx.numpy(),
                  face_yx=pair.face_yx.numpy(), bary_yx=pair.bary_yx.numpy(), seed=pair.seed,
-                 kind=pair.kind, edge_change=np.array([pair.edge_change_x, pair.edge_change_y]))
+                 kind=pair.kind, edge_change=np.array([pair.edge_change_x, pair.edge_change_y]),
+                 **optional)
         fh.write(buf.getvalue())
 
     atomic_write(path, write)
@@ -56,7 +61,8 @@ def _load_pair(path: Path) -> SyntheticPair | None:
                                name=f"synth{seed}_y"),
                 p2p_yx=torch.from_numpy(z["p2p_yx"]), face_yx=torch.from_numpy(z["face_yx"]),
                 bary_yx=torch.from_numpy(z["bary_yx"]), seed=seed, kind=str(z["kind"]),
-                edge_change_x=float(z["edge_change"][0]), edge_change_y=float(z["edge_change"][1]))
+                edge_change_x=float(z["edge_change"][0]), edge_change_y=float(z["edge_change"][1]),
+                **{name: torch.from_numpy(z[name]) for name in _OPTIONAL if name in z.files})
     except Exception as exc:  # truncated or foreign file: recompute
         warnings.warn(f"synthetic cache entry {path} is unreadable ({exc}); recomputing it.", stacklevel=3)
         return None
@@ -90,7 +96,10 @@ class SyntheticPairDataset(Dataset):
     - ``"face_yx"`` ``(n_y,)`` and ``"bary_yx"`` ``(n_y, 3)``: the ground-truth point on x;
     - ``"basis_x"``, ``"basis_y"``: :class:`~torch_fmaps.spectral.SpectralBasis` with ``k``
       eigenpairs (only when ``k`` is given);
-    - ``"seed"``, ``"kind"``.
+    - ``"seed"``, ``"kind"``;
+    - for the ``"human"`` family also ``"side_x"`` ``(n_x,)``, ``"side_y"`` ``(n_y,)`` (int8 body
+      side: -1 left, 0 midline, +1 right) and ``"p2p_sym_yx"`` ``(n_y,)`` (the mirror ground
+      truth, left and right swapped).
 
     Use ``DataLoader(..., collate_fn=collate_pairs)``: meshes of different sizes do not stack.
 
@@ -119,6 +128,7 @@ class SyntheticPairDataset(Dataset):
         pair = self.pair(index)
         item: dict[str, Any] = {"x": pair.x, "y": pair.y, "p2p_yx": pair.p2p_yx, "face_yx": pair.face_yx,
                                 "bary_yx": pair.bary_yx, "seed": pair.seed, "kind": pair.kind}
+        item.update({name: getattr(pair, name) for name in _OPTIONAL if getattr(pair, name) is not None})
         if self.k is not None:
             spectral_dir = None if self.cache_dir is None else self.cache_dir / "spectral"
             item["basis_x"] = SpectralBasis.from_mesh(pair.x, self.k, cache_dir=spectral_dir)

@@ -76,7 +76,8 @@ def _export_job(args: tuple[str, int, PairConfig, int]) -> dict[str, Any]:
 
 def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: int = 5000, *,
                    poses: int = 2, pose_strength: float = 1.0, noise: float = 0.0,
-                   anisotropic: bool = False, config: PairConfig | None = None, workers: int = 1,
+                   anisotropic: bool = False, kinds: tuple[str, ...] | None = None,
+                   config: PairConfig | None = None, workers: int = 1,
                    sheet: bool = True, progress: bool = True) -> Path:
     """Write ``n`` synthetic creatures (seeds ``seed .. seed + n - 1``) in the TOSCA_r layout.
 
@@ -88,8 +89,10 @@ def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: i
         poses: shapes per creature (>= 2); ``test_pairs.txt`` lists all pairs of each class.
         pose_strength, noise: see :class:`~torch_fmaps.synthetic.PairConfig`.
         anisotropic: keep the anisotropic triangles of decimation (``relax_iterations=0``).
-        config: a full configuration; overrides ``n_verts``, ``pose_strength``, ``noise`` and
-            ``anisotropic``.
+        kinds: families, cycled over the seeds (default: the three creature families; add
+            ``"human"`` for Anny bodies, which needs ``pip install -e ".[humans]"``).
+        config: a full configuration; overrides ``n_verts``, ``pose_strength``, ``noise``,
+            ``anisotropic`` and ``kinds``.
         workers: processes generating creatures in parallel.
         sheet: also write ``contact_sheet.png`` (the first shape of up to 16 creatures).
         progress: show a tqdm progress bar.
@@ -103,6 +106,8 @@ def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: i
         raise ValueError(f"need n >= 1 creatures and poses >= 2 shapes each, got n={n}, poses={poses}")
     if config is None:
         config = replace(PairConfig(), n_verts=n_verts, pose_strength=pose_strength, noise=noise)
+        if kinds is not None:
+            config = replace(config, kinds=tuple(kinds))
         if anisotropic:
             config = replace(config, relax_iterations=0)
     out = Path(out_dir)
@@ -142,6 +147,9 @@ def add_synth_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                    help="non-isometric noise: 0 none, 0.05 mild, 0.2 strong (default 0)")
     p.add_argument("--anisotropic", action="store_true",
                    help="harder variant: anisotropic triangles (no relaxation after decimation)")
+    p.add_argument("--kinds", "--family", dest="kinds", default=None,
+                   help="comma-separated families cycled over the seeds: humanoid, quadruped, freeform, "
+                        "human (Anny bodies: pip install -e \".[humans]\"); default the three creatures")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--no-sheet", action="store_true", help="skip contact_sheet.png")
     p.set_defaults(func=run_synth)
@@ -151,7 +159,8 @@ def add_synth_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
 def run_synth(args: argparse.Namespace) -> int:
     """Entry point of ``torch-fmaps synth``; returns the exit status."""
     out = export_dataset(args.out_dir, args.n, seed=args.seed, n_verts=args.n_verts, poses=args.poses,
-                         pose_strength=args.pose_strength, noise=args.noise,
-                         anisotropic=args.anisotropic, workers=args.workers, sheet=not args.no_sheet)
+                         pose_strength=args.pose_strength, noise=args.noise, anisotropic=args.anisotropic,
+                         kinds=None if args.kinds is None else tuple(k.strip() for k in args.kinds.split(",")),
+                         workers=args.workers, sheet=not args.no_sheet)
     print(f"wrote {args.n} creatures x {args.poses} shapes to {out}")
     return 0

@@ -5,7 +5,8 @@ independent remeshing of the rest surface (:mod:`.remesh`), optional non-isometr
 pose (:mod:`.deform`). Ground truth between two shapes is found in the rest frame, where both
 meshes sample the same surface (:mod:`.groundtruth`).
 
-The family is ``kinds[seed % len(kinds)]``. Random streams are
+The family is ``kinds[seed % len(kinds)]``; the ``"human"`` family (bodies of the Anny model,
+an optional dependency) is made by :mod:`.human`. Random streams are
 ``numpy.random.default_rng([seed, stream, attempt])`` with stream 1 for the creature and
 ``2 + s`` for shape ``s`` (no stream 0: numpy's seeding ignores trailing zeros), so changing the
 pose strength or noise of a configuration keeps the body and the meshes; ``attempt`` counts
@@ -29,6 +30,8 @@ from .distortion import GeodesicDistortion, edge_length_change, geodesic_distort
 from .groundtruth import transfer_points
 from .remesh import NotASphereError, estimate_area, remesh_creature
 
+#: Every family ``PairConfig.kinds`` may name: the creatures and Anny's humans (:mod:`.human`).
+FAMILIES = CREATURE_KINDS + ("human",)
 #: Redraws of a creature before giving up (a redraw is needed for well under 5 % of seeds).
 MAX_ATTEMPTS = 10
 #: Grids tried per mesh before the creature is redrawn.
@@ -51,6 +54,8 @@ class PairConfig:
             curvature-adapted, anisotropic triangles of quadric decimation (a harder variant:
             95th-percentile triangle aspect about 25 instead of about 4).
         skin_smoothness: skinning-weight temperature, in part radii.
+        human_n_verts: ``(lo, hi)`` vertex counts of ``"human"`` shapes, drawn log-uniformly
+            (``n_verts`` and its jitter apply to the creatures).
     """
 
     n_verts: int = 5000
@@ -61,11 +66,33 @@ class PairConfig:
     fine_factor: float = 3.0
     relax_iterations: int = 3
     skin_smoothness: float = 0.5
+    human_n_verts: tuple[int, int] = (3000, 15000)
+
+    def __post_init__(self) -> None:
+        unknown = [k for k in self.kinds if k not in FAMILIES]
+        if not self.kinds or unknown:
+            raise ValueError(f"PairConfig.kinds must name families among {FAMILIES}, got {self.kinds!r}")
+        lo, hi = self.human_n_verts
+        if not 100 <= lo <= hi:
+            raise ValueError(f"PairConfig.human_n_verts must be (lo, hi) with 100 <= lo <= hi, "
+                             f"got {self.human_n_verts!r}")
 
     def key(self) -> str:
-        """Short content hash of the configuration (cache directory names)."""
-        text = json.dumps(asdict(self), sort_keys=True)
+        """Short content hash of the configuration (cache directory names).
+
+        Fields added after a configuration's pairs could first be cached
+        (:data:`_KEY_LATER_FIELDS`) are left out while at their default, so those caches stay
+        valid."""
+        values = asdict(self)
+        for name in _KEY_LATER_FIELDS:
+            if values[name] == self.__dataclass_fields__[name].default:
+                del values[name]
+        text = json.dumps(values, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+#: :class:`PairConfig` fields that its :meth:`~PairConfig.key` omits at their default value.
+_KEY_LATER_FIELDS = ("human_n_verts",)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +125,10 @@ class SyntheticPair:
         kind: creature family.
         edge_change_x, edge_change_y: mean relative edge-length change of each shape from the
             rest pose (a per-shape isometry distortion).
+        side_x, side_y: ``(n_x,)`` / ``(n_y,)`` int8 body side of each vertex (-1 left,
+            0 midline, +1 right) for the ``"human"`` family, else ``None``.
+        p2p_sym_yx: ``(n_y,)`` int64 the vertex of x at the mirror image (left and right
+            swapped) of each vertex of y, for the ``"human"`` family, else ``None``.
     """
 
     x: TriangleMesh
@@ -109,6 +140,9 @@ class SyntheticPair:
     kind: str
     edge_change_x: float
     edge_change_y: float
+    side_x: torch.Tensor | None = None
+    side_y: torch.Tensor | None = None
+    p2p_sym_yx: torch.Tensor | None = None
 
     def points_yx(self) -> torch.Tensor:
         """``(n_y, 3)`` the corresponding surface points on x (posed)."""
@@ -151,6 +185,10 @@ def make_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairConfig()
     """
     # families cycle with the seed, so any seed range is balanced and redraws keep the family
     kind = config.kinds[seed % len(config.kinds)]
+    if kind == "human":
+        from .human import make_human_shapes
+
+        return make_human_shapes(seed, n_shapes, config)
     for attempt in range(MAX_ATTEMPTS):
         rng = np.random.default_rng([seed, 1, attempt])
         creature = random_creature(rng, (kind,))
@@ -167,7 +205,12 @@ def make_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairConfig()
 
 def ground_truth(x: PosedShape, y: PosedShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(p2p_yx (n_y,), face_yx (n_y,), bary_yx (n_y, 3))`` between two shapes of a creature,
-    found by closest points in the rest frame (see :func:`.groundtruth.transfer_points`)."""
+    found by closest points in the rest frame (see :func:`.groundtruth.transfer_points`; humans
+    through the shared Anny body, :func:`.human.human_ground_truth`)."""
+    if hasattr(x, "body_rest"):
+        from .human import human_ground_truth
+
+        return human_ground_truth(x, y)
     return transfer_points(x.rest_verts, x.faces, y.rest_verts)
 
 
@@ -175,9 +218,15 @@ def make_pair(seed: int, config: PairConfig = PairConfig()) -> SyntheticPair:
     """A near-isometric pair ``(x, y)`` with ground truth, deterministic in ``seed``."""
     creature, (x, y) = make_shapes(seed, 2, config)
     p2p_yx, face_yx, bary_yx = ground_truth(x, y)
+    extra = {}
+    if hasattr(x, "body_rest"):
+        from .human import human_mirror_p2p
+
+        extra = dict(side_x=torch.from_numpy(x.side), side_y=torch.from_numpy(y.side),
+                     p2p_sym_yx=torch.from_numpy(human_mirror_p2p(x, y)))
     return SyntheticPair(
         x=TriangleMesh(torch.from_numpy(x.verts), torch.from_numpy(x.faces), name=f"synth{seed}_x"),
         y=TriangleMesh(torch.from_numpy(y.verts), torch.from_numpy(y.faces), name=f"synth{seed}_y"),
         p2p_yx=torch.from_numpy(p2p_yx), face_yx=torch.from_numpy(face_yx),
         bary_yx=torch.from_numpy(bary_yx), seed=seed, kind=creature.kind,
-        edge_change_x=x.edge_change, edge_change_y=y.edge_change)
+        edge_change_x=x.edge_change, edge_change_y=y.edge_change, **extra)

@@ -125,19 +125,32 @@ def relax_on_surface(creature: Creature, verts: np.ndarray, faces: np.ndarray, *
     Returns:
         ``(n, 3)`` relaxed positions on the surface.
     """
-    n = verts.shape[0]
-    rows = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
-    cols = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
-    adjacency = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
-    adjacency.data[:] = 1.0
-    inv_degree = 1.0 / np.asarray(adjacency.sum(axis=1)).ravel()
+    umbrella = umbrella_operator(faces, verts.shape[0])
     nearby = nearby_points(creature.primitives, verts, _PROJECTION_MARGIN)  # vertices move little
     for _ in range(iterations):
-        normals = vertex_normals(verts, faces)
-        move = adjacency @ verts * inv_degree[:, None] - verts
-        move -= np.einsum("nd,nd->n", move, normals)[:, None] * normals
+        move = tangential_umbrella_move(verts, faces, umbrella)
         verts = project_to_surface(creature, verts + step * move, steps=1, nearby=nearby)
     return project_to_surface(creature, verts, steps=1, nearby=nearby)
+
+
+def umbrella_operator(faces: np.ndarray, n_verts: int) -> tuple[sp.csr_matrix, np.ndarray]:
+    """The one-ring averaging operator as ``(adjacency (n, n) sparse 0/1, 1 / degree (n,))``."""
+    rows = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
+    cols = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+    adjacency = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n_verts, n_verts))
+    adjacency.data[:] = 1.0
+    return adjacency, 1.0 / np.asarray(adjacency.sum(axis=1)).ravel()
+
+
+def tangential_umbrella_move(verts: np.ndarray, faces: np.ndarray,
+                             umbrella: tuple[sp.csr_matrix, np.ndarray]) -> np.ndarray:
+    """``(n, 3)`` move of each vertex towards its neighbours' centroid, less its normal part
+    (``umbrella`` from :func:`umbrella_operator`)."""
+    adjacency, inv_degree = umbrella
+    normals = vertex_normals(verts, faces)
+    move = adjacency @ verts * inv_degree[:, None] - verts
+    move -= np.einsum("nd,nd->n", move, normals)[:, None] * normals
+    return move
 
 
 def remesh_creature(creature: Creature, n_verts: int, rng: np.random.Generator, *, area: float,
@@ -159,22 +172,53 @@ def remesh_creature(creature: Creature, n_verts: int, rng: np.random.Generator, 
     Raises:
         NotASphereError: the surface has several components or handles (the caller redraws).
     """
+    if n_verts < 100:
+        raise ValueError(f"n_verts must be at least 100, got {n_verts}")
+    thinnest = min(p.radius for p in creature.primitives)
+    spacing = min(np.sqrt(_MT_VERTS_PER_AREA * area / (fine_factor * n_verts)), thinnest / 1.5)
+    fine_verts, fine_faces = isosurface_on_random_grid(creature, spacing, rng)
+    verts, faces = decimate_sphere(fine_verts, fine_faces, n_verts)
+    if relax_iterations:
+        verts = relax_on_surface(creature, verts, faces, iterations=relax_iterations)
+    return verts, faces
+
+
+def decimate_sphere(fine_verts: np.ndarray, fine_faces: np.ndarray, n_verts: int, margin: int = 0
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation of a closed genus-0 mesh to exactly ``n_verts`` vertices.
+
+    Removing the "fins" that decimation sometimes folds costs vertices, so the decimation is
+    redone, asking for as many more.
+
+    Args:
+        fine_verts: ``(N, 3)`` with ``N >= n_verts``.
+        fine_faces: ``(M, 3)`` outward faces of a closed genus-0 surface.
+        margin: when positive, decimate to ``n_verts + margin`` vertices first and redo from that
+            mesh (fast) rather than from the fine one (0: the creatures' route, kept as it was).
+
+    Returns:
+        ``(verts, faces)``: ``(n_verts, 3)`` float64 and ``(2 n_verts - 4, 3)`` int64.
+
+    Raises:
+        NotASphereError: the input or the result is not one closed genus-0 surface with
+            ``n_verts`` vertices (the caller redraws).
+    """
     try:
         import fast_simplification
     except ImportError as exc:  # a declared dependency; say how to get it
         raise ImportError("torch_fmaps.synthetic needs fast-simplification for quadric decimation: "
                           "pip install fast-simplification") from exc
 
-    if n_verts < 100:
-        raise ValueError(f"n_verts must be at least 100, got {n_verts}")
-    thinnest = min(p.radius for p in creature.primitives)
-    spacing = min(np.sqrt(_MT_VERTS_PER_AREA * area / (fine_factor * n_verts)), thinnest / 1.5)
-    fine_verts, fine_faces = isosurface_on_random_grid(creature, spacing, rng)
     chi = euler_characteristic(fine_verts.shape[0], fine_faces)
     if chi != 2 or fine_verts.shape[0] < n_verts:
-        raise NotASphereError(f"marching mesh has Euler characteristic {chi} and "
+        raise NotASphereError(f"fine mesh has Euler characteristic {chi} and "
                               f"{fine_verts.shape[0]} vertices")
     fine_faces = fine_faces.astype(np.int32)
+    if margin > 0:
+        fine_verts, fine_faces = fast_simplification.simplify(fine_verts, fine_faces,
+                                                              target_count=2 * (n_verts + margin) - 4)
+        fine_verts, fine_faces = _remove_fins(fine_verts, fine_faces.astype(np.int64))
+        fine_faces = fine_faces.astype(np.int32)
     extra = 0
     for _ in range(3):  # each fin removal costs a vertex: ask for that many more and retry
         target_faces = 2 * (n_verts + extra) - 4  # V - E + F = 2 with E = 3F / 2
@@ -188,6 +232,4 @@ def remesh_creature(creature: Creature, n_verts: int, rng: np.random.Generator, 
         raise NotASphereError(f"decimation gave {verts.shape[0]} vertices (wanted {n_verts}), Euler "
                               f"characteristic {euler_characteristic(verts.shape[0], faces)}, "
                               f"manifold: {_is_closed_manifold(faces)}")
-    if relax_iterations:
-        verts = relax_on_surface(creature, verts, faces, iterations=relax_iterations)
     return verts, faces
