@@ -1,0 +1,110 @@
+"""Multi-resolution matching: closest points on a proxy, lifting maps back, the budget check."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+import torch_fmaps as tf
+from torch_fmaps import multires
+from torch_fmaps.pipeline import MatchConfig, match
+
+from conftest import bumpy_sphere, random_rotation
+
+SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)
+
+
+@pytest.fixture(scope="module")
+def mesh_and_proxy():
+    mesh = bumpy_sphere(4)  # 2562 vertices
+    proxy = multires.make_proxy(mesh, 700)
+    return mesh, proxy
+
+
+def _brute_force_sq_dist(points: np.ndarray, proxy: tf.TriangleMesh) -> np.ndarray:
+    """Squared distance of each point to the nearest of all proxy faces."""
+    tri = proxy.verts.numpy()[proxy.faces.numpy()]
+    m = tri.shape[0]
+    sq, _ = multires._closest_on_triangles(np.repeat(points, m, axis=0), np.tile(tri[:, 0], (len(points), 1)),
+                                           np.tile(tri[:, 1], (len(points), 1)), np.tile(tri[:, 2], (len(points), 1)))
+    return sq.reshape(len(points), m).min(axis=1)
+
+
+def test_closest_on_triangle_closed_forms():
+    a, b, c = (np.array([[0.0, 0, 0]]), np.array([[1.0, 0, 0]]), np.array([[0.0, 1, 0]]))
+    # above the interior, beyond the vertex b, and beyond the hypotenuse's midpoint
+    for p, sq, bary in [([0.2, 0.3, 0.5], 0.25, [0.5, 0.2, 0.3]), ([2.0, -1.0, 0.0], 2.0, [0, 1, 0]),
+                        ([1.0, 1.0, 0.0], 0.5, [0, 0.5, 0.5])]:
+        got_sq, got_bary = multires._closest_on_triangles(np.array([p]), a, b, c)
+        assert got_sq[0] == pytest.approx(sq)
+        np.testing.assert_allclose(got_bary[0], bary, atol=1e-12)
+
+
+def test_projection_finds_the_closest_point(mesh_and_proxy):
+    mesh, proxy = mesh_and_proxy
+    assert 600 <= proxy.mesh.n_verts <= 710 and proxy.projection.face.shape == (mesh.n_verts,)
+    pts = mesh.verts.numpy()[::13]
+    proj = multires.project_to_surface(torch.from_numpy(pts), proxy.mesh)
+    exact = np.sqrt(_brute_force_sq_dist(pts, proxy.mesh))
+    np.testing.assert_allclose(proj.dist.numpy(), exact, atol=1e-12)
+    # the reported point (barycentric in the reported face) is at the reported distance
+    on_surface = proj.interpolate(proxy.mesh.faces, proxy.mesh.verts)
+    np.testing.assert_allclose((on_surface - torch.from_numpy(pts)).norm(dim=1).numpy(), exact, atol=1e-12)
+    np.testing.assert_allclose(proj.bary.sum(dim=1).numpy(), 1.0, atol=1e-12)
+    assert float(proj.bary.min()) >= -1e-12
+
+
+def test_lifting_a_mesh_to_itself_is_near_identity(mesh_and_proxy):
+    """Identity on the proxy (C = I, its own basis) lifts to (almost) the identity of the mesh."""
+    mesh, proxy = mesh_and_proxy
+    basis = tf.SpectralBasis.from_mesh(proxy.mesh, 40)
+    p2p = multires.lift_map(torch.eye(40, dtype=torch.float64), basis.evecs, basis.evecs,
+                            torch.arange(proxy.mesh.n_verts), mesh.verts, proxy, proxy, mesh.n_verts)
+    assert p2p.shape == (mesh.n_verts,) and p2p.dtype == torch.int64
+    err = (mesh.verts[p2p] - mesh.verts).norm(dim=1) / mesh.area ** 0.5
+    assert float((p2p == torch.arange(mesh.n_verts)).float().mean()) > 0.9
+    assert float(err.mean()) < 0.005
+    near = multires.lift_nearest(torch.arange(proxy.mesh.n_verts), mesh.verts, proxy, proxy, mesh.n_verts)
+    assert float(((mesh.verts[near] - mesh.verts).norm(dim=1) / mesh.area ** 0.5).mean()) < 0.03
+
+
+def test_lifted_map_follows_vertex_permutations(mesh_and_proxy):
+    """Reordering the original vertices of y reorders the lifted map; reordering x relabels it."""
+    mesh, proxy = mesh_and_proxy
+    basis = tf.SpectralBasis.from_mesh(proxy.mesh, 30)
+    C = torch.eye(30, dtype=torch.float64)
+    ident = torch.arange(proxy.mesh.n_verts)
+    base = multires.lift_map(C, basis.evecs, basis.evecs, ident, mesh.verts, proxy, proxy, mesh.n_verts)
+    perm = torch.randperm(mesh.n_verts, generator=torch.Generator().manual_seed(3))
+    permuted = mesh.permuted(perm)  # vertex i of permuted is vertex perm[i] of mesh
+    proxy_p = multires.Proxy(proxy.mesh, multires.project_to_surface(permuted.verts, proxy.mesh))
+    as_y = multires.lift_map(C, basis.evecs, basis.evecs, ident, mesh.verts, proxy, proxy_p, mesh.n_verts)
+    assert torch.equal(as_y, base[perm])
+    as_x = multires.lift_map(C, basis.evecs, basis.evecs, ident, permuted.verts, proxy_p, proxy, mesh.n_verts)
+    assert torch.equal(perm[as_x], base)
+
+
+def test_multires_match_agrees_with_direct_match():
+    """A rotated, permuted copy: the direct path is exact; simplified to 900 vertices and lifted,
+    the map keeps one entry per original vertex and stays within a fraction of an edge."""
+    mesh_x = bumpy_sphere(4)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
+    mesh_y = tf.TriangleMesh(mesh_x.verts @ random_rotation(1).T, mesh_x.faces).permuted(perm)
+    direct = match(mesh_x, mesh_y, config=replace(SMALL, max_verts=0))
+    lifted = match(mesh_x, mesh_y, config=replace(SMALL, max_verts=900))
+    assert torch.equal(direct.p2p_yx, perm)
+    assert lifted.p2p_yx.shape == (mesh_y.n_verts,) and lifted.p2p_yx_init.shape == (mesh_y.n_verts,)
+    assert {"simplify", "lift"} <= set(lifted.timings)
+    err = (mesh_x.verts[lifted.p2p_yx] - mesh_x.verts[perm]).norm(dim=1) / mesh_x.area ** 0.5
+    edge = (mesh_x.verts[mesh_x.faces[:, 0]] - mesh_x.verts[mesh_x.faces[:, 1]]).norm(dim=1).mean() / mesh_x.area ** 0.5
+    assert float(err.mean()) < 0.5 * float(edge)
+
+
+@pytest.mark.parametrize("budget", [-1, 50, 2.5, True])
+def test_invalid_budget_is_refused(budget):
+    mesh = bumpy_sphere(2)
+    with pytest.raises(ValueError, match="max_verts"):
+        match(mesh, mesh, config=replace(SMALL, max_verts=budget))
