@@ -53,6 +53,9 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                         "~40 %% faster, 0.15 worse on TOSCA_r)")
     p.add_argument("--zoomout-samples", type=int, default=d.zoomout_samples,
                    help=f"vertices sampled per shape for ZoomOut iterations, 0 = all (default {d.zoomout_samples})")
+    p.add_argument("--max-verts", type=int, default=d.max_verts,
+                   help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
+                        f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")
     p.add_argument("--descriptor", choices=["learned", "wks"], default=DEFAULT_DESCRIPTOR,
                    help="per-vertex descriptor: the shipped model trained on procedural shapes, or the "
                         f"axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
@@ -79,7 +82,8 @@ def _config(args: argparse.Namespace):
         raise TorchFmapsError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {args.k_final}.")
     return replace(MatchConfig(), k=args.k, k_final=args.k_final, zoomout=not args.no_zoomout,
                    w_orient=args.w_orient, adapt_steps=args.adapt, zoomout_samples=args.zoomout_samples,
-                   zoomout_step=args.zoomout_step, unit_area=not args.keep_relative_scale)
+                   zoomout_step=args.zoomout_step, unit_area=not args.keep_relative_scale,
+                   max_verts=args.max_verts)
 
 
 def _descriptor(args: argparse.Namespace):
