@@ -108,3 +108,19 @@ def test_invalid_budget_is_refused(budget):
     mesh = bumpy_sphere(2)
     with pytest.raises(ValueError, match="max_verts"):
         match(mesh, mesh, config=replace(SMALL, max_verts=budget))
+
+
+def test_cli_budget_flag(tmp_path, capsys):
+    """``--max-verts`` reaches the pipeline: the map file keeps one line per original vertex of y,
+    and a budget too small for the basis exits 2 with the flag named."""
+    from torch_fmaps.cli import main as cli_main
+
+    mesh = bumpy_sphere(4)
+    mesh.save(tmp_path / "x.off")
+    mesh.permuted(torch.randperm(mesh.n_verts, generator=torch.Generator().manual_seed(1))).save(tmp_path / "y.off")
+    common = [str(tmp_path / "x.off"), str(tmp_path / "y.off"), "--out", str(tmp_path / "map.txt"),
+              "--descriptor", "wks", "--k", "20", "--k-final", "40"]
+    assert cli_main(["match", *common, "--max-verts", "900"]) == 0
+    assert len((tmp_path / "map.txt").read_text().split()) == mesh.n_verts
+    assert cli_main(["match", *common, "--max-verts", "10"]) == 2
+    assert "--max-verts" in capsys.readouterr().err
