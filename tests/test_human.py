@@ -67,6 +67,14 @@ def test_config_key_of_creature_configurations_is_unchanged():
     assert PairConfig(human_n_verts=(3000, 6000)).key() != PairConfig().key()
 
 
+def test_human_generator_version_keys_only_configurations_with_humans(monkeypatch):
+    from torch_fmaps.synthetic import pairs
+
+    before = PairConfig().key(), HUMAN.key()
+    monkeypatch.setattr(pairs, "HUMAN_GENERATOR_VERSION", pairs.HUMAN_GENERATOR_VERSION + 1)
+    assert PairConfig().key() == before[0] and HUMAN.key() != before[1]
+
+
 def test_synth_parser_takes_families():
     parser = argparse.ArgumentParser()
     add_synth_parser(parser.add_subparsers())

@@ -59,7 +59,8 @@ _THUMB = tuple(f"finger1-{p}.L" for p in range(1, 4))
 
 #: Signs in the rest frame: +X bends the torso and head forward, +Y bends them to the left and
 #: lowers the left arm, -X raises the arm forward and the thigh forward, +X bends the knee and
-#: points the toes down, -Y spreads the left thigh.
+#: points the toes down, -Y spreads the left thigh; a positive shoulder twist turns the bent
+#: forearm inwards (towards the belly).
 DOFS: tuple[Dof, ...] = (
     Dof("spine_bend", _SPINE, _X, -30, 80),
     Dof("spine_side", _SPINE, _Y, -35, 35),
@@ -98,10 +99,10 @@ _ARMS = {
     "forward": {"shoulder_flex": (-100, -60), "shoulder_abduct": (-10, 20), "elbow": (-40, 40)},
     "overhead": {"shoulder_flex": (-155, -115), "shoulder_abduct": (-20, 10), "elbow": (-40, 20),
                  "clavicle_raise": (-25, -10)},
-    "on_hip": {"shoulder_abduct": (5, 20), "shoulder_flex": (5, 25), "shoulder_twist": (-70, -45),
-               "elbow": (60, 95)},
-    "folded": {"shoulder_flex": (-55, -30), "shoulder_abduct": (20, 35), "shoulder_twist": (-60, -30),
-               "elbow": (60, 95)},
+    "on_hip": {"shoulder_abduct": (-20, 0), "shoulder_flex": (15, 35), "shoulder_twist": (60, 90),
+               "elbow": (45, 75)},
+    "folded": {"shoulder_flex": (-45, -30), "shoulder_abduct": (-5, 25), "shoulder_twist": (75, 90),
+               "elbow": (65, 85)},
     "behind": {"shoulder_flex": (20, 45), "shoulder_abduct": (15, 30), "elbow": (20, 60)},
 }
 _LEGS = {
@@ -117,7 +118,7 @@ _LEGS = {
                      "ankle": (-25, -10)},
                "R": {"hip_flex": (-120, -90), "hip_abduct": (-25, -5), "knee": (110, 140),
                      "ankle": (-25, -10)},
-               "spine_bend": (20, 50)},
+               "spine_bend": (10, 35)},
     "kneel": {"L": {"hip_flex": (-20, 5), "knee": (85, 120), "ankle": (20, 45)},
               "R": {"hip_flex": (-20, 5), "knee": (85, 120), "ankle": (20, 45)}},
     "one_leg": {"L": {"hip_flex": (-100, -50), "knee": (20, 110)},
@@ -128,7 +129,7 @@ _LEGS = {
 #: Standard deviation (degrees) of the perturbation added to every angle.
 PERTURBATION = 8.0
 #: Share of poses drawn uniformly within the limits instead of from the families.
-UNIFORM_SHARE = 0.08
+UNIFORM_SHARE = 0.05
 
 
 def rig_axes(heads: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -174,8 +175,8 @@ def _draw_family_angles(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarra
 
     # neutral spread for everything; families overwrite
     for target in (left, right):
-        set_from({"spine_bend": (-10, 20), "spine_side": (-15, 15), "spine_twist": (-30, 30),
-                  "head_nod": (-25, 35), "head_tilt": (-20, 20), "head_turn": (-70, 70),
+        set_from({"spine_bend": (-10, 20), "spine_side": (-15, 15), "spine_twist": (-20, 20),
+                  "head_nod": (-20, 30), "head_tilt": (-15, 15), "head_turn": (-45, 45),
                   "shoulder_twist": (-20, 20), "forearm_twist": (-30, 30), "wrist_flex": (-30, 30),
                   "wrist_side": (-15, 15), "finger_curl": (0, 45), "thumb_curl": (0, 20),
                   "hip_twist": (-15, 15), "ankle": (-10, 15), "clavicle_raise": (-8, 5),
@@ -192,8 +193,8 @@ def _draw_family_angles(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarra
     for name, value_range in legs.items():
         if name not in ("L", "R"):
             set_from({name: value_range}, left)
-    if rng.random() < 0.3:  # a marked torso twist or bend
-        set_from({"spine_twist": (-50, 50), "spine_side": (-30, 30)}, left)
+    if rng.random() < 0.3:  # a marked torso twist or bend, head turn
+        set_from({"spine_twist": (-50, 50), "spine_side": (-30, 30), "head_turn": (-75, 75)}, left)
     # midline angles come from the left draw
     for d in DOFS:
         if not d.sided:

@@ -32,6 +32,9 @@ from .remesh import NotASphereError, estimate_area, remesh_creature
 
 #: Every family ``PairConfig.kinds`` may name: the creatures and Anny's humans (:mod:`.human`).
 FAMILIES = CREATURE_KINDS + ("human",)
+#: Version of the human generator, part of the cache key of configurations that draw humans
+#: (bumped when a human pair would change for the same seed, so creature caches stay valid).
+HUMAN_GENERATOR_VERSION = 2
 #: Redraws of a creature before giving up (a redraw is needed for well under 5 % of seeds).
 MAX_ATTEMPTS = 10
 #: Grids tried per mesh before the creature is redrawn.
@@ -82,11 +85,13 @@ class PairConfig:
 
         Fields added after a configuration's pairs could first be cached
         (:data:`_KEY_LATER_FIELDS`) are left out while at their default, so those caches stay
-        valid."""
+        valid; configurations with humans also hash :data:`HUMAN_GENERATOR_VERSION`."""
         values = asdict(self)
         for name in _KEY_LATER_FIELDS:
             if values[name] == self.__dataclass_fields__[name].default:
                 del values[name]
+        if "human" in self.kinds:
+            values["human_generator"] = HUMAN_GENERATOR_VERSION
         text = json.dumps(values, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
