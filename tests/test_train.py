@@ -154,6 +154,7 @@ def test_data_section_sets_the_pair_config():
     pc = pair_config({"n_verts": 4000, "n_verts_jitter": 0.25, "kinds": ["humanoid", "quadruped", "humanoid"]})
     assert (pc.n_verts, pc.n_verts_jitter, pc.kinds) == (4000, 0.25, ("humanoid", "quadruped", "humanoid"))
     assert pair_config({"n_verts": 800}).kinds == ("humanoid", "quadruped", "freeform")
+    assert pair_config({"n_verts": 800, "human_n_verts": [3000, 6000]}).human_n_verts == (3000, 6000)
 
 
 def test_init_from_fine_tunes_a_trained_model(tmp_path, cfg):

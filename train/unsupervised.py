@@ -65,13 +65,16 @@ def _seeds(spec: list[int]) -> range:
 
 def pair_config(dc: dict[str, Any]) -> PairConfig:
     """The synthetic-pair settings of a ``data`` section: ``n_verts`` and, optionally, the
-    vertex-count ``n_verts_jitter`` and the family cycle ``kinds`` (a family listed twice is drawn
-    twice as often)."""
+    vertex-count ``n_verts_jitter``, the family cycle ``kinds`` (a family listed twice is drawn
+    twice as often) and the ``[lo, hi]`` vertex counts ``human_n_verts`` of the human family."""
     pc = replace(PairConfig(), n_verts=int(dc["n_verts"]))
     if "n_verts_jitter" in dc:
         pc = replace(pc, n_verts_jitter=float(dc["n_verts_jitter"]))
     if "kinds" in dc:
         pc = replace(pc, kinds=tuple(dc["kinds"]))
+    if "human_n_verts" in dc:
+        lo, hi = dc["human_n_verts"]
+        pc = replace(pc, human_n_verts=(int(lo), int(hi)))
     return pc
 
 
@@ -248,8 +251,9 @@ def validation_entry(val_set: SyntheticPairDataset, model: DescriptorModel, laye
 
 
 def fill_caches(cfg: dict[str, Any], progress: bool = True) -> None:
-    """Make the pairs, bases and network operators of a run in the order its first epoch reads them
-    (then the validation pairs), so that a second process can run ahead of the training one."""
+    """Make the pairs, bases and network operators of a run, the first epoch's in the reverse of the
+    order the training reads them (then the validation pairs): run beside the training process,
+    the two meet halfway instead of making the same pairs one after the other."""
     from tqdm.auto import tqdm
 
     dc = cfg["data"]
@@ -260,7 +264,7 @@ def fill_caches(cfg: dict[str, Any], progress: bool = True) -> None:
     train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
     val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
     order = np.random.default_rng(int(cfg["train"]["seed"])).permutation(len(train_set))  # epoch 0
-    jobs = [(train_set, int(i)) for i in order] + [(val_set, i) for i in range(len(val_set))]
+    jobs = [(train_set, int(i)) for i in order[::-1]] + [(val_set, i) for i in range(len(val_set))]
     for dataset, i in tqdm(jobs, desc="fill", unit="pair", disable=not progress):
         item = dataset[i]
         model.operators(item["x"], item["basis_x"], cache_dir / "ops")
@@ -442,8 +446,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fill-workers", type=int, default=0,
                         help="make all synthetic pairs first with this many processes")
     parser.add_argument("--fill-only", action="store_true",
-                        help="only make the pairs, bases and operators, in training order, and exit "
-                             "(run beside the training process so that it finds them made)")
+                        help="only make the pairs, bases and operators (the first epoch's from its end "
+                             "backwards) and exit: run beside the training process so that it finds them made")
     args = parser.parse_args(argv)
     overrides = {}
     for item in args.set:
