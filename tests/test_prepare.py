@@ -10,7 +10,7 @@ import torch
 
 from torch_fmaps import MeshError, TriangleMesh
 from torch_fmaps.prepare import MeshRepairWarning, input_map, prepare_mesh, prepare_pair
-from torch_fmaps.synthetic.damage import add_detached_sphere, add_fins, duplicate_faces, remove_patch
+from torch_fmaps.synthetic.damage import add_detached_sphere, add_fins, duplicate_faces, remove_patch, split_vertices
 
 from conftest import bumpy_sphere, icosphere
 
@@ -21,16 +21,6 @@ def with_small_sphere(mesh: TriangleMesh) -> TriangleMesh:
     offset = torch.tensor([3.0, 0.0, 0.0], dtype=torch.float64)
     return TriangleMesh(torch.cat([mesh.verts, small.verts + offset]),
                         torch.cat([mesh.faces, small.faces + mesh.n_verts]), name="two")
-
-
-def with_split_vertices(mesh: TriangleMesh, count: int = 10) -> TriangleMesh:
-    """``mesh`` with ``count`` vertices duplicated (copies appended) and one face of each rewired to its copy."""
-    f = mesh.faces.clone()
-    originals = torch.arange(count) * 7
-    for i, v in enumerate(originals.tolist()):
-        face = int(torch.nonzero((f == v).any(1))[0])
-        f[face][f[face] == v] = mesh.n_verts + i
-    return TriangleMesh(torch.cat([mesh.verts, mesh.verts[originals]]), f, name="split")
 
 
 def is_nearest(idx: torch.Tensor, points: torch.Tensor, verts: torch.Tensor) -> bool:
@@ -72,10 +62,12 @@ def test_largest_component_is_by_area_not_vertex_count():
 
 def test_duplicate_vertices_are_merged_into_the_first():
     mesh = bumpy_sphere(2)
-    split = with_split_vertices(mesh)
+    split = split_vertices(mesh)
     prepared = prepare_mesh(split)
     assert torch.equal(prepared.mesh.verts, mesh.verts) and torch.equal(prepared.mesh.faces, mesh.faces)
-    assert torch.equal(prepared.lift[mesh.n_verts:], torch.arange(10) * 7)
+    copies = torch.arange(mesh.n_verts, split.n_verts)
+    assert bool((prepared.lift[copies] < mesh.n_verts).all())
+    assert torch.equal(mesh.verts[prepared.lift[copies]], split.verts[copies])
     assert prepared.notes == ("merged 10 duplicate vertices (same position)",)
 
 
@@ -120,7 +112,13 @@ def test_zero_area_face_is_dropped():
     assert prepared.notes == ("dropped 1 zero-area face",)
 
 
-def test_hole_leaves_unreferenced_vertices_lifted():
+def half_edges_unique(faces: torch.Tensor) -> bool:
+    """Consistent orientation: no directed edge is used twice."""
+    half = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return torch.unique(half, dim=0).shape[0] == half.shape[0]
+
+
+def test_hole_is_filled_and_its_unreferenced_vertices_lifted():
     mesh = bumpy_sphere(3)
     holed = remove_patch(mesh, 0.02)
     prepared = prepare_mesh(holed)
@@ -129,13 +127,31 @@ def test_hole_leaves_unreferenced_vertices_lifted():
     assert torch.equal(prepared.mesh.verts, mesh.verts[used])
     lost = torch.from_numpy(np.setdiff1d(np.arange(mesh.n_verts), used.numpy()))
     assert is_nearest(prepared.lift[lost], mesh.verts[lost], mesh.verts[used])
-    assert prepared.notes[0] == f"{lost.numel()} unreferenced vertices"
+    counts = prepared.mesh.edges_unique()[1]
+    assert counts.min() == 2 and counts.max() == 2  # closed and edge-manifold again
+    assert half_edges_unique(prepared.mesh.faces)  # the patch is oriented like its surroundings
+    assert abs(prepared.mesh.area - mesh.area) < 0.5 * (mesh.area - holed.area)
+    loop = int((holed.edges_unique()[1] == 1).sum())
+    assert prepared.notes == (f"{lost.numel()} unreferenced vertices", f"filled 1 hole ({loop} boundary vertices)",
+                              f"{lost.numel()} vertices lifted by nearest vertex")
+    kept = prepare_mesh(holed, holes="keep")
+    assert torch.equal(kept.mesh.faces, prepared.mesh.faces[: holed.n_faces])
+
+
+def test_a_large_boundary_is_not_filled():
+    """An open hemisphere (boundary 2.5 sqrt(area)) is a partial shape, not a hole."""
+    sphere = icosphere(3)
+    upper = sphere.verts[sphere.faces].mean(1)[:, 2] > 0
+    hemisphere = TriangleMesh(sphere.verts, sphere.faces[upper])
+    prepared = prepare_mesh(hemisphere)
+    assert not any("filled" in note for note in prepared.notes)
+    assert (prepared.mesh.edges_unique()[1] == 1).any()
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_every_input_vertex_is_lifted_to_a_vertex_in_place(seed):
     """Kept vertices keep their positions; lift is a valid index for every input vertex; kept then lift is identity."""
-    mesh = add_fins(duplicate_faces(with_split_vertices(with_small_sphere(bumpy_sphere(2))), seed=seed), 3, seed=seed)
+    mesh = add_fins(duplicate_faces(split_vertices(with_small_sphere(bumpy_sphere(2))), seed=seed), 3, seed=seed)
     prepared = prepare_mesh(mesh)
     assert prepared.lift.shape == (mesh.n_verts,) and prepared.lift.dtype == torch.int64
     assert int(prepared.lift.min()) >= 0 and int(prepared.lift.max()) < prepared.mesh.n_verts
@@ -148,7 +164,7 @@ def test_every_input_vertex_is_lifted_to_a_vertex_in_place(seed):
 
 def test_vertex_permutation_equivariance():
     """Permuting the input vertices permutes the prepared mesh: same stand-in position for every vertex."""
-    mesh = with_split_vertices(with_small_sphere(bumpy_sphere(2)))
+    mesh = split_vertices(with_small_sphere(bumpy_sphere(2)))
     perm = torch.randperm(mesh.n_verts, generator=torch.Generator().manual_seed(3))
     plain, permuted = prepare_mesh(mesh), prepare_mesh(mesh.permuted(perm))
     assert plain.notes == permuted.notes
@@ -189,6 +205,8 @@ def test_policies_error_name_the_fix():
         prepare_mesh(bumpy_sphere(2), components="warn")
     with pytest.raises(MeshError, match="nonmanifold must be"):
         prepare_mesh(bumpy_sphere(2), nonmanifold="robust")
+    with pytest.raises(MeshError, match="holes must be"):
+        prepare_mesh(bumpy_sphere(2), holes="close")
 
 
 def test_what_cannot_be_matched_is_refused():

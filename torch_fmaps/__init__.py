@@ -7,6 +7,7 @@ from .mesh import TriangleMesh
 from .nn.model import DescriptorModel, load_default_model
 from .operators import multiplicative_operators, orientation_operators
 from .pipeline import MatchConfig, MatchResult, match
+from .prepare import MeshRepairWarning, PreparedMesh, prepare_mesh
 from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
 from .spectral import SpectralBasis, cotangent_laplacian, eigenbasis
 
@@ -19,5 +20,6 @@ __all__ = [
     "BasisBatch", "pad_features", "ConvergenceWarning",
     "fmap_to_p2p", "p2p_to_fmap", "icp_refine", "zoomout",
     "match", "MatchConfig", "MatchResult", "DescriptorModel", "load_default_model",
+    "prepare_mesh", "PreparedMesh", "MeshRepairWarning",
     "TorchFmapsError", "MeshError", "BasisError", "ShapeError", "CheckpointError",
 ]

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 import sys
 import time
-from typing import Sequence
+import warnings
+from typing import Iterator, Sequence
 
 from .errors import TorchFmapsError
 
@@ -24,12 +26,16 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from .mesh import TriangleMesh
     from .spectral import SpectralBasis
 
-    mesh = TriangleMesh.load(args.mesh, components="warn", allow_nonmanifold=True)
+    from .prepare import prepare_mesh
+
+    mesh = TriangleMesh.load(args.mesh)
     _, edge_faces = mesh.edges_unique()
     labels = mesh.connected_components()
     print(f"{mesh.name}: {mesh.n_verts} vertices, {mesh.n_faces} faces, area {mesh.area:.6g}")
     print(f"  components: {np.unique(labels).size}; boundary edges: {int((edge_faces == 1).sum())}; "
           f"non-manifold edges: {int((edge_faces > 2).sum())}")
+    notes = prepare_mesh(mesh).notes
+    print(f"  match repairs: {'; '.join(notes) if notes else 'none needed'}")
     t0 = time.perf_counter()
     basis = SpectralBasis.from_mesh(mesh, k=args.k, laplacian=args.laplacian, cache_dir=args.cache)
     seconds = time.perf_counter() - t0
@@ -56,6 +62,17 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-verts", type=int, default=d.max_verts,
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")
+    p.add_argument("--components", choices=["largest", "error"], default=d.components,
+                   help="several connected components: match the largest and give the other vertices their "
+                        f"nearest vertex's match, or refuse (default {d.components})")
+    p.add_argument("--nonmanifold", choices=["repair", "keep", "error"], default=d.nonmanifold,
+                   help="edges with more than two faces: drop duplicate faces and the fewest faces causing "
+                        f"them, keep them (with --laplacian robust), or refuse (default {d.nonmanifold})")
+    p.add_argument("--holes", choices=["fill", "keep"], default=d.holes,
+                   help=f"close small holes with triangles between their boundary vertices (default {d.holes})")
+    p.add_argument("--laplacian", choices=["cotan", "robust"], default=d.laplacian,
+                   help="Laplacian of the eigenbases: cotangent weights, or the robust intrinsic-Delaunay / "
+                        f"tufted-cover one (default {d.laplacian})")
     p.add_argument("--descriptor", choices=["learned", "wks"], default=DEFAULT_DESCRIPTOR,
                    help="per-vertex descriptor: the shipped model trained on procedural shapes, or the "
                         f"axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
@@ -83,7 +100,8 @@ def _config(args: argparse.Namespace):
     return replace(MatchConfig(), k=args.k, k_final=args.k_final, zoomout=not args.no_zoomout,
                    w_orient=args.w_orient, adapt_steps=args.adapt, zoomout_samples=args.zoomout_samples,
                    zoomout_step=args.zoomout_step, unit_area=not args.keep_relative_scale,
-                   max_verts=args.max_verts)
+                   max_verts=args.max_verts, components=args.components, nonmanifold=args.nonmanifold,
+                   holes=args.holes, laplacian=args.laplacian)
 
 
 def _descriptor(args: argparse.Namespace):
@@ -241,6 +259,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Python keywords that messages name, and the flags that set them here.
+_FLAGS = {"components": "--components", "nonmanifold": "--nonmanifold", "holes": "--holes",
+          "laplacian": "--laplacian", "max_verts": "--max-verts", "k_final": "--k-final"}
+
+
+def _cli_wording(message: str) -> str:
+    """A library message with its ``keyword='value'`` fixes spelt as this command's flags."""
+    pattern = r"\b(" + "|".join(_FLAGS) + r")=(['\"]?)([\w.-]+)\2"
+    return re.sub(pattern, lambda m: f"{_FLAGS[m.group(1)]} {m.group(3)}", message)
+
+
+@contextlib.contextmanager
+def _repair_warnings(command: str) -> Iterator[None]:
+    """Print each :class:`~torch_fmaps.prepare.MeshRepairWarning` as one line on stderr, as it comes."""
+    from .prepare import MeshRepairWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", MeshRepairWarning)
+        show = warnings.showwarning
+
+        def show_line(message, category, filename, lineno, file=None, line=None):
+            if issubclass(category, MeshRepairWarning):
+                print(f"torch-fmaps {command}: warning: {message}", file=sys.stderr)
+            else:
+                show(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show_line
+        yield
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``torch-fmaps`` console script."""
     parser = build_parser()
@@ -255,10 +303,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # (a 5k-vertex basis took 20 s instead of 0.5 s on a busy 2-core machine)
         limits = threadpool_limits(limits=args.threads)
     try:
-        with limits:
+        with limits, _repair_warnings(args.command):
             return int(args.func(args) or 0)
     except TorchFmapsError as exc:
-        print(f"torch-fmaps {args.command}: error: {exc}", file=sys.stderr)
+        print(f"torch-fmaps {args.command}: error: {_cli_wording(str(exc))}", file=sys.stderr)
         return 2
 
 

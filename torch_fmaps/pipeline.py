@@ -24,6 +24,7 @@ from .nn.model import DescriptorModel
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .multires import check_budget, lift_map, lift_nearest, make_proxy
 from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
+from .prepare import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy, PreparedMesh, input_map, prepare_pair
 from .spectral import SpectralBasis
 
 #: A descriptor function: ``(mesh, basis) -> (n, P)`` per-vertex channels.
@@ -47,6 +48,14 @@ class MatchConfig:
         zoomout_step: basis functions added per ZoomOut iteration.
         zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
         laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
+        components: several connected components: ``"largest"`` matches the largest and gives
+            the other vertices their nearest vertex's match (:mod:`torch_fmaps.prepare`);
+            ``"error"`` refuses them.
+        nonmanifold: edges with more than two faces: ``"repair"`` drops duplicate faces and then
+            the fewest faces that cause them; ``"keep"`` keeps them (with ``laplacian="robust"``);
+            ``"error"`` refuses them.
+        holes: ``"fill"`` closes small holes (no new vertices; a 1 % hole doubled the WKS error
+            of a TOSCA_r pair), ``"keep"`` leaves them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
         unit_area: scale each shape to unit surface area before matching (the default), so the
@@ -72,6 +81,9 @@ class MatchConfig:
     zoomout_step: int = 1
     zoomout_samples: int = 1000
     laplacian: Literal["cotan", "robust"] = "cotan"
+    components: ComponentsPolicy = "largest"
+    nonmanifold: NonmanifoldPolicy = "repair"
+    holes: HolesPolicy = "fill"
     adapt_steps: int = 0
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
@@ -83,13 +95,16 @@ class MatchResult:
     """Output of :func:`match`.
 
     Attributes:
-        p2p_yx: ``(n_y,)`` int64, the vertex of x matched to each vertex of y.
+        p2p_yx: ``(n_y,)`` int64, the vertex of x matched to each vertex of y (input vertices,
+            also when the meshes were repaired for the solve).
         C_xy: ``(k_final, k_final)`` (or ``(k, k)`` without ZoomOut) functional map x → y.
         C_xy_init: ``(k, k)`` the layer's map before refinement.
         p2p_yx_init: ``(n_y,)`` the point map of ``C_xy_init``.
         timings: seconds per stage (``basis``, ``descriptors``, ``solve``, ``refine``, ``total``).
         errors: geodesic errors of ``p2p_yx`` when ground truth was given.
         errors_init: the same for ``p2p_yx_init``.
+        prepared: the meshes the solve saw (:class:`~torch_fmaps.prepare.PreparedMesh` of x and
+            y, with their repair notes); ``C_xy`` and ``C_xy_init`` are in their bases.
     """
 
     p2p_yx: torch.Tensor
@@ -99,6 +114,7 @@ class MatchResult:
     timings: dict[str, float] = field(default_factory=dict)
     errors: MapErrors | None = None
     errors_init: MapErrors | None = None
+    prepared: tuple[PreparedMesh, PreparedMesh] | None = None
 
 
 def wks_descriptor(n_energies: int = 100) -> DescriptorFn:
@@ -185,7 +201,7 @@ def match(
             mesh and its basis), or a trained :class:`~torch_fmaps.nn.model.DescriptorModel`;
             default WKS (``config.n_descriptors`` energies).
         basis_x, basis_y: precomputed bases (of the meshes as given) with at least
-            ``max(k, k_final)`` eigenpairs.
+            ``max(k, k_final)`` eigenpairs; not used for a mesh that needs repair.
         gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
         sym_gt_x: the left-right mirrored ground truth of x, for the symmetric-allowed error.
         cache_dir: cache directory for eigenbases and geodesics (default ``$TORCH_FMAPS_CACHE``).
@@ -195,6 +211,13 @@ def match(
     """
     cfg = config
     k_basis = max(cfg.k, cfg.k_final if cfg.zoomout else cfg.k)
+    # Repair what the spectral solve cannot take (extra components, non-manifold edges, duplicate
+    # vertices, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.
+    prep_x, prep_y = prepare_pair(mesh_x, mesh_y, components=cfg.components, nonmanifold=cfg.nonmanifold,
+                                  holes=cfg.holes)
+    mesh_x, mesh_y = prep_x.mesh, prep_y.mesh
+    basis_x = basis_x if prep_x.identity else None  # given bases are of the input meshes
+    basis_y = basis_y if prep_y.identity else None
     # The energy and the point-map recovery compare eigenvalues and eigenvector values across the
     # two shapes, which depend on scale (a copy scaled by 2 gave 49 error x100): match unit-area
     # shapes. Vertex indices, hence the map, are unchanged; errors are relative to sqrt(area).
@@ -259,12 +282,16 @@ def match(
         p2p_init = lift_nearest(p2p_init, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
         t = timer.lap("lift", t)
 
-    result = MatchResult(p2p, C_xy, C_init, p2p_init)
+    result = MatchResult(input_map(p2p, prep_x, prep_y), C_xy, C_init, input_map(p2p_init, prep_x, prep_y),
+                         prepared=(prep_x, prep_y))
     if gt is not None:
-        gt_x, gt_y = gt
+        # on prepared x (one surface: geodesics are defined), input ground truth lifted to it
+        gt_x, gt_y = prep_x.lifted(gt[0]), gt[1]
+        sym_x = None if sym_gt_x is None else prep_x.lifted(sym_gt_x)
         geodesics = default_geodesic_cache(cache_dir)
-        result.errors = evaluate_map(p2p, mesh_x_in, gt_x, gt_y, sym_gt_x=sym_gt_x, geodesics=geodesics)
-        result.errors_init = evaluate_map(p2p_init, mesh_x_in, gt_x, gt_y, sym_gt_x=sym_gt_x, geodesics=geodesics)
+        result.errors, result.errors_init = (
+            evaluate_map(prep_x.lifted(m), mesh_x_in, gt_x, gt_y, sym_gt_x=sym_x, geodesics=geodesics)
+            for m in (result.p2p_yx, result.p2p_yx_init))
         t = timer.lap("evaluate", t)
     result.timings = timer.total()
     return result

@@ -12,7 +12,10 @@ gives the counts:
    then, while an edge still has more than two faces, the faces that make it non-manifold with
    the fewest ties to the rest of the surface (most boundary edges: fins, flaps) go;
 4. the largest connected component (by area) is kept;
-5. vertices no kept face uses are dropped.
+5. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed with
+   triangles between their boundary vertices (a 1 % hole in one TOSCA_r cat doubled the WKS
+   error, 7.25 -> 15.2 strict ×100; filled, 7.62);
+6. vertices no kept face uses are dropped.
 
 Every input vertex is then *lifted* to a prepared vertex: a kept vertex to itself, a merged
 duplicate to its representative, a dropped vertex to the nearest prepared vertex (a KD-tree), so
@@ -36,9 +39,14 @@ from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
 ComponentsPolicy = Literal["largest", "error"]
 NonmanifoldPolicy = Literal["repair", "error", "keep"]
+HolesPolicy = Literal["fill", "keep"]
 
 #: Fewest vertices a prepared mesh may have (a tetrahedron); below it nothing can be matched.
 MIN_VERTS = 4
+#: Holes with a boundary up to this times sqrt(surface area) are filled. The openings of the
+#: TOSCA_fullres meshes measure 0.04-0.08, the 1 % holes of ``synthetic.damage`` 0.2-0.6; a
+#: longer boundary (up to a disc of ~8 % of the area) is a partial shape rather than a hole.
+HOLE_FILL_MAX_PERIMETER = 1.0
 
 
 class MeshRepairWarning(UserWarning):
@@ -51,8 +59,8 @@ class PreparedMesh:
 
     Attributes:
         mesh: one connected, edge-manifold component (unless ``nonmanifold="keep"``), without
-            duplicate or unreferenced vertices and without degenerate faces; vertex positions are
-            the input's.
+            duplicate or unreferenced vertices, degenerate faces or small holes; vertex positions
+            are the input's (filled holes add faces, never vertices).
         kept: ``(n',)`` int64, the input vertex of each prepared vertex (increasing).
         lift: ``(n,)`` int64, the prepared vertex standing in for each input vertex.
         notes: one human-readable line per repair done (empty: nothing changed).
@@ -160,6 +168,82 @@ def _component_labels(n: int, faces: np.ndarray) -> np.ndarray:
     return sp.csgraph.connected_components(adj, directed=False)[1]
 
 
+def _boundary_loops(faces: np.ndarray, n: int) -> list[np.ndarray]:
+    """Boundary loops ``[(L,), ...]``, each ordered along its faces' half-edges.
+
+    Loops through a vertex with two outgoing boundary half-edges (two holes touching) are left out.
+    """
+    half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    boundary = half[counts[inverse.ravel()] == 1]
+    nxt = -np.ones(n, dtype=np.int64)
+    nxt[boundary[:, 0]] = boundary[:, 1]
+    pinched = np.bincount(boundary[:, 0], minlength=n) > 1
+    seen = np.zeros(n, dtype=bool)
+    loops = []
+    for start in boundary[:, 0].tolist():
+        loop, v, ok = [], start, True
+        while v >= 0 and not seen[v]:
+            seen[v] = True
+            ok = ok and not pinched[v]
+            loop.append(v)
+            v = int(nxt[v])
+        if ok and v == start and loop:
+            loops.append(np.array(loop))
+    return loops
+
+
+def _fill_loop(verts: np.ndarray, loop: np.ndarray, edges: set[tuple[int, int]]) -> np.ndarray | None:
+    """``(L - 2, 3)`` triangles closing a boundary loop without new vertices, or ``None``.
+
+    Ear clipping: each step cuts the ear whose new edge is shortest, among ears whose new edge is
+    not an edge already (that would be non-manifold) and whose triangle has area; the triangles
+    are oriented against the loop, like the faces around it.
+    """
+    ring = list(loop.tolist())
+    scale = float(np.mean(np.linalg.norm(verts[ring] - verts[np.roll(ring, 1)], axis=1))) ** 2
+    tris = []
+    while len(ring) > 3:
+        p = verts[ring]
+        before, after = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
+        cost = np.linalg.norm(after - before, axis=1)
+        area = np.linalg.norm(np.cross(p - before, after - before), axis=1)
+        cost[area <= 1e-8 * scale] = np.inf
+        for i in np.flatnonzero(np.isfinite(cost)):
+            a, b = ring[i - 1], ring[(i + 1) % len(ring)]
+            if (min(a, b), max(a, b)) in edges:
+                cost[i] = np.inf
+        i = int(np.argmin(cost))
+        if not np.isfinite(cost[i]):
+            return None
+        a, b = ring[i - 1], ring[(i + 1) % len(ring)]
+        tris.append((b, ring[i], a))
+        edges.add((min(a, b), max(a, b)))
+        del ring[i]
+    tri = np.array(ring)
+    if np.linalg.norm(np.cross(*(verts[tri[1:]] - verts[tri[0]]))) <= 1e-8 * scale:
+        return None
+    tris.append((ring[2], ring[1], ring[0]))
+    return np.array(tris, dtype=np.int64)
+
+
+def _fill_holes(verts: np.ndarray, faces: np.ndarray, max_perimeter: float) -> tuple[np.ndarray, list[int]]:
+    """``faces`` plus triangles closing every boundary loop shorter than ``max_perimeter``, and the
+    sizes (boundary vertices) of the loops filled."""
+    loops = [lp for lp in _boundary_loops(faces, verts.shape[0])
+             if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter]
+    if not loops:
+        return faces, []
+    on_loop = np.zeros(verts.shape[0], dtype=bool)
+    on_loop[np.concatenate(loops)] = True
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    edges = set(map(tuple, e[on_loop[e].all(1)].tolist()))
+    patches = [(lp.size, _fill_loop(verts, lp, edges)) for lp in loops]
+    filled = [size for size, tris in patches if tris is not None]
+    return np.concatenate([faces] + [tris for _, tris in patches if tris is not None]), filled
+
+
 def _plural(count: int, word: str, plural: str | None = None) -> str:
     return f"{count} {word if count == 1 else plural or word + 's'}"
 
@@ -169,6 +253,7 @@ def prepare_mesh(
     *,
     components: ComponentsPolicy = "largest",
     nonmanifold: NonmanifoldPolicy = "repair",
+    holes: HolesPolicy = "fill",
 ) -> PreparedMesh:
     """Repair a mesh for the spectral solve (see the module docstring for the steps).
 
@@ -179,6 +264,8 @@ def prepare_mesh(
         nonmanifold: ``"repair"`` drops duplicate faces, then the fewest faces that leave every
             edge with at most two faces; ``"keep"`` keeps such edges (for ``laplacian="robust"``);
             ``"error"`` refuses them.
+        holes: ``"fill"`` closes holes whose boundary is shorter than
+            :data:`HOLE_FILL_MAX_PERIMETER` ``· sqrt(area)`` (no new vertices); ``"keep"`` leaves them.
 
     Returns:
         :class:`PreparedMesh`; when nothing needs changing its ``mesh`` is ``mesh`` itself.
@@ -192,6 +279,8 @@ def prepare_mesh(
         raise MeshError(f"components must be 'largest' or 'error', got {components!r}.")
     if nonmanifold not in ("repair", "error", "keep"):
         raise MeshError(f"nonmanifold must be 'repair', 'error' or 'keep', got {nonmanifold!r}.")
+    if holes not in ("fill", "keep"):
+        raise MeshError(f"holes must be 'fill' or 'keep', got {holes!r}.")
     mesh.check_matchable()
     name = mesh.name
     verts = mesh.verts.numpy()
@@ -249,6 +338,12 @@ def prepare_mesh(
         shown = " + ".join(str(int(s)) for s in sizes[comp_ids][:4]) + (" + ..." if n_comp > 4 else "")
         notes.append(f"{n_comp} components ({shown} vertices): matched the largest")
 
+    if holes == "fill":
+        area = 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
+        faces, filled = _fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
+        if filled:
+            notes.append(f"filled {_plural(len(filled), 'hole')} ({' + '.join(map(str, filled))} boundary vertices)")
+
     used = np.zeros(n, dtype=bool)
     used[faces.ravel()] = True
     kept = np.flatnonzero(used)
@@ -272,10 +367,12 @@ def prepare_mesh(
 
 
 def prepare_pair(mesh_x: TriangleMesh, mesh_y: TriangleMesh, *, components: ComponentsPolicy = "largest",
-                 nonmanifold: NonmanifoldPolicy = "repair") -> tuple[PreparedMesh, PreparedMesh]:
+                 nonmanifold: NonmanifoldPolicy = "repair", holes: HolesPolicy = "fill",
+                 ) -> tuple[PreparedMesh, PreparedMesh]:
     """:func:`prepare_mesh` of both shapes of a pair, with one :class:`MeshRepairWarning` per repaired
     mesh (its :meth:`PreparedMesh.summary`)."""
-    prepared = tuple(prepare_mesh(m, components=components, nonmanifold=nonmanifold) for m in (mesh_x, mesh_y))
+    prepared = tuple(prepare_mesh(m, components=components, nonmanifold=nonmanifold, holes=holes)
+                     for m in (mesh_x, mesh_y))
     for p in prepared:
         if not p.identity:
             warnings.warn(p.summary(), MeshRepairWarning, stacklevel=3)

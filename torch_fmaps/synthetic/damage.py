@@ -1,4 +1,5 @@
-"""Damaged copies of a mesh, as real meshes come: an extra component, non-manifold edges, a hole.
+"""Damaged copies of a mesh, as real meshes come: an extra component, non-manifold edges, a hole,
+duplicate vertices.
 
 Every damage keeps the input vertices at their indices (new vertices are appended, removed
 faces leave their vertices unreferenced), so ground truth of the clean mesh (``.vts`` rows)
@@ -14,8 +15,8 @@ import torch
 
 from ..mesh import TriangleMesh
 
-DamageKind = Literal["component", "duplicate_faces", "fins", "hole"]
-DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole")
+DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "split_vertices"]
+DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole", "split_vertices")
 
 
 def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -52,6 +53,19 @@ def duplicate_faces(mesh: TriangleMesh, count: int = 5, *, seed: int = 0) -> Tri
     return _with(mesh, mesh.verts.numpy(), np.concatenate([f, f[picked]]), "dupfaces")
 
 
+def split_vertices(mesh: TriangleMesh, count: int = 10, *, seed: int = 0) -> TriangleMesh:
+    """``mesh`` with ``count`` random vertices duplicated (copies appended, same position) and one
+    face around each rewired to its copy: a cut through the mesh as exporters leave at UV seams."""
+    rng = np.random.default_rng(seed)
+    f = mesh.faces.numpy().copy()
+    originals = rng.choice(mesh.n_verts, size=count, replace=False)
+    for i, v in enumerate(originals):
+        face = np.flatnonzero((f == v).any(axis=1))[0]
+        f[face][f[face] == v] = mesh.n_verts + i
+    verts = mesh.verts.numpy()
+    return _with(mesh, np.concatenate([verts, verts[originals]]), f, "split")
+
+
 def add_fins(mesh: TriangleMesh, count: int = 5, *, seed: int = 0) -> TriangleMesh:
     """``mesh`` with ``count`` fins: a new triangle on a random interior edge, its apex a new vertex
     standing out along the normal by the edge length (each such edge gets 3 faces)."""
@@ -70,15 +84,30 @@ def add_fins(mesh: TriangleMesh, count: int = 5, *, seed: int = 0) -> TriangleMe
 
 def remove_patch(mesh: TriangleMesh, fraction: float = 0.01, *, seed: int = 0) -> TriangleMesh:
     """``mesh`` with a hole: the faces touching the ``fraction`` of vertices nearest a random vertex
-    are removed (those vertices stay in the file, unreferenced, so vertex indices still apply)."""
+    are removed (those vertices stay in the file, unreferenced, so vertex indices still apply).
+
+    Centres whose patch would cut a part off (a tail tip, an ear) are skipped: the result has as
+    many connected components as ``mesh`` and one boundary loop more.
+    """
+    import scipy.sparse as sp
+
     rng = np.random.default_rng(seed)
     v = mesh.verts.numpy()
     f = mesh.faces.numpy()
-    centre = v[rng.integers(v.shape[0])]
-    d = np.linalg.norm(v - centre, axis=1)
-    inside = d <= np.quantile(d, fraction)
-    keep = ~inside[f].any(axis=1)
-    return _with(mesh, v, f[keep], "hole")
+
+    def n_components(faces: np.ndarray) -> int:
+        adj = sp.coo_matrix((np.ones(2 * len(faces)), (faces[:, [0, 1]].ravel(), faces[:, [1, 2]].ravel())),
+                            shape=(len(v), len(v)))
+        labels = sp.csgraph.connected_components(adj, directed=False)[1]
+        return np.unique(labels[faces[:, 0]]).size
+
+    before = n_components(f)
+    for centre in rng.permutation(v.shape[0])[:100]:
+        d = np.linalg.norm(v - v[centre], axis=1)
+        keep = ~(d <= np.quantile(d, fraction))[f].any(axis=1)
+        if n_components(f[keep]) == before:
+            return _with(mesh, v, f[keep], "hole")
+    raise ValueError(f"{mesh.name}: no patch of {fraction:.1%} of the vertices leaves the mesh in one piece.")
 
 
 def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0) -> TriangleMesh:
@@ -91,4 +120,6 @@ def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0) -> TriangleMe
         return add_fins(mesh, seed=seed)
     if kind == "hole":
         return remove_patch(mesh, seed=seed)
+    if kind == "split_vertices":
+        return split_vertices(mesh, seed=seed)
     raise ValueError(f"damage kind must be one of {DAMAGE_KINDS}, got {kind!r}.")

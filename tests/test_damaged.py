@@ -1,0 +1,156 @@
+"""Damaged meshes are matched by default: one warning per repaired mesh, a match for every input vertex.
+
+Synthetic meshes first (no data needed), then damaged TOSCA_r pairs (``synthetic.damage``: a
+detached sphere, duplicate faces, fins, a hole) whose error must stay within 10 % of the clean pair's.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+import torch_fmaps as tf
+from torch_fmaps.cli import main
+from torch_fmaps.pipeline import MatchConfig
+from torch_fmaps.prepare import MeshRepairWarning
+from torch_fmaps.synthetic.damage import add_detached_sphere, add_fins, damage, duplicate_faces, split_vertices
+
+from conftest import bumpy_sphere
+
+#: Small bases: the synthetic meshes have 642 vertices.
+SMALL = MatchConfig(k=20, k_final=30, zoomout_samples=0)
+
+
+def match_quietly(mesh_x, mesh_y, **kwargs) -> tuple[tf.MatchResult, list[str]]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MeshRepairWarning)
+        result = tf.match(mesh_x, mesh_y, **kwargs)
+    return result, [str(w.message) for w in caught if issubclass(w.category, MeshRepairWarning)]
+
+
+def test_repaired_pair_gives_the_clean_map_on_every_input_vertex():
+    """Damage that the repair undoes exactly changes nothing: same map and errors as the clean pair,
+    and the extra vertices get their stand-in's match."""
+    x, y = bumpy_sphere(3, seed=0), bumpy_sphere(3, seed=1)
+    n = x.n_verts
+    damaged_x = add_detached_sphere(split_vertices(x))
+    damaged_y = add_fins(duplicate_faces(y, 4), 3)
+    gt = (torch.arange(0, n, 3), torch.arange(0, n, 3))
+    clean, notes = match_quietly(x, y, config=SMALL, descriptor=None, gt=gt)
+    assert notes == []
+    result, notes = match_quietly(damaged_x, damaged_y, config=SMALL, descriptor=None, gt=gt)
+    assert len(notes) == 2 and notes[0].startswith("bumpy0+split+sphere: merged 10 duplicate vertices")
+    assert result.p2p_yx.shape == (damaged_y.n_verts,)
+    assert torch.equal(result.p2p_yx[:n], clean.p2p_yx) and torch.equal(result.p2p_yx_init[:n], clean.p2p_yx_init)
+    prep_x, prep_y = result.prepared
+    assert set(result.p2p_yx.tolist()) <= set(prep_x.kept.tolist())  # input vertices of x's kept surface
+    apex = torch.arange(n, damaged_y.n_verts)
+    assert torch.equal(result.p2p_yx[apex], result.p2p_yx[prep_y.kept[prep_y.lift[apex]]])
+    assert torch.equal(result.errors.strict, clean.errors.strict)
+    # ground truth on x's extra parts is evaluated at its stand-in: a duplicate is its original
+    copies = torch.arange(n, n + 10)
+    originals = torch.cdist(damaged_x.verts[copies], x.verts).argmin(1)
+    moved, _ = match_quietly(damaged_x, damaged_y, config=SMALL, descriptor=None, gt=(copies, originals))
+    same, _ = match_quietly(damaged_x, damaged_y, config=SMALL, descriptor=None, gt=(originals, originals))
+    assert torch.equal(moved.errors.strict, same.errors.strict)
+
+
+def test_policies_reach_match():
+    damaged = add_detached_sphere(bumpy_sphere(3))
+    with pytest.raises(tf.MeshError, match="components='largest'"):
+        tf.match(damaged, bumpy_sphere(3), config=replace(SMALL, components="error"), descriptor=None)
+
+
+def write_damaged(tmp_path, mesh, kind, seed=0):
+    path = tmp_path / f"{mesh.name.removesuffix('.off')}_{kind}.off"
+    damage(mesh, kind, seed=seed).save(path)
+    return path
+
+
+def test_cli_matches_damaged_meshes_with_one_warning_line_each(tmp_path, capsys):
+    x, y = bumpy_sphere(3, seed=0), bumpy_sphere(3, seed=1)
+    path_x, path_y = write_damaged(tmp_path, x, "component"), write_damaged(tmp_path, y, "fins")
+    out = tmp_path / "map.txt"
+    small = ["--descriptor", "wks", "--k", "20", "--k-final", "30", "--zoomout-samples", "0"]
+    assert main(["match", str(path_x), str(path_y), "--out", str(out), *small]) == 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines == [
+        f"torch-fmaps match: warning: {path_x.name}: 2 components (642 + 162 vertices): matched the largest; "
+        "162 vertices lifted by nearest vertex",
+        f"torch-fmaps match: warning: {path_y.name}: 5 non-manifold edges: dropped 5 faces; "
+        "5 vertices lifted by nearest vertex"]
+    p2p = np.loadtxt(out, dtype=np.int64)
+    assert p2p.shape == (y.n_verts + 5,) and p2p.max() < x.n_verts
+    # the strict options name the CLI flags
+    assert main(["match", str(path_x), str(path_y), "--out", str(out), "--components", "error", *small]) == 2
+    assert "pass --components largest" in capsys.readouterr().err
+    assert main(["match", str(path_y), str(path_y), "--out", str(out), "--nonmanifold", "error", *small]) == 2
+    err = capsys.readouterr().err
+    assert "pass --nonmanifold repair" in err and "--nonmanifold keep with --laplacian robust" in err
+
+
+def test_cli_info_says_what_match_would_repair(tmp_path, capsys):
+    path = write_damaged(tmp_path, bumpy_sphere(3), "duplicate_faces")
+    assert main(["info", str(path), "--k", "5"]) == 0
+    assert "match repairs: 15 non-manifold edges: dropped 5 duplicate faces" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------ TOSCA_r
+#: A pair the pipeline matches well (clean errors 1.9-2.6 strict x100): a flip on either side would
+#: swamp the effect of the damage being measured.
+PAIR = ("michael14", "michael2")
+
+
+@pytest.fixture(scope="module")
+def tosca_pair():
+    from conftest import DATA_DIR
+
+    if not (DATA_DIR / "TOSCA_r" / "off").is_dir():
+        pytest.skip("benchmark data ../shared/data/TOSCA_r not present")
+    from torch_fmaps.data import ShapeDataset
+
+    return ShapeDataset(DATA_DIR / "TOSCA_r").pair(*PAIR)
+
+
+_CLEAN: dict[str, float] = {}
+
+
+def errors_clean_and_damaged(pair, kind: str, name: str) -> tuple[float, float, list[str]]:
+    """Strict errors x100 of the clean and the damaged pair (both shapes damaged), and the warnings."""
+    descriptor = tf.load_default_model() if name == "learned" else None  # None: WKS
+    gt = (pair.gt_x, pair.gt_y)
+    if name not in _CLEAN:
+        _CLEAN[name] = match_quietly(pair.mesh_x, pair.mesh_y, descriptor=descriptor, gt=gt)[0].errors.strict_x100
+    damaged, notes = match_quietly(damage(pair.mesh_x, kind, seed=0), damage(pair.mesh_y, kind, seed=1),
+                                   descriptor=descriptor, gt=gt)
+    return _CLEAN[name], damaged.errors.strict_x100, notes
+
+
+@pytest.mark.parametrize("descriptor, kind", [
+    ("wks", "hole"),
+    pytest.param("learned", "hole", marks=pytest.mark.slow),
+    *[pytest.param(d, k, marks=pytest.mark.slow) for d in ("wks", "learned")
+      for k in ("component", "duplicate_faces", "fins")],
+])
+def test_damaged_tosca_pair_within_10_percent_of_clean(tosca_pair, descriptor, kind):
+    clean, damaged, notes = errors_clean_and_damaged(tosca_pair, kind, descriptor)
+    assert len(notes) == 2  # one warning per damaged mesh
+    assert damaged <= 1.1 * clean, (clean, damaged, notes)
+
+
+def test_cli_matches_damaged_tosca_meshes(tosca_pair, tmp_path, capsys, data_dir):
+    path_x = write_damaged(tmp_path, tosca_pair.mesh_x, "component")
+    path_y = write_damaged(tmp_path, tosca_pair.mesh_y, "hole", seed=1)
+    corres = data_dir / "TOSCA_r" / "corres"
+    out = tmp_path / "map.txt"
+    assert main(["match", str(path_x), str(path_y), "--out", str(out), "--descriptor", "wks",
+                 "--gt-x", str(corres / f"{PAIR[0]}.vts"), "--gt-y", str(corres / f"{PAIR[1]}.vts")]) == 0
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 2 and all(line.startswith("torch-fmaps match: warning: ") for line in lines)
+    assert np.loadtxt(out, dtype=np.int64).shape == (tosca_pair.mesh_y.n_verts,)
+    assert "mean geodesic error x100" in captured.out
