@@ -4,6 +4,8 @@
     python benchmarks/learned.py --pairs 0 --model runs/x/model_best.pt   # all 284 pairs
     python benchmarks/learned.py --pairs 0 --synthetic-humans 24          # plus 24 synthetic humans
     python benchmarks/learned.py --pairs 0 --descriptors wks              # WKS only (kept for later runs)
+    python benchmarks/learned.py --humans-plus 40      # all 147 human-class pairs + 40 of the others
+    python benchmarks/learned.py --class-fraction 0.25  # a quarter of every class, human classes first
 
 Both descriptors go through the same `torch_fmaps.match` (same layer weights, orientation term, k
 and ZoomOut); only the per-vertex channels differ: `pipeline.wks_descriptor(100)` against the model
@@ -13,10 +15,11 @@ symmetric-allowed error, PCK AUC, the count of pairs above 10 and the pipeline t
 overall and per TOSCA_r class (david, michael, victoria, cat, dog, horse, centaur, wolf).
 
 Held-out synthetic humans (``--synthetic-humans N``): the pairs of seeds ``SYNTHETIC_HUMAN_SEED``,
-``+1``, ... of the ``human`` family (5000 ± 10 % vertices per shape). These seeds are far outside
+``+1``, ... of the ``human`` family (4500-5500 vertices per shape). These seeds are far outside
 every training and validation range in train/configs (below 200 000), so their bodies and poses
-were never seen. The error is measured on 1000 fixed random vertices of y; the limb-swap rate is
-the share of lateral vertices of y (side label ±1) mapped to the other side.
+were never seen. The error is measured on 1000 fixed random vertices of y (the symmetric-allowed
+one against the generator's mirror ground truth); the limb-swap rate is the share of lateral
+vertices of y (side label ±1) mapped to the other side.
 
 Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
 reused by later runs, so a new model costs only its own half.
@@ -50,6 +53,28 @@ HUMAN_CLASSES = ("david", "michael", "victoria")
 def shape_class(name: str) -> str:
     """TOSCA class of a shape name: ``victoria12`` -> ``victoria``."""
     return re.sub(r"\d+$", "", name)
+
+
+def evenly_spaced(items: list, n: int) -> list:
+    """``n`` evenly spaced items (all when ``n`` is 0 or at least ``len(items)``)."""
+    if n <= 0 or n >= len(items):
+        return list(items)
+    return items[:: max(1, len(items) // n)][:n]
+
+
+def class_subset(pairs: list[tuple[str, str]], fraction: float) -> list[tuple[str, str]]:
+    """``max(1, round(fraction · n_c))`` evenly spaced pairs of each class (``n_c`` its pairs), the
+    human classes first, so that an interrupted run has covered them."""
+    by_class: dict[str, list[tuple[str, str]]] = {}
+    for p in pairs:
+        by_class.setdefault(shape_class(p[0]), []).append(p)
+    order = sorted(by_class, key=lambda c: (c not in HUMAN_CLASSES, c))
+    chosen = []
+    for c in order:
+        members = by_class[c]
+        n = min(len(members), max(1, round(fraction * len(members))))
+        chosen += [members[int(i)] for i in np.unique(np.round(np.linspace(0, len(members) - 1, n)).astype(int))]
+    return chosen
 
 
 def descriptor_key(model_path: str | None) -> str:
@@ -144,7 +169,7 @@ def synthetic_human_jobs(n: int, cache_dir: str | None):
     from torch_fmaps.synthetic.dataset import SyntheticPairDataset
     from train.unsupervised import validation_points
 
-    config = replace(PairConfig(), n_verts=5000, kinds=("human",))
+    config = replace(PairConfig(), kinds=("human",), human_n_verts=(4500, 5500))
     seeds = range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + n)
     dataset = SyntheticPairDataset(seeds, config, cache_dir=None if cache_dir is None else Path(cache_dir) / "synthetic")
 
@@ -152,8 +177,9 @@ def synthetic_human_jobs(n: int, cache_dir: str | None):
         def build():
             pair = dataset.pair(i)
             gt_y = validation_points(pair.y.n_verts, SYNTHETIC_POINTS, pair.seed)
-            sides = getattr(pair, "side_x", None), getattr(pair, "side_y", None)
-            return pair.x, pair.y, (pair.p2p_yx[gt_y], gt_y), None, None if sides[0] is None else sides
+            sym = None if pair.p2p_sym_yx is None else pair.p2p_sym_yx[gt_y]
+            sides = None if pair.side_x is None else (pair.side_x, pair.side_y)
+            return pair.x, pair.y, (pair.p2p_yx[gt_y], gt_y), sym, sides
         return build
 
     return [(f"human{seed}", make(i)) for i, seed in enumerate(seeds)]
@@ -169,6 +195,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default=str(TOSCA))
     parser.add_argument("--pairs", type=int, default=32, help="evenly spaced TOSCA_r subset size (0 = all 284)")
+    parser.add_argument("--humans-plus", type=int, default=None, metavar="K",
+                        help="instead of --pairs: every pair of the human classes, then K evenly spaced "
+                             "pairs of the other classes")
+    parser.add_argument("--class-fraction", type=float, default=None, metavar="F",
+                        help="instead of --pairs: F of each class's pairs (at least one), evenly spaced, "
+                             "the human classes first")
     parser.add_argument("--model", default=None, help="checkpoint (default: the shipped model)")
     parser.add_argument("--descriptors", default="wks,learned", help="comma list of wks, learned")
     parser.add_argument("--adapt", type=int, default=0, help="also run with this many adaptation steps")
@@ -177,12 +209,20 @@ def main() -> None:
     parser.add_argument("--cache", default=None, help="spectral/geodesic cache directory")
     parser.add_argument("--out", default="out")
     parser.add_argument("--results", default=None, help="per-pair results store (default OUT/learned_results.pt)")
+    parser.add_argument("--merge", nargs="*", default=[], metavar="FILE",
+                        help="also read these results stores (e.g. the shards' own) before running")
+    parser.add_argument("--shard", default=None, metavar="I/N",
+                        help="run only every N-th pair from the I-th (0-based; give each shard its own "
+                             "--results, then --merge them) and print no tables")
     parser.add_argument("--per-pair", action="store_true", help="also print each pair's error x100")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = Path(args.results) if args.results else out / "learned_results.pt"
     results = load_results(results_path)
+    for extra in args.merge:
+        for key, store in load_results(Path(extra)).items():
+            results.setdefault(key, {}).update(store)
 
     config = MatchConfig()
     model_path = str(SHIPPED_MODEL) if args.model is None else args.model
@@ -205,8 +245,13 @@ def main() -> None:
     if Path(args.data, "off").is_dir():
         dataset = ShapeDataset(args.data)
         pairs = dataset.pairs
-        if args.pairs:
-            pairs = pairs[:: max(1, len(pairs) // args.pairs)][: args.pairs]
+        if args.humans_plus is not None:
+            others = [p for p in pairs if shape_class(p[0]) not in HUMAN_CLASSES]
+            pairs = [p for p in pairs if shape_class(p[0]) in HUMAN_CLASSES] + evenly_spaced(others, args.humans_plus)
+        elif args.class_fraction is not None:
+            pairs = class_subset(pairs, args.class_fraction)
+        elif args.pairs:
+            pairs = evenly_spaced(pairs, args.pairs)
         sections.append(("TOSCA_r", tosca_jobs(dataset, pairs), lambda n: shape_class(n.split("-")[0])))
     else:
         print(f"{args.data} not found: no TOSCA_r")
@@ -215,11 +260,16 @@ def main() -> None:
                          lambda n: "human"))
 
     for title, jobs, group in sections:
+        if args.shard:
+            i, n = (int(v) for v in args.shard.split("/"))
+            jobs = jobs[i::n]
         stores = {}
         for label, (key, cfg, descriptor) in runs.items():
             store = results.setdefault(key, {})
             run_pairs(jobs, descriptor, cfg, args.cache, store, results, results_path, f"{title}, {label}")
             stores[label] = {name: store[name] for name, _ in jobs}
+        if args.shard:
+            continue
         names = [name for name, _ in jobs]
         print(f"\n{title}: {len(names)} pairs, k = {config.k} -> ZoomOut {config.k_final}")
         rows = [summary_row(label, list(st.values())) for label, st in stores.items()]
