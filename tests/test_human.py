@@ -237,3 +237,26 @@ def test_phenotype_noise_changes_the_body_not_the_mapping_quality():
     assert not torch.allclose(noisy.y.verts, clean.y.verts)
     g = noisy.geodesic_distortion(n_samples=30)
     assert g.correlation > 0.9
+
+
+@pytest.mark.anny
+def test_export_writes_human_classes_with_mirrored_ground_truth(tmp_path):
+    from torch_fmaps.data import ShapeDataset, shape_class
+    from torch_fmaps.synthetic.export import export_dataset
+
+    out = export_dataset(tmp_path / "humans", 1, seed=3, config=HUMAN, sheet=False, progress=False)
+    ds = ShapeDataset(out)
+    (a, b), = ds.pairs
+    assert a.startswith("human_") and shape_class(a) == shape_class(b)
+    pair = ds.pair(a, b)
+    assert pair.sym_gt_x is not None and pair.sym_gt_x.shape == pair.gt_x.shape
+    np.testing.assert_array_equal(pair.gt_x.numpy(), np.arange(pair.mesh_x.n_verts))  # x is shape 0
+    # on shape 0 the mirrored ground truth is a map of x to itself that swaps the sides: moved
+    # almost everywhere, and an involution up to the rounding of two nearest-vertex steps
+    sym = pair.sym_gt_x.numpy()
+    verts = pair.mesh_x.verts.numpy()
+    edges, _ = unique_edges(pair.mesh_x.faces.numpy())
+    edge = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1).mean()
+    assert np.mean(np.linalg.norm(verts[sym] - verts, axis=1) > 2 * edge) > 0.8
+    back = np.linalg.norm(verts[sym[sym]] - verts, axis=1)
+    assert np.median(back) < 0.5 * edge and np.quantile(back, 0.99) < 3 * edge

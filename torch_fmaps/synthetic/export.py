@@ -5,6 +5,8 @@ Layout (that of the TOSCA_r benchmark, so every reader of it understands)::
     OUT_DIR/off/<class><i>.off     meshes, i = 0 .. poses-1
     OUT_DIR/corres/<class><i>.vts  ground truth: one 1-based vertex index per line; row r of
                                    two shapes of a class is the same point of the creature
+    OUT_DIR/corres/<class><i>.sym.vts  humans only: the mirrored ground truth (row r: the vertex
+                                   at the mirror image, left and right swapped, of row r's point)
     OUT_DIR/test_pairs.txt         tab-separated pairs of shape names, all pairs of each class
     OUT_DIR/synthetic.json         configuration, seeds, kinds and per-shape distortion
     OUT_DIR/contact_sheet.png      up to 16 shapes (optional)
@@ -64,6 +66,11 @@ def export_creature(out_dir: str | os.PathLike, seed: int, config: PairConfig,
                      name=shape_name).save(out / "off" / f"{shape_name}.off")
         rows = np.arange(len(reference.verts)) if i == 0 else ground_truth(shape, reference)[0]
         _write_text(out / "corres" / f"{shape_name}.vts", "".join(f"{r + 1}\n" for r in rows))
+        if hasattr(shape, "body_rest"):  # a human: Anny's template is left-right symmetric
+            from .human import human_mirror_p2p
+
+            mirrored = human_mirror_p2p(shape, reference)
+            _write_text(out / "corres" / f"{shape_name}.sym.vts", "".join(f"{r + 1}\n" for r in mirrored))
         names.append(shape_name)
     return {"seed": seed, "class": name, "kind": creature.kind, "shapes": names,
             "n_verts": [int(len(s.verts)) for s in shapes],

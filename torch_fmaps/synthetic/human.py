@@ -47,7 +47,7 @@ ANNY_TO_LIBRARY = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 #: truth is found.
 REMESH_POSE = {"hip_abduct": -12.0, "shoulder_abduct": -15.0, "elbow": -25.0}
 #: Remeshing attempts (fresh jitter) before giving up.
-REMESH_ATTEMPTS = 4
+REMESH_ATTEMPTS = 10
 #: Side weight (right minus left skinning weight) beyond which a point is on a side.
 SIDE_THRESHOLD = 0.5
 #: Body-side labels.
