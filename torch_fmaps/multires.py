@@ -110,25 +110,36 @@ def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidate
     Args:
         points: ``(n, 3)`` positions (e.g. the original vertices of a simplified mesh).
         proxy: the surface to project on (``m`` faces).
-        n_candidates: faces tried per point, those with the nearest centroids (``O(n log m)``);
-            12 is exact on decimated meshes up to rare slivers, where the error is a fraction of
-            an edge length.
+        n_candidates: faces considered per point, those with the nearest centroids
+            (``O(n log m)``); each is projected on exactly only when its bounding sphere comes
+            closer than the nearest centroid's face (about 5 of 12 on decimated meshes). 12 is exact
+            on decimated meshes up to rare slivers, where the error is a fraction of an edge.
 
     Returns:
         :class:`SurfaceProjection` of the ``n`` points.
     """
     pts = np.asarray(torch.as_tensor(points, dtype=torch.float64))
+    n = pts.shape[0]
     verts, faces = proxy.verts.numpy(), proxy.faces.numpy()
     tri = verts[faces]  # (m, 3, 3)
+    centroids = tri.mean(axis=1)
+    radius = np.linalg.norm(tri - centroids[:, None], axis=2).max(axis=1)  # (m,) bounding sphere
     m = min(n_candidates, faces.shape[0])
-    _, cand = cKDTree(tri.mean(axis=1)).query(pts, k=m)
-    cand = cand.reshape(pts.shape[0], m)
-    flat = cand.ravel()
-    sq, bary = _closest_on_triangles(np.repeat(pts, m, axis=0), tri[flat, 0], tri[flat, 1], tri[flat, 2])
-    best = sq.reshape(-1, m).argmin(axis=1)
-    rows = np.arange(pts.shape[0]) * m + best
-    return SurfaceProjection(torch.from_numpy(cand[np.arange(pts.shape[0]), best].astype(np.int64)),
-                             torch.from_numpy(bary[rows]), torch.from_numpy(np.sqrt(sq[rows])))
+    centre_dist, cand = cKDTree(centroids).query(pts, k=m)
+    centre_dist, cand = centre_dist.reshape(n, m), cand.reshape(n, m)
+    # exact on the nearest centroid's face, then only on faces whose bounding sphere comes closer
+    sq = np.full((n, m), np.inf)
+    bary = np.zeros((n, m, 3))
+    sq[:, 0], bary[:, 0] = _closest_on_triangles(pts, *(tri[cand[:, 0], c] for c in range(3)))
+    row, slot = np.nonzero(centre_dist - radius[cand] < np.sqrt(sq[:, :1]))
+    keep = slot > 0
+    row, slot = row[keep], slot[keep]
+    face = cand[row, slot]
+    sq[row, slot], bary[row, slot] = _closest_on_triangles(pts[row], *(tri[face, c] for c in range(3)))
+    best = sq.argmin(axis=1)
+    rows = np.arange(n)
+    return SurfaceProjection(torch.from_numpy(cand[rows, best].astype(np.int64)),
+                             torch.from_numpy(bary[rows, best]), torch.from_numpy(np.sqrt(sq[rows, best])))
 
 
 # --------------------------------------------------------------------- proxies
