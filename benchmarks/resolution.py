@@ -15,7 +15,8 @@ row for row. Errors: strict mean geodesic error ×100 on x (heat method, DESIGN.
 geodesic rows cached on disk under ``--cache``.
 
 Each match runs in a fresh process without a spectral cache (cold), so peak RSS is that of one
-match; the stage times are ``MatchResult.timings``.
+match; the stage times are ``MatchResult.timings`` (wall clock), beside the process CPU time of
+the match (on a shared machine the wall clock also counts other people's work).
 
     python benchmarks/resolution.py --classes cat,dog --max-pairs 1 --descriptor wks
     python benchmarks/resolution.py                      # all classes, both descriptors
@@ -59,9 +60,11 @@ def _worker(argv: list[str]) -> None:
     x_path, y_path, descriptor, max_verts, out = argv
     model = load_default_model() if descriptor == "learned" else None
     mesh_x, mesh_y = TriangleMesh.load(x_path), TriangleMesh.load(y_path)
+    cpu = time.process_time()
     result = match(mesh_x, mesh_y, config=replace(MatchConfig(), max_verts=int(max_verts)), descriptor=model)
+    cpu = time.process_time() - cpu
     np.save(out, result.p2p_yx.numpy())
-    print(json.dumps({"timings": result.timings, "peak_rss_mb": peak_rss_mb()}))
+    print(json.dumps({"timings": result.timings, "cpu_s": cpu, "peak_rss_mb": peak_rss_mb()}))
 
 
 class GroundTruth:
@@ -199,14 +202,15 @@ def _report(records: list[dict], descriptors: list[str], classes: list[str], max
                 continue
             sizes = f"{_mean([r['n_x'] for r in sel]) / 1e3:.1f}k-{_mean([r['n_y'] for r in sel]) / 1e3:.1f}k"
             rows.append([g, sizes] + [_mean([r["timings"].get(s, 0.0) for r in sel]) for s in STAGES]
-                        + [max(r["peak_rss_mb"] for r in sel)])
-        print_table(["group", "mean size"] + list(STAGES) + ["peak RSS MB"], rows)
+                        + [_mean([r.get("cpu_s", float("nan")) for r in sel]), max(r["peak_rss_mb"] for r in sel)])
+        print_table(["group", "mean size"] + list(STAGES) + ["CPU s", "peak RSS MB"], rows)
     largest = [r for r in ok if r["n_x"] > 50000 or r["n_y"] > 50000]
     if largest:
         print("\n### matches with a 52k side: seconds by stage, peak RSS")
-        print_table(["descriptor", "pair", "group", "size"] + list(STAGES) + ["peak RSS MB"],
+        print_table(["descriptor", "pair", "group", "size"] + list(STAGES) + ["CPU s", "peak RSS MB"],
                     [[r["descriptor"], f"{r['x']}-{r['y']}", r["group"], f"{r['n_x']}-{r['n_y']}"]
-                     + [r["timings"].get(s, 0.0) for s in STAGES] + [r["peak_rss_mb"]] for r in largest])
+                     + [r["timings"].get(s, 0.0) for s in STAGES] + [r.get("cpu_s", float("nan")), r["peak_rss_mb"]]
+                     for r in largest])
 
 
 def _plot(records: list[dict], descriptors: list[str], classes: list[str], path: str) -> None:
