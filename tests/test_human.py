@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -51,6 +52,28 @@ def test_missing_anny_says_how_to_install(monkeypatch):
     monkeypatch.setattr(human_body, "_BODY", [])
     with pytest.raises(ImportError, match=r'pip install -e "\.\[humans\]"'):
         make_pair(0, HUMAN)
+
+
+def test_first_build_of_the_anny_cache_is_announced(monkeypatch, capsys):
+    from torch_fmaps.synthetic import human_body
+
+    class SlowAnny:  # stands in for the anny module while it builds its cache
+        @staticmethod
+        def Anny(skinning_method: str):
+            time.sleep(1.5)
+            return f"model ({skinning_method})"
+
+    class BrokenAnny:
+        @staticmethod
+        def Anny(skinning_method: str):
+            raise OSError("disk full")
+
+    monkeypatch.setattr(human_body, "_anny_cache_is_empty", lambda: True)
+    assert human_body._build_model(SlowAnny) == "model (lbs)"
+    err = capsys.readouterr().err
+    assert "once per machine" in err and "anny cache" in err and "elapsed" in err
+    with pytest.raises(OSError, match="disk full"):  # an error in the build reaches the caller
+        human_body._build_model(BrokenAnny)
 
 
 def test_unknown_family_is_refused():

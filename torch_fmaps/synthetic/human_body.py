@@ -41,10 +41,12 @@ def _import_anny():
 
 def _anny_cache_is_empty() -> bool:
     """No built model data in anny's cache directory yet (the next ``anny.Anny()`` builds it)."""
+    from anny.models.model_data import CURRENT_DATA_VERSION
     from anny.paths import get_anny_cache_path
 
     root = get_anny_cache_path()
-    return root is None or not any(Path(root).glob("*/build_compact_model_data_*.safetensors"))
+    return root is None or not any(
+        (Path(root) / f"v{CURRENT_DATA_VERSION}").glob("build_compact_model_data_*.safetensors"))
 
 
 def _build_model(anny) -> Any:
