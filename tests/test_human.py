@@ -271,6 +271,7 @@ def test_human_pairs_are_cached_with_sides(tmp_path, human_pair):
 
 @pytest.mark.anny
 def test_phenotype_noise_changes_the_body_not_the_mapping_quality():
+    pytest.importorskip("anny")
     noisy = make_pair(5, replace(HUMAN, noise=0.15))
     clean = make_pair(5, HUMAN)
     assert not torch.allclose(noisy.y.verts, clean.y.verts)
@@ -280,6 +281,7 @@ def test_phenotype_noise_changes_the_body_not_the_mapping_quality():
 
 @pytest.mark.anny
 def test_export_writes_human_classes_with_mirrored_ground_truth(tmp_path):
+    pytest.importorskip("anny")
     from torch_fmaps.data import ShapeDataset, shape_class
     from torch_fmaps.synthetic.export import export_dataset
 
