@@ -299,7 +299,7 @@ def run_paper(args, dataset, pairs, evaluate: Evaluator) -> dict:
             records.append(rec)
             print(f"[{i + 1}/{len(pairs)}] {nx}→{ny} elapsed {time.perf_counter() - t_start:.0f} s", flush=True)
             continue
-        res = timed_match(pair.mesh_x, pair.mesh_y, default)
+        res = timed_match(pair.mesh_x, pair.mesh_y, default, descriptor="wks")
         t_ours = res.timings["total"]
         e_ours = evaluate(pair, res.p2p_yx)
         ours.add(e_ours, t_ours, **{f"{k}_s": res.timings[k] for k in ("basis", "descriptors", "solve", "refine")})
@@ -449,7 +449,8 @@ def run_sweep(args, dataset, pairs, evaluate: Evaluator) -> dict:
     for i, (nx, ny) in enumerate(pairs):
         pair = dataset.pair(nx, ny)
         for name, cfg in configs:
-            res = match(pair.mesh_x, pair.mesh_y, config=cfg, basis_x=bases[nx], basis_y=bases[ny])
+            res = match(pair.mesh_x, pair.mesh_y, config=cfg, descriptor="wks", basis_x=bases[nx],
+                        basis_y=bases[ny])
             tm = res.timings
             rows[name].add(evaluate(pair, res.p2p_yx), tm["total"] - tm["basis"],
                            init_x100=evaluate(pair, res.p2p_yx_init).strict_x100)

@@ -67,6 +67,22 @@ def _wks_terms(mesh_x, mesh_y, basis_x, basis_y, p2ps, k=50, n_channels=32):
     return out
 
 
+def _spectral_terms(basis_x, basis_y, p2ps, k):
+    """Per map: the Laplacian commutativity ``‖C Λ_x − Λ_y C‖² / ‖Λ C‖²`` and orthogonality
+    ``‖CᵀC − I‖² / k`` of its functional map at size k (both 0 for an isometry)."""
+    from torch_fmaps.pointwise import p2p_to_fmap
+
+    bx, by = basis_x.truncate(k), basis_y.truncate(k)
+    out = []
+    for p2p in p2ps:
+        C = p2p_to_fmap(p2p.long(), bx, by)
+        lam_x, lam_y = bx.evals / bx.evals[-1], by.evals / by.evals[-1]
+        lap = float((C * lam_x - lam_y[:, None] * C).square().sum() / (lam_y[:, None] * C).square().sum())
+        ortho = float((C.T @ C - torch.eye(k, dtype=C.dtype)).square().sum() / k)
+        out.append((lap, ortho))
+    return out
+
+
 def _mirror_candidate(rec, mesh_x, data):
     """The learned map followed by x's left-right symmetry (TOSCA_r ``.sym.vts``), and its
     per-point strict errors: an exact mirror image of a good map, the failure to catch."""
@@ -120,17 +136,30 @@ def score_records(path: str, k_smooths=(10, 20, 30, 60, 100), data: str | None =
                "crit": defaultdict(list), "seconds": defaultdict(float)}
         for ks in k_smooths:
             t0 = time.perf_counter()
-            scorer = MapScorer(mx, my, by, k_smooth=ks)
+            scorer = MapScorer(mx, my, bx, by, k_smooth=ks)
             s = [scorer.score(p) for p in p2ps]
             row["seconds"][f"orient{ks}"] = time.perf_counter() - t0
             row["crit"][f"orient{ks}"] = [x.orientation for x in s]
             row["crit"]["orient_raw"] = [x.orientation_raw for x in s]
             row["crit"]["coverage"] = [x.coverage for x in s]
         t0 = time.perf_counter()
+        scorer = MapScorer(mx, my, bx, by)  # the defaults, on the maps before ZoomOut
+        inits = [rec["candidates"][n]["p2p_yx_init"].long() for n in rec["candidates"]]
+        row["crit"]["score_before_zoomout"] = [scorer.score(p).score for p in inits]
+        row["crit"]["score_before_zoomout"] += [float("-inf")] * (len(names) - len(inits))
+        row["crit"]["score"] = [scorer.score(p).score for p in p2ps]
+        row["seconds"]["score"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
         terms = _wks_terms(mx, my, bx, by, p2ps)
         row["seconds"]["wks_orient"] = time.perf_counter() - t0
         row["crit"]["wks_orient"] = [-t[0] for t in terms]  # higher is better throughout
         row["crit"]["wks_desc"] = [-t[1] for t in terms]
+        t0 = time.perf_counter()
+        for k in (30, 60):
+            lap, ortho = zip(*_spectral_terms(bx, by, p2ps, k))
+            row["crit"][f"lapcomm{k}"] = [-v for v in lap]
+            row["crit"][f"ortho{k}"] = [-v for v in ortho]
+        row["seconds"]["spectral"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         row["crit"]["distortion"] = [-d for d in _distortion(mx, my, p2ps)]
         row["seconds"]["distortion"] = time.perf_counter() - t0
@@ -151,7 +180,7 @@ def _criterion(row, crit: str) -> list[float]:
     return row["crit"][crit]
 
 
-DERIVED = ("orient30+0.5*distortion", "orient60+0.5*distortion", "orient30+1*coverage")
+DERIVED = ("orient30+0.5*distortion", "orient30+1*coverage", "orient30+1*lapcomm30", "orient30+2*lapcomm30", "orient60+1*lapcomm30", "orient30+1*ortho30", "orient_raw+1*lapcomm30")
 
 
 def report(rows: list[dict], title: str, subset: tuple[str, ...]) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import io
+from dataclasses import replace
 import time
 from pathlib import Path
 
@@ -52,11 +53,17 @@ def _pairs(args):
     lo, hi = (int(s) for s in args.seeds.split("-"))
     kinds = tuple(args.kinds.split(","))
 
+    config = PairConfig(n_verts=args.n_verts, kinds=kinds)
+    if kinds == ("human",):  # the anny family: about 5k vertices, as in benchmarks/learned.py
+        config = replace(config, human_n_verts=(int(0.9 * args.n_verts), int(1.1 * args.n_verts)))
+
     def synth():
         for seed in range(lo, hi):
-            pair = make_pair(seed, PairConfig(n_verts=args.n_verts, kinds=kinds))
+            pair = make_pair(seed, config)
             gt_y = farthest_point_sampling(pair.y.verts, args.gt_points)
-            yield f"seed{seed}", pair.kind, pair.x, pair.y, pair.p2p_yx[gt_y], gt_y, None
+            sym = getattr(pair, "p2p_sym_yx", None)
+            yield (f"seed{seed}", pair.kind, pair.x, pair.y, pair.p2p_yx[gt_y], gt_y,
+                   None if sym is None else sym[gt_y])
 
     return hi - lo, synth()
 

@@ -29,7 +29,7 @@ def permuted_pair():
 
 def test_pipeline_recovers_exact_permutation(permuted_pair):
     mesh_x, mesh_y, perm = permuted_pair
-    result = match(mesh_x, mesh_y, config=SMALL, gt=(perm, torch.arange(mesh_y.n_verts)))
+    result = match(mesh_x, mesh_y, config=SMALL, descriptor="wks", gt=(perm, torch.arange(mesh_y.n_verts)))
     # vertex j of y is vertex perm[j] of x
     assert torch.equal(result.p2p_yx, perm)
     assert result.errors.strict_x100 == 0.0
@@ -39,7 +39,7 @@ def test_pipeline_recovers_exact_permutation(permuted_pair):
 def test_pipeline_without_zoomout_and_orientation(permuted_pair):
     mesh_x, mesh_y, perm = permuted_pair
     cfg = replace(SMALL, zoomout=False, w_orient=0.0)
-    result = match(mesh_x, mesh_y, config=cfg)
+    result = match(mesh_x, mesh_y, config=cfg, descriptor="wks")
     assert result.C_xy.shape == (20, 20)
     assert (result.p2p_yx == perm).float().mean() > 0.95
 
@@ -49,13 +49,13 @@ def test_float32_solve_agrees_with_float64(permuted_pair):
     round-off: same C to 1e-3 of its norm, same point map; an unknown dtype is refused."""
     mesh_x, mesh_y, _ = permuted_pair
     cfg = replace(SMALL, zoomout=False)
-    r64 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float64"))
-    r32 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float32"))
+    r64 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float64"), descriptor="wks")
+    r32 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float32"), descriptor="wks")
     assert r32.C_xy.dtype == torch.float64
     assert torch.linalg.norm(r32.C_xy - r64.C_xy) < 1e-3 * torch.linalg.norm(r64.C_xy)
     assert (r32.p2p_yx == r64.p2p_yx).float().mean() > 0.99
     with pytest.raises(tf.ShapeError, match="solve_dtype must be"):
-        match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float16"))
+        match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float16"), descriptor="wks")
 
 
 def _write_pair(tmp_path, permuted_pair):
@@ -82,6 +82,7 @@ def test_cli_match_end_to_end(tmp_path, permuted_pair, capsys):
     assert [int(s) for s in lines] == perm.tolist()
     printed = capsys.readouterr().out
     assert "mean geodesic error x100: 0.00" in printed and "timings: basis" in printed
+    assert "safeguard: picked " in printed  # the default runs both candidates and says which it kept
     assert png.stat().st_size > 10_000
 
 
@@ -155,7 +156,7 @@ def test_cli_synth_then_eval_and_demo(tmp_path, capsys):
 
 def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
     """The package carries its trained model (small, versioned, with its training recipe), and
-    ``torch-fmaps match`` uses it unless ``--descriptor wks`` is given."""
+    ``torch-fmaps match`` runs it beside WKS (``auto``, the safeguard) unless told otherwise."""
     from torch_fmaps import cli
     from torch_fmaps.nn.model import SHIPPED_MODEL, load_default_model
 
@@ -164,7 +165,7 @@ def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
     assert not model.training
     meta = model.meta  # the recipe travels with the weights: train/configs/front_back.yaml, best step
     assert meta["config"]["data"]["train_seeds"] == [0, 400] and meta["step"] == meta["val"]["step"]
-    assert cli.DEFAULT_DESCRIPTOR == "learned"
+    assert cli.DEFAULT_DESCRIPTOR == "auto"
     mesh_x, mesh_y, perm = permuted_pair
     result = match(mesh_x, mesh_y, config=SMALL, descriptor=model, gt=(perm, torch.arange(mesh_y.n_verts)))
     assert result.errors.strict_x100 < 1.0  # intrinsic: an isometric copy is matched exactly
@@ -189,12 +190,12 @@ def test_pipeline_is_invariant_to_the_shapes_scale(permuted_pair, scale):
     # units differ (mm vs m): the map must not change (before unit-area matching, 2.0 gave 49 error x100)
     mesh_x, mesh_y, perm = permuted_pair
     big_y = mesh_y.scaled(scale)
-    assert torch.equal(match(mesh_x, big_y, config=SMALL).p2p_yx, perm)
+    assert torch.equal(match(mesh_x, big_y, config=SMALL, descriptor="wks").p2p_yx, perm)
     given = tf.SpectralBasis.from_mesh(big_y, SMALL.k_final)  # a basis of the mesh as given
-    assert torch.equal(match(mesh_x, big_y, config=SMALL, basis_y=given).p2p_yx, perm)
+    assert torch.equal(match(mesh_x, big_y, config=SMALL, descriptor="wks", basis_y=given).p2p_yx, perm)
     # keeping the relative size is invariant to a common scale of both shapes
     keep = replace(SMALL, unit_area=False)
-    assert torch.equal(match(mesh_x.scaled(scale), big_y, config=keep).p2p_yx, perm)
+    assert torch.equal(match(mesh_x.scaled(scale), big_y, config=keep, descriptor="wks").p2p_yx, perm)
 
 
 def test_basis_scaled_is_the_basis_of_the_scaled_mesh(permuted_pair):

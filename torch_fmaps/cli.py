@@ -12,9 +12,11 @@ from typing import Iterator, Sequence
 
 from .errors import TorchFmapsError
 
-#: Descriptor of ``match``/``demo``/``eval`` when none is asked for: the shipped model (trained on
-#: procedural shapes only; on 32 TOSCA_r test pairs 4.48 strict error x100 against WKS's 5.88).
-DEFAULT_DESCRIPTOR = "learned"
+#: Descriptor of ``match``/``demo``/``eval`` when none is asked for, the same as ``tf.match``'s:
+#: ``auto`` runs the shipped model and WKS and keeps the map that scores best without ground truth
+#: (:mod:`torch_fmaps.safeguard`), since the model alone maps limbs of real human scans onto their
+#: mirror twins.
+DEFAULT_DESCRIPTOR = "auto"
 #: Seed of ``demo``'s pair: a humanoid held out from training (seeds 0-399) and validation
 #: (100000-100015) of the shipped model, the one shown in docs/img/synthetic_contact_sheet.png.
 DEMO_SEED = 1002
@@ -73,10 +75,12 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--laplacian", choices=["cotan", "robust"], default=d.laplacian,
                    help="Laplacian of the eigenbases: cotangent weights, or the robust intrinsic-Delaunay / "
                         f"tufted-cover one (default {d.laplacian})")
-    p.add_argument("--descriptor", choices=["learned", "wks"], default=DEFAULT_DESCRIPTOR,
-                   help="per-vertex descriptor: the shipped model trained on procedural shapes, or the "
-                        f"axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
-    p.add_argument("--model", default=None, help="descriptor model checkpoint (default: the shipped one)")
+    p.add_argument("--descriptor", choices=["auto", "learned", "wks"], default=DEFAULT_DESCRIPTOR,
+                   help="per-vertex descriptor: auto = both of the others, keeping the map that scores "
+                        "best without ground truth (it sees mirror maps); learned = the shipped model "
+                        f"trained on procedural shapes; wks = the axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
+    p.add_argument("--model", default=None,
+                   help="descriptor model checkpoint instead of the shipped one (with auto: it and WKS)")
     p.add_argument("--adapt", type=int, default=0, metavar="STEPS",
                    help="test-time adaptation steps of the learned model on the pair (default 0)")
     p.add_argument("--keep-relative-scale", action="store_true",
@@ -105,17 +109,25 @@ def _config(args: argparse.Namespace):
 
 
 def _descriptor(args: argparse.Namespace):
-    """``None`` (WKS) or the descriptor model the options ask for."""
-    if args.descriptor == "wks" and args.model is None:
+    """What ``match(descriptor=...)`` gets for the options: a name, a model, or candidates."""
+    if args.descriptor == "wks":
         if args.adapt:
             raise TorchFmapsError("--adapt needs a learned descriptor; drop --descriptor wks.")
-        return None
-    from .nn.model import DescriptorModel, load_default_model
+        if args.model is not None:
+            raise TorchFmapsError("--model is a learned descriptor; drop --descriptor wks to use it.")
+        return "wks"
+    if args.model is None:
+        return args.descriptor
+    from .nn.model import DescriptorModel
 
-    return load_default_model() if args.model is None else DescriptorModel.load(args.model).eval()
+    model = DescriptorModel.load(args.model).eval()
+    return {"learned": model, "wks": None} if args.descriptor == "auto" else model
 
 
 def _print_result(result, label: str = "") -> None:
+    if result.candidates:
+        scores = ", ".join(f"{name} {s.score:.3f}" for name, s in result.candidates.items())
+        print(f"{label}safeguard: picked {result.picked} (orientation-aware score, higher is better: {scores})")
     stages = ", ".join(f"{name} {sec:.2f} s" for name, sec in result.timings.items())
     print(f"{label}timings: {stages}")
     if result.errors is not None:

@@ -11,7 +11,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Literal
+from typing import Callable, Literal, Mapping, NamedTuple, Union
 
 import torch
 
@@ -20,15 +20,23 @@ from .errors import ShapeError
 from .fmap import CommutativeFMapLayer
 from .mesh import TriangleMesh
 from .nn.adapt import adapt
-from .nn.model import DescriptorModel
+from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .multires import check_budget, lift_map, lift_nearest, make_proxy
 from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
 from .prepare import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy, PreparedMesh, input_map, prepare_pair
+from .safeguard import MapScorer, MapScores, pick_best
 from .spectral import SpectralBasis
 
 #: A descriptor function: ``(mesh, basis) -> (n, P)`` per-vertex channels.
 DescriptorFn = Callable[[TriangleMesh, SpectralBasis], torch.Tensor]
+#: Named descriptors of :func:`match`: ``"auto"`` (the safeguard: the shipped model and WKS, the
+#: map that scores best without ground truth is kept), ``"learned"`` (the shipped model), ``"wks"``.
+DESCRIPTOR_NAMES = ("auto", "learned", "wks")
+#: What ``match(descriptor=...)`` takes: a name, a function, a model, ``None`` (WKS), or a mapping
+#: ``{name: descriptor}`` of candidates for the safeguard.
+DescriptorSpec = Union[str, DescriptorFn, DescriptorModel, None,
+                       Mapping[str, Union[DescriptorFn, DescriptorModel, None]]]
 
 
 @dataclass(frozen=True)
@@ -103,6 +111,9 @@ class MatchResult:
         timings: seconds per stage (``basis``, ``descriptors``, ``solve``, ``refine``, ``total``).
         errors: geodesic errors of ``p2p_yx`` when ground truth was given.
         errors_init: the same for ``p2p_yx_init``.
+        picked: name of the candidate descriptor whose map this is (``"learned"``, ``"wks"``, ...).
+        candidates: ground-truth-free scores of each candidate that ran, by name (empty when only
+            one descriptor was asked for); the picked one has the highest ``score``.
         prepared: the meshes the solve saw (:class:`~torch_fmaps.prepare.PreparedMesh` of x and
             y, with their repair notes); ``C_xy`` and ``C_xy_init`` are in their bases.
     """
@@ -114,6 +125,8 @@ class MatchResult:
     timings: dict[str, float] = field(default_factory=dict)
     errors: MapErrors | None = None
     errors_init: MapErrors | None = None
+    picked: str = ""
+    candidates: dict[str, MapScores] = field(default_factory=dict)
     prepared: tuple[PreparedMesh, PreparedMesh] | None = None
 
 
@@ -177,12 +190,86 @@ def _infer(model: DescriptorModel, ops: tuple) -> tuple[torch.Tensor, torch.Tens
         model.train(was_training)
 
 
+class _CandidateMap(NamedTuple):
+    C_xy_init: torch.Tensor
+    p2p_yx_init: torch.Tensor
+    C_xy: torch.Tensor
+    p2p_yx: torch.Tensor
+
+
+def _candidates(descriptor: "DescriptorSpec", cfg: MatchConfig) -> dict[str, DescriptorFn | DescriptorModel]:
+    """The named descriptors ``match`` tries: ``"auto"`` = the shipped model and WKS."""
+    if isinstance(descriptor, Mapping):
+        if not descriptor:
+            raise ShapeError("descriptor: an empty mapping of candidates; give at least one.")
+        return {str(name): wks_descriptor(cfg.n_descriptors) if d is None else d for name, d in descriptor.items()}
+    if isinstance(descriptor, str):
+        if descriptor not in DESCRIPTOR_NAMES:
+            raise ShapeError(f"descriptor must be one of {', '.join(map(repr, DESCRIPTOR_NAMES))}, a descriptor "
+                             f"function, a DescriptorModel or a mapping of them, got {descriptor!r}.")
+        named: dict[str, DescriptorFn | DescriptorModel] = {}
+        if descriptor in ("auto", "learned"):
+            named["learned"] = load_default_model()
+        if descriptor in ("auto", "wks"):
+            named["wks"] = wks_descriptor(cfg.n_descriptors)
+        return named
+    if descriptor is None:
+        return {"wks": wks_descriptor(cfg.n_descriptors)}
+    return {"model" if isinstance(descriptor, DescriptorModel) else "custom": descriptor}
+
+
+def _candidate_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
+                   meshes: tuple[TriangleMesh, TriangleMesh], bases: tuple[SpectralBasis, SpectralBasis],
+                   cache_dir: str | None, timer: _Timer) -> _CandidateMap:
+    """One descriptor's map: descriptors, the layer's solve at ``cfg.k``, then ZoomOut."""
+    mesh_x, mesh_y = meshes
+    basis_x, basis_y = bases
+    small_x, small_y = basis_x.truncate(cfg.k), basis_y.truncate(cfg.k)
+    t = time.perf_counter()
+    if isinstance(descriptor, DescriptorModel):
+        model = descriptor
+        ops = (model.operators(mesh_x, basis_x, cache_dir), model.operators(mesh_y, basis_y, cache_dir))
+        if cfg.adapt_steps > 0:
+            model = adapt(model, mesh_x, mesh_y, basis_x, basis_y, steps=cfg.adapt_steps, ops=ops)
+            t = timer.lap("adapt", t)
+        feat_x, feat_y = _infer(model, ops)
+    else:
+        with torch.no_grad():
+            feat_x, feat_y = descriptor(mesh_x, small_x), descriptor(mesh_y, small_y)
+    t = timer.lap("descriptors", t)
+
+    if cfg.solve_dtype not in ("auto", "float64", "float32"):
+        raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {cfg.solve_dtype!r}.")
+    learned = isinstance(descriptor, DescriptorModel)
+    solve_dtype = torch.float32 if cfg.solve_dtype == "float32" or (cfg.solve_dtype == "auto" and learned) \
+        else torch.float64
+    layer = CommutativeFMapLayer(w_desc=cfg.w_desc, w_lap=cfg.w_lap, w_comm=cfg.w_comm,
+                                 w_orient=cfg.w_orient, compute_dtype=solve_dtype)
+    with torch.no_grad():
+        C_init = layer(feat_x.double(), feat_y.double(), small_x, small_y, mesh_x=mesh_x, mesh_y=mesh_y)
+    p2p_init = fmap_to_p2p(C_init, small_x, small_y)
+    t = timer.lap("solve", t)
+
+    if cfg.zoomout and cfg.k_final > cfg.k:
+        subsample = None
+        if cfg.zoomout_samples and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.zoomout_samples:
+            subsample = (farthest_point_sampling(mesh_x.verts, cfg.zoomout_samples),
+                         farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples))
+        refined = zoomout(C_init, basis_x, basis_y, k_final=cfg.k_final, step=cfg.zoomout_step,
+                          subsample=subsample)
+        C_xy, p2p = refined.C_xy, refined.p2p_yx
+    else:
+        C_xy, p2p = C_init, p2p_init
+    t = timer.lap("refine", t)
+    return _CandidateMap(C_init, p2p_init, C_xy, p2p)
+
+
 def match(
     mesh_x: TriangleMesh,
     mesh_y: TriangleMesh,
     *,
     config: MatchConfig = MatchConfig(),
-    descriptor: DescriptorFn | DescriptorModel | None = None,
+    descriptor: DescriptorSpec = "auto",
     basis_x: SpectralBasis | None = None,
     basis_y: SpectralBasis | None = None,
     gt: tuple[torch.Tensor, torch.Tensor] | None = None,
@@ -197,9 +284,13 @@ def match(
     Args:
         mesh_x, mesh_y: the source and target shapes.
         config: pipeline settings (:class:`MatchConfig`).
-        descriptor: per-vertex channels, ``(mesh, basis) -> (n, P)`` (called on the unit-area
-            mesh and its basis), or a trained :class:`~torch_fmaps.nn.model.DescriptorModel`;
-            default WKS (``config.n_descriptors`` energies).
+        descriptor: ``"auto"`` (default): the shipped descriptor model and WKS both run, on
+            the same bases, and the map that scores best without ground truth is kept
+            (:mod:`torch_fmaps.safeguard`; it sees mirror maps); ``"learned"``: the shipped model;
+            ``"wks"`` or ``None``: WKS (``config.n_descriptors`` energies); or per-vertex channels
+            ``(mesh, basis) -> (n, P)`` (called on the unit-area mesh and its basis); or a trained
+            :class:`~torch_fmaps.nn.model.DescriptorModel`; or a mapping ``{name: descriptor}``
+            of candidates for the safeguard, tried in order.
         basis_x, basis_y: precomputed bases (of the meshes as given) with at least
             ``max(k, k_final)`` eigenpairs; not used for a mesh that needs repair.
         gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
@@ -240,50 +331,29 @@ def match(
     basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir)
     t = timer.lap("basis", t)
 
-    small_x, small_y = basis_x.truncate(cfg.k), basis_y.truncate(cfg.k)
-    if isinstance(descriptor, DescriptorModel):
-        model = descriptor
-        ops = (model.operators(mesh_x, basis_x, cache_dir), model.operators(mesh_y, basis_y, cache_dir))
-        if cfg.adapt_steps > 0:
-            model = adapt(model, mesh_x, mesh_y, basis_x, basis_y, steps=cfg.adapt_steps, ops=ops)
-            t = timer.lap("adapt", t)
-        feat_x, feat_y = _infer(model, ops)
-    else:
-        describe = descriptor or wks_descriptor(cfg.n_descriptors)
-        with torch.no_grad():
-            feat_x, feat_y = describe(mesh_x, small_x), describe(mesh_y, small_y)
-    t = timer.lap("descriptors", t)
-
-    if cfg.solve_dtype not in ("auto", "float64", "float32"):
-        raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {cfg.solve_dtype!r}.")
-    learned = isinstance(descriptor, DescriptorModel)
-    solve_dtype = torch.float32 if cfg.solve_dtype == "float32" or (cfg.solve_dtype == "auto" and learned) \
-        else torch.float64
-    layer = CommutativeFMapLayer(w_desc=cfg.w_desc, w_lap=cfg.w_lap, w_comm=cfg.w_comm,
-                                 w_orient=cfg.w_orient, compute_dtype=solve_dtype)
-    with torch.no_grad():
-        C_init = layer(feat_x.double(), feat_y.double(), small_x, small_y, mesh_x=mesh_x, mesh_y=mesh_y)
-    p2p_init = fmap_to_p2p(C_init, small_x, small_y)
-    t = timer.lap("solve", t)
-
-    if cfg.zoomout and cfg.k_final > cfg.k:
-        subsample = None
-        if cfg.zoomout_samples and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.zoomout_samples:
-            subsample = (farthest_point_sampling(mesh_x.verts, cfg.zoomout_samples),
-                         farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples))
-        refined = zoomout(C_init, basis_x, basis_y, k_final=cfg.k_final, step=cfg.zoomout_step,
-                          subsample=subsample)
-        C_xy, p2p = refined.C_xy, refined.p2p_yx
-    else:
-        C_xy, p2p = C_init, p2p_init
-    t = timer.lap("refine", t)
+    candidates = _candidates(descriptor, cfg)
+    # The safeguard: with several candidates, keep the one whose map scores best without ground
+    # truth (orientation-aware, so a mirror map loses; torch_fmaps.safeguard).
+    scorer = MapScorer(mesh_x, mesh_y, basis_x, basis_y) if len(candidates) > 1 else None
+    maps: dict[str, _CandidateMap] = {}
+    scores: dict[str, MapScores] = {}
+    for name, candidate in candidates.items():
+        maps[name] = _candidate_map(candidate, cfg, (mesh_x, mesh_y), (basis_x, basis_y), cache_dir, timer)
+        if scorer is not None:
+            t = time.perf_counter()
+            scores[name] = scorer.score(maps[name].p2p_yx)
+            timer.lap("safeguard", t)
+    names = list(scores)
+    picked = names[pick_best([scores[n] for n in names])] if scores else next(iter(maps))
+    C_init, p2p_init, C_xy, p2p = maps[picked]
+    t = time.perf_counter()
     if proxy_x is not None or proxy_y is not None:
         p2p = lift_map(C_xy, basis_x.evecs, basis_y.evecs, p2p, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
         p2p_init = lift_nearest(p2p_init, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
         t = timer.lap("lift", t)
 
     result = MatchResult(input_map(p2p, prep_x, prep_y), C_xy, C_init, input_map(p2p_init, prep_x, prep_y),
-                         prepared=(prep_x, prep_y))
+                         picked=picked, candidates=scores, prepared=(prep_x, prep_y))
     if gt is not None:
         # on prepared x (one surface: geodesics are defined), input ground truth lifted to it
         gt_x, gt_y = prep_x.lifted(gt[0]), gt[1]
@@ -323,7 +393,7 @@ class DatasetEvaluation:
 
 
 def evaluate_pairs(dataset, pairs: list[tuple[str, str]], *, config: MatchConfig = MatchConfig(),
-                   descriptor: DescriptorFn | DescriptorModel | None = None, cache_dir: str | None = None,
+                   descriptor: DescriptorSpec = "auto", cache_dir: str | None = None,
                    progress: bool = True) -> DatasetEvaluation:
     """Run :func:`match` on ``pairs`` of a :class:`~torch_fmaps.data.ShapeDataset` with a progress bar."""
     from tqdm.auto import tqdm

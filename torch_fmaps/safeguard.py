@@ -2,13 +2,21 @@
 
 A learned descriptor can fail on shapes unlike its training data, and its typical failure on
 bodies with a left-right symmetry is a *mirror* map: limbs land on their twins. Intrinsic scores
-(geodesic distortion, descriptor preservation, bijectivity) barely see it, since a reflection is
-an isometry. What sees it is orientation: a correct map between consistently (outward) oriented
-meshes keeps the orientation, a mirror map reverses it.
+(geodesic distortion, descriptor preservation, bijectivity, Laplacian commutativity) barely see
+it, since a reflection is an isometry. What sees it is orientation: a correct map between
+consistently (outward) oriented meshes keeps the orientation, a mirror map reverses it.
 
-:func:`orientation_score` transports each triangle of y through a low-pass filtered copy of the
-point map and asks whether the image keeps the orientation of x's surface there.
-:class:`MapScorer` scores maps of one pair, sharing all per-pair work between candidates, and
+The score of a map is ``orientation - w_isometry * laplacian`` (:class:`MapScores`):
+
+- ``orientation``: each triangle of y is carried through a low-pass filtered copy of the point map
+  (its image positions and x's normals there, filtered in y's first eigenfunctions); the area
+  fraction of y whose image turns like x's surface. Near 1 for a correct map, 0 for a mirror.
+- ``laplacian``: ``‖C Λ_x − Λ_y C‖² / ‖Λ_y C‖²`` of the point map's functional map ``C`` in the
+  first eigenfunctions (eigenvalues in units of each shape's largest), 0 for an isometry; it
+  separates a correct map from a wrong but orientation-keeping one (a front-back swap).
+
+Measured with ``benchmarks/safeguard.py`` (records of ``benchmarks/safeguard_collect.py``).
+:class:`MapScorer` scores maps of one pair, sharing the per-pair work between candidates, and
 :func:`pick_best` keeps the candidate with the highest score.
 """
 
@@ -21,6 +29,12 @@ import torch
 from .errors import ShapeError
 from .mesh import TriangleMesh
 from .spectral import SpectralBasis
+
+
+#: Defaults of :class:`MapScorer`, chosen on the measurements of ``benchmarks/safeguard.py``.
+DEFAULT_K_SMOOTH = 30
+DEFAULT_K_LAPLACIAN = 30
+DEFAULT_W_ISOMETRY = 1.0
 
 
 def _vertex_normals(mesh: TriangleMesh) -> torch.Tensor:
@@ -42,17 +56,18 @@ class MapScores:
         orientation: area fraction of y whose smoothed image keeps x's orientation, in
             ``[0, 1]``: near 1 for a correct map, near 0 for its mirror image.
         orientation_raw: the same without smoothing (vertex-scale noise counts as disagreement).
+        laplacian: relative Laplacian commutativity residual of the map's functional map
+            (0 for an isometry; blind to mirrors).
         coverage: area fraction of x hit by the map (a bijectivity proxy, in ``(0, 1]``).
+        score: the selection criterion, higher is better:
+            ``orientation - w_isometry * laplacian``.
     """
 
     orientation: float
     orientation_raw: float
+    laplacian: float
     coverage: float
-
-    @property
-    def score(self) -> float:
-        """The selection criterion, higher is better: :attr:`orientation`."""
-        return self.orientation
+    score: float
 
 
 class MapScorer:
@@ -61,19 +76,25 @@ class MapScorer:
     Args:
         mesh_x, mesh_y: the two shapes, consistently oriented (the winding of the faces gives the
             side of the normal; the scores compare sides).
-        basis_y: a basis of y with at least ``k_smooth`` eigenpairs; the image positions are
-            low-pass filtered in its first ``k_smooth`` functions.
-        k_smooth: number of eigenfunctions of the filter.
+        basis_x, basis_y: their bases, with at least ``max(k_smooth, k_laplacian)`` eigenpairs.
+        k_smooth: eigenfunctions of y of the low-pass filter of the map (orientation).
+        k_laplacian: size of the functional map of the Laplacian term.
+        w_isometry: weight of the Laplacian term in the score.
     """
 
-    def __init__(self, mesh_x: TriangleMesh, mesh_y: TriangleMesh, basis_y: SpectralBasis, *,
-                 k_smooth: int = 30) -> None:
-        if basis_y.n != mesh_y.n_verts:
-            raise ShapeError(f"basis_y has {basis_y.n} vertices but {mesh_y.name} has {mesh_y.n_verts}; "
-                             "pass the basis of mesh_y.")
-        if not 1 <= k_smooth <= basis_y.k:
-            raise ShapeError(f"k_smooth must be in [1, {basis_y.k}] (the basis size of y), got {k_smooth}.")
+    def __init__(self, mesh_x: TriangleMesh, mesh_y: TriangleMesh, basis_x: SpectralBasis,
+                 basis_y: SpectralBasis, *, k_smooth: int = DEFAULT_K_SMOOTH,
+                 k_laplacian: int = DEFAULT_K_LAPLACIAN, w_isometry: float = DEFAULT_W_ISOMETRY) -> None:
+        for basis, mesh, side in ((basis_x, mesh_x, "x"), (basis_y, mesh_y, "y")):
+            if basis.n != mesh.n_verts:
+                raise ShapeError(f"basis_{side} has {basis.n} vertices but {mesh.name} has {mesh.n_verts}; "
+                                 f"pass the basis of mesh_{side}.")
+            for k, name in ((k_smooth, "k_smooth"), (k_laplacian, "k_laplacian")):
+                if not 2 <= k <= basis.k:
+                    raise ShapeError(f"{name} must be in [2, {basis.k}] (the basis size of {side}), got {k}.")
         self.mesh_x, self.mesh_y = mesh_x, mesh_y
+        self.w_isometry = w_isometry
+        self._lap_x, self._lap_y = (b.truncate(k_laplacian).to(dtype=torch.float64) for b in (basis_x, basis_y))
         self._phi = basis_y.evecs[:, :k_smooth].double()
         self._phi_pinv = (self._phi * basis_y.mass.double()[:, None]).T  # (k_smooth, n_y)
         scale = mesh_x.area ** -0.5  # positions in units of sqrt(area): scale-free cross products
@@ -116,7 +137,16 @@ class MapScorer:
         hit = torch.zeros(self.mesh_x.n_verts, dtype=torch.bool)
         hit[p2p] = True
         coverage = float(self._area_x[hit].sum() / self._area_x.sum())
-        return MapScores(orientation=smooth, orientation_raw=raw, coverage=coverage)
+        lap = self._laplacian(p2p)
+        return MapScores(orientation=smooth, orientation_raw=raw, laplacian=lap, coverage=coverage,
+                         score=smooth - self.w_isometry * lap)
+
+    def _laplacian(self, p2p: torch.Tensor) -> float:
+        """``‖C Λ_x − Λ_y C‖² / ‖Λ_y C‖²`` of ``C = Φ_y⁺ Π Φ_x``, eigenvalues over each one's largest."""
+        bx, by = self._lap_x, self._lap_y
+        C = (by.evecs * by.mass[:, None]).T @ bx.evecs[p2p]  # (k, k) functional map x -> y
+        lam_x, lam_y = bx.evals / bx.evals[-1], by.evals / by.evals[-1]
+        return float((C * lam_x - lam_y[:, None] * C).square().sum() / (lam_y[:, None] * C).square().sum())
 
 
 def pick_best(scores: list[MapScores]) -> int:

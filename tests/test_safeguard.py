@@ -1,0 +1,132 @@
+"""The ground-truth-free safeguard: it tells a map from its mirror image, its scores do not depend
+on vertex order, pose in space or scale, and ``match(descriptor="auto")`` returns a candidate's map."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torch_fmaps as tf
+from torch_fmaps.pipeline import MatchConfig, match
+from torch_fmaps.safeguard import MapScorer, pick_best
+
+from layer_helpers import bumpy_sphere, rotation
+
+K = 30
+
+
+def _reflected(mesh: tf.TriangleMesh) -> tf.TriangleMesh:
+    """The mirror image ``x -> -x``, faces rewound so that the normals still point outwards (as
+    in any mesh file of a mirrored body): a reflection reverses orientation."""
+    return tf.TriangleMesh(mesh.verts * torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64),
+                           mesh.faces[:, [0, 2, 1]])
+
+
+def _bases(mesh_x: tf.TriangleMesh, mesh_y: tf.TriangleMesh) -> tuple[tf.SpectralBasis, tf.SpectralBasis]:
+    return tf.SpectralBasis.from_mesh(mesh_x, K), tf.SpectralBasis.from_mesh(mesh_y, K)
+
+
+def _moved(mesh: tf.TriangleMesh, seed: int, scale: float = 1.0) -> tf.TriangleMesh:
+    return tf.TriangleMesh(scale * mesh.verts @ rotation(seed).T + 0.4, mesh.faces)
+
+
+@pytest.fixture(scope="module")
+def symmetric_pair():
+    """A shape symmetric under ``x -> -x``, a rotated, scaled and vertex-permuted copy, the true
+    map ``perm`` and its mirror image ``mirror[perm]`` (an isometry too, but orientation-reversing)."""
+    mesh_x = bumpy_sphere(3, mirror_symmetric=True)
+    dist, mirror = torch.cdist(_reflected(mesh_x).verts, mesh_x.verts).min(1)
+    assert float(dist.max()) < 1e-6  # the reflection maps vertices onto vertices
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(3))
+    mesh_y = _moved(mesh_x, 1, scale=2.5).permuted(perm)
+    return mesh_x, mesh_y, perm, mirror[perm]
+
+
+def test_true_map_beats_its_mirror_image(symmetric_pair):
+    mesh_x, mesh_y, perm, mirrored = symmetric_pair
+    scorer = MapScorer(mesh_x, mesh_y, *_bases(mesh_x, mesh_y))
+    true, mirror = scorer.score(perm), scorer.score(mirrored)
+    assert true.orientation > 0.99 and true.orientation_raw > 0.99
+    assert mirror.orientation < 0.01 and mirror.orientation_raw < 0.01
+    # both are bijective isometries: coverage and the Laplacian term cannot tell them apart
+    assert true.coverage == mirror.coverage == 1.0
+    assert true.laplacian < 1e-6 and mirror.laplacian < 1e-6
+    assert true.score == pytest.approx(true.orientation - true.laplacian)  # w_isometry = 1
+    assert pick_best([mirror, true]) == 1 and pick_best([true, mirror]) == 0
+
+
+def test_identity_onto_a_reflected_copy_reverses_orientation():
+    """A shape with no symmetry and its mirror image: the vertex identity is orientation-reversing
+    (score 0), the identity onto a rigidly moved copy keeps it (score 1)."""
+    mesh = bumpy_sphere(3)
+    identity = torch.arange(mesh.n_verts)
+    for copy, expected in ((_moved(mesh, 2), 1.0), (_reflected(mesh), 0.0)):
+        scores = MapScorer(mesh, copy, *_bases(mesh, copy)).score(identity)
+        assert scores.orientation == pytest.approx(expected, abs=1e-12)
+        assert scores.orientation_raw == pytest.approx(expected, abs=1e-12)
+
+
+def test_scores_do_not_depend_on_vertex_order_pose_or_scale(symmetric_pair):
+    """A partly mirrored, noisy map (mirrored on one end of the shape, a tenth of the vertices sent
+    to random vertices) scores the same after both shapes are permuted, rotated, translated and
+    scaled, with their bases recomputed."""
+    mesh_x, mesh_y, perm, mirrored = symmetric_pair
+    gen = torch.Generator().manual_seed(5)
+    p2p = torch.where(mesh_x.verts[perm, 1] > 0.3, mirrored, perm)
+    noisy = torch.randperm(mesh_y.n_verts, generator=gen)[: mesh_y.n_verts // 10]
+    p2p[noisy] = torch.randint(0, mesh_x.n_verts, (noisy.numel(),), generator=gen)
+    base = MapScorer(mesh_x, mesh_y, *_bases(mesh_x, mesh_y)).score(p2p)
+    assert 0.1 < base.orientation < 0.9 and base.coverage < 1.0  # the mirrored part and the noise show
+
+    perm_x = torch.randperm(mesh_x.n_verts, generator=gen)  # new vertex i of x is old perm_x[i]
+    perm_y = torch.randperm(mesh_y.n_verts, generator=gen)
+    inv_x = torch.argsort(perm_x)
+    new_x = _moved(mesh_x.permuted(perm_x), 7, scale=0.3)
+    new_y = _moved(mesh_y.permuted(perm_y), 8, scale=4.0)
+    moved = MapScorer(new_x, new_y, *_bases(new_x, new_y)).score(inv_x[p2p[perm_y]])
+    assert moved.coverage == pytest.approx(base.coverage, abs=1e-12)
+    assert moved.orientation_raw == pytest.approx(base.orientation_raw, abs=1e-12)
+    assert moved.orientation == pytest.approx(base.orientation, abs=1e-6)
+    assert base.laplacian > 1e-3 and moved.laplacian == pytest.approx(base.laplacian, rel=1e-6)
+
+
+def test_bad_input_is_refused(symmetric_pair):
+    mesh_x, mesh_y, perm, _ = symmetric_pair
+    basis_x, basis_y = _bases(mesh_x, mesh_y)
+    with pytest.raises(tf.ShapeError, match="k_smooth"):
+        MapScorer(mesh_x, mesh_y, basis_x, basis_y, k_smooth=K + 1)
+    with pytest.raises(tf.ShapeError, match="k_laplacian"):
+        MapScorer(mesh_x, mesh_y, basis_x, basis_y, k_laplacian=1)
+    with pytest.raises(tf.ShapeError, match="basis of mesh_y"):
+        MapScorer(mesh_x, mesh_y, basis_x, tf.SpectralBasis.from_mesh(bumpy_sphere(2), K))
+    with pytest.raises(tf.ShapeError, match="p2p_yx must hold"):
+        MapScorer(mesh_x, mesh_y, basis_x, basis_y).score(perm[:-1])
+    with pytest.raises(tf.ShapeError, match="at least one"):
+        pick_best([])
+
+
+SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)
+
+
+def test_auto_returns_the_picked_candidates_map():
+    """``descriptor="auto"`` (the default) runs the shipped model and WKS and returns exactly the
+    map of the one it picked, which scored highest; the single-descriptor runs report no scores."""
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
+    mesh_y = _moved(mesh_x, 4).permuted(perm)
+    auto = match(mesh_x, mesh_y, config=SMALL)
+    single = {name: match(mesh_x, mesh_y, config=SMALL, descriptor=name) for name in ("learned", "wks")}
+    assert set(auto.candidates) == {"learned", "wks"} and auto.picked in single
+    assert auto.candidates[auto.picked].score == max(s.score for s in auto.candidates.values())
+    assert torch.equal(auto.p2p_yx, single[auto.picked].p2p_yx)
+    assert torch.equal(auto.C_xy, single[auto.picked].C_xy)
+    assert all(not r.candidates and r.picked == name for name, r in single.items())
+    assert "safeguard" in auto.timings
+
+
+def test_unknown_descriptor_name_is_refused():
+    mesh = bumpy_sphere(2)
+    with pytest.raises(tf.ShapeError, match="descriptor must be one of"):
+        match(mesh, mesh, config=SMALL, descriptor="hks")
+    with pytest.raises(tf.ShapeError, match="empty mapping"):
+        match(mesh, mesh, config=SMALL, descriptor={})
