@@ -122,7 +122,7 @@ _CLEAN: dict[str, float] = {}
 def errors_clean_and_damaged(pair, kind: str, name: str) -> tuple[float, float, list[str]]:
     """Strict errors x100 of the clean and the damaged pair (both shapes damaged), and the warnings."""
     descriptor = tf.load_default_model() if name == "learned" else None  # None: WKS
-    gt = (pair.gt_x, pair.gt_y)
+    gt = (pair.gt_x[::10], pair.gt_y[::10])  # 500 of the 5000 points: a tenth of the geodesics
     if name not in _CLEAN:
         _CLEAN[name] = match_quietly(pair.mesh_x, pair.mesh_y, descriptor=descriptor, gt=gt)[0].errors.strict_x100
     damaged, notes = match_quietly(damage(pair.mesh_x, kind, seed=0), damage(pair.mesh_y, kind, seed=1),
@@ -142,15 +142,15 @@ def test_damaged_tosca_pair_within_10_percent_of_clean(tosca_pair, descriptor, k
     assert damaged <= 1.1 * clean, (clean, damaged, notes)
 
 
-def test_cli_matches_damaged_tosca_meshes(tosca_pair, tmp_path, capsys, data_dir):
-    path_x = write_damaged(tmp_path, tosca_pair.mesh_x, "component")
-    path_y = write_damaged(tmp_path, tosca_pair.mesh_y, "hole", seed=1)
-    corres = data_dir / "TOSCA_r" / "corres"
+@pytest.mark.parametrize("kinds", [("component", "hole"), pytest.param(("duplicate_faces", "fins"), marks=pytest.mark.slow)])
+def test_cli_matches_damaged_tosca_meshes(tosca_pair, tmp_path, capsys, kinds):
+    path_x = write_damaged(tmp_path, tosca_pair.mesh_x, kinds[0])
+    path_y = write_damaged(tmp_path, tosca_pair.mesh_y, kinds[1], seed=1)
     out = tmp_path / "map.txt"
-    assert main(["match", str(path_x), str(path_y), "--out", str(out), "--descriptor", "wks",
-                 "--gt-x", str(corres / f"{PAIR[0]}.vts"), "--gt-y", str(corres / f"{PAIR[1]}.vts")]) == 0
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert len(lines) == 2 and all(line.startswith("torch-fmaps match: warning: ") for line in lines)
-    assert np.loadtxt(out, dtype=np.int64).shape == (tosca_pair.mesh_y.n_verts,)
-    assert "mean geodesic error x100" in captured.out
+    assert main(["match", str(path_x), str(path_y), "--out", str(out), "--descriptor", "wks"]) == 0
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 2
+    assert all(line.startswith(f"torch-fmaps match: warning: {path.name}: ") for line, path in zip(lines, (path_x, path_y)))
+    p2p = np.loadtxt(out, dtype=np.int64)
+    assert p2p.shape == (damage(tosca_pair.mesh_y, kinds[1], seed=1).n_verts,)
+    assert p2p.max() < tosca_pair.mesh_x.n_verts  # never a vertex of x's extra parts

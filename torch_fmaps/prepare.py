@@ -101,9 +101,12 @@ def _fail(name: str, problem: str, fix: str) -> MeshError:
 
 def _merge_duplicate_verts(verts: np.ndarray) -> tuple[np.ndarray, int]:
     """``(n,)`` representative (the lowest index of the same position) of each vertex, and how many merged."""
-    _, first, inverse = np.unique(verts, axis=0, return_index=True, return_inverse=True)
-    rep = first[inverse.ravel()]
-    return rep, int(verts.shape[0] - first.size)
+    order = np.lexsort(verts.T[::-1])  # stable: equal positions stay in index order
+    ordered = verts[order]
+    starts = np.concatenate([[True], np.any(ordered[1:] != ordered[:-1], axis=1)])
+    rep = np.empty(verts.shape[0], dtype=np.int64)
+    rep[order] = order[np.flatnonzero(starts)][np.cumsum(starts) - 1]
+    return rep, int(verts.shape[0] - starts.sum())
 
 
 def _degenerate_faces(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -210,14 +213,14 @@ def _fill_loop(verts: np.ndarray, loop: np.ndarray, edges: set[tuple[int, int]])
         cost = np.linalg.norm(after - before, axis=1)
         area = np.linalg.norm(np.cross(p - before, after - before), axis=1)
         cost[area <= 1e-8 * scale] = np.inf
-        for i in np.flatnonzero(np.isfinite(cost)):
+        while True:
+            i = int(np.argmin(cost))
+            if not np.isfinite(cost[i]):
+                return None
             a, b = ring[i - 1], ring[(i + 1) % len(ring)]
-            if (min(a, b), max(a, b)) in edges:
-                cost[i] = np.inf
-        i = int(np.argmin(cost))
-        if not np.isfinite(cost[i]):
-            return None
-        a, b = ring[i - 1], ring[(i + 1) % len(ring)]
+            if (min(a, b), max(a, b)) not in edges:
+                break
+            cost[i] = np.inf
         tris.append((b, ring[i], a))
         edges.add((min(a, b), max(a, b)))
         del ring[i]

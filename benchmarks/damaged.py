@@ -1,0 +1,112 @@
+"""Damaged TOSCA_r meshes matched by default: extra component, non-manifold edges, a hole.
+
+    python benchmarks/damaged.py                          # 4 test pairs, WKS and the shipped model
+    python benchmarks/damaged.py --pairs 8 --descriptors wks
+    python benchmarks/damaged.py --study nonmanifold      # repair vs keeping the edges (cotan / robust)
+
+Both shapes of each pair are damaged (``torch_fmaps.synthetic.damage``, seeds 0 for x and 1 for
+y): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-box diagonal);
+``duplicate_faces`` appends 5 faces a second time (15 edges with 3 faces); ``fins`` adds 5
+triangles standing on interior edges; ``hole`` removes the faces around the 1 % of vertices nearest
+a random vertex, leaving those vertices unreferenced. Vertex indices are kept, so the clean ground
+truth applies. Each damaged pair goes through ``torch_fmaps.match`` with the default
+configuration; the table gives the clean and damaged strict geodesic errors ×100, the relative
+change, and the repair warnings ``match`` emitted (one per mesh expected).
+
+``--study nonmanifold`` compares, on the non-manifold damages and the clean pair, the default
+repair (cotan Laplacian on the repaired mesh) with keeping the non-manifold edges, under the cotan
+and the robust (intrinsic Delaunay / tufted cover) Laplacian.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from _common import print_table  # noqa: E402
+
+import torch_fmaps as tf  # noqa: E402
+from torch_fmaps.data import ShapeDataset  # noqa: E402
+from torch_fmaps.pipeline import MatchConfig, wks_descriptor  # noqa: E402
+from torch_fmaps.prepare import MeshRepairWarning  # noqa: E402
+from torch_fmaps.synthetic.damage import DAMAGE_KINDS, damage  # noqa: E402
+
+TOSCA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "TOSCA_r"
+
+#: ``--study nonmanifold``: label -> (damage kinds, MatchConfig changes).
+NONMANIFOLD_VARIANTS = {
+    "repair, cotan (default)": {},
+    "keep, cotan": {"nonmanifold": "keep"},
+    "keep, robust": {"nonmanifold": "keep", "laplacian": "robust"},
+}
+
+
+def run(mesh_x, mesh_y, pair, config, descriptor) -> tuple[float, float, int]:
+    """Strict error ×100, seconds without evaluation, and the number of repair warnings."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MeshRepairWarning)
+        res = tf.match(mesh_x, mesh_y, config=config, descriptor=descriptor, gt=(pair.gt_x, pair.gt_y))
+    n_warn = sum(issubclass(w.category, MeshRepairWarning) for w in caught)
+    return res.errors.strict_x100, res.timings["total"] - res.timings.get("evaluate", 0.0), n_warn
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--pairs", type=int, default=4, help="evenly spaced TOSCA_r test pairs (default 4)")
+    parser.add_argument("--descriptors", nargs="+", choices=["wks", "learned"], default=["wks", "learned"])
+    parser.add_argument("--kinds", nargs="+", choices=DAMAGE_KINDS, default=list(DAMAGE_KINDS))
+    parser.add_argument("--study", choices=["default", "nonmanifold"], default="default")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    dataset = ShapeDataset(TOSCA)
+    pairs = dataset.pairs[:: max(1, len(dataset.pairs) // args.pairs)][: args.pairs]
+    descriptors = {"wks": wks_descriptor(), "learned": tf.load_default_model()}
+    if args.study == "nonmanifold":
+        variants = NONMANIFOLD_VARIANTS
+        kinds = [k for k in args.kinds if k in ("duplicate_faces", "fins")]
+    else:
+        variants = {"default": {}}
+        kinds = args.kinds
+    rows, summary = [], {}
+    for name_x, name_y in pairs:
+        pair = dataset.pair(name_x, name_y)
+        damaged = {k: (damage(pair.mesh_x, k, seed=0), damage(pair.mesh_y, k, seed=1)) for k in kinds}
+        for desc in args.descriptors:
+            for label, changes in variants.items():
+                config = replace(MatchConfig(), **changes)
+                clean, seconds, _ = run(pair.mesh_x, pair.mesh_y, pair, config, descriptors[desc])
+                row = [f"{name_x}-{name_y}", desc, label, clean]
+                for kind in kinds:
+                    err, sec, n_warn = run(*damaged[kind], pair, config, descriptors[desc])
+                    row += [err, f"{100 * (err / clean - 1):+.1f} %", n_warn]
+                    summary.setdefault((desc, label, kind), []).append((clean, err))
+                summary.setdefault((desc, label, "clean"), []).append((clean, clean))
+                rows.append(row)
+                print(f"{row[0]} {desc} {label}: clean {clean:.2f} ({seconds:.1f} s)", flush=True)
+    headers = ["pair", "descriptor", "variant", "clean"]
+    for kind in kinds:
+        headers += [kind, "change", "warnings"]
+    print_table(headers, rows)
+    print()
+    means = []
+    for (desc, label, kind), values in summary.items():
+        if kind == "clean":
+            continue
+        clean, err = np.array(values).T
+        means.append([desc, label, kind, len(values), clean.mean(), err.mean(),
+                      f"{100 * (err.mean() / clean.mean() - 1):+.1f} %", f"{100 * np.max(err / clean - 1):+.1f} %"])
+    print_table(["descriptor", "variant", "damage", "pairs", "clean mean", "damaged mean", "change of mean",
+                 "worst pair"], means)
+
+
+if __name__ == "__main__":
+    main()
