@@ -58,10 +58,11 @@ def _worker(argv: list[str]) -> None:
     from _common import peak_rss_mb
 
     x_path, y_path, descriptor, max_verts, out = argv
-    model = load_default_model() if descriptor == "learned" else None
+    model = None if descriptor == "wks" else load_default_model()  # read before the clock starts
+    spec = {"wks": None, "learned": model, "auto": {"learned": model, "wks": None}}[descriptor]
     mesh_x, mesh_y = TriangleMesh.load(x_path), TriangleMesh.load(y_path)
     cpu = time.process_time()
-    result = match(mesh_x, mesh_y, config=replace(MatchConfig(), max_verts=int(max_verts)), descriptor=model)
+    result = match(mesh_x, mesh_y, config=replace(MatchConfig(), max_verts=int(max_verts)), descriptor=spec)
     cpu = time.process_time() - cpu
     np.save(out, result.p2p_yx.numpy())
     print(json.dumps({"timings": result.timings, "cpu_s": cpu, "peak_rss_mb": peak_rss_mb()}))
@@ -110,7 +111,9 @@ def main() -> None:
     p.add_argument("--data", default=str(DATA), help="folder holding TOSCA_r and TOSCA_fullres")
     p.add_argument("--classes", default="", help="comma-separated classes (default: all of TOSCA_fullres)")
     p.add_argument("--max-pairs", type=int, default=1, help="pairs per class (default 1; 0 = all 3)")
-    p.add_argument("--descriptor", choices=["learned", "wks", "both"], default="both")
+    p.add_argument("--descriptor", default="learned,wks",
+                   help="comma-separated descriptors of match(): learned, wks, auto (default learned,wks)")
+    p.add_argument("--groups", default=",".join(GROUPS), help=f"comma-separated groups (default {','.join(GROUPS)})")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
     p.add_argument("--gt-points", type=int, default=1000, help="ground-truth rows evaluated per pair (default 1000)")
     p.add_argument("--cache", default=os.path.join(os.environ.get("TMPDIR", "/tmp"), "torch_fmaps_resolution"),
@@ -139,13 +142,16 @@ def main() -> None:
             sys.exit(f"unknown classes {unknown}; TOSCA_fullres has {sorted(classes)}")
         classes = {c: classes[c] for c in wanted}
     max_verts = MatchConfig().max_verts if args.max_verts is None else args.max_verts
-    descriptors = ["learned", "wks"] if args.descriptor == "both" else [args.descriptor]
+    descriptors = args.descriptor.split(",")
+    groups = args.groups.split(",")
+    if set(descriptors) - {"learned", "wks", "auto"} or set(groups) - set(GROUPS):
+        sys.exit(f"--descriptor takes learned, wks, auto; --groups takes {', '.join(GROUPS)}")
     gt = GroundTruth(data, args.gt_points)
     geodesics = GeodesicCache(Path(args.cache) / "geodesics", max_shapes_in_memory=2)
     Path(args.cache).mkdir(parents=True, exist_ok=True)
     map_path = str(Path(args.cache) / f"map-{os.getpid()}.npy")
     records = []
-    runs = [(d, *r) for d in descriptors for r in _runs(classes, args.max_pairs)]
+    runs = [(d, *r) for d in descriptors for r in _runs(classes, args.max_pairs) if r[3] in groups]
     for desc, cls, x, y, group in tqdm(runs, desc="matches", unit="match"):
         res_x, res_y = group.split("-")
         out = run_worker(__file__, [str(_mesh_path(data, x, res_x)), str(_mesh_path(data, y, res_y)), desc,
