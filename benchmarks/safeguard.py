@@ -83,7 +83,7 @@ def _spectral_terms(basis_x, basis_y, p2ps, k):
     return out
 
 
-def _mirror_candidate(rec, mesh_x, data):
+def _mirror_candidate(rec, mesh_x, data: str, cache: str):
     """The learned map followed by x's left-right symmetry (TOSCA_r ``.sym.vts``), and its
     per-point strict errors: an exact mirror image of a good map, the failure to catch."""
     from torch_fmaps.data import ShapeDataset
@@ -106,12 +106,14 @@ def _mirror_candidate(rec, mesh_x, data):
                          .compute_distance(centre))
     far = d[learned] > d.quantile(0.6)
     limbs = torch.where(far, full, learned)
-    geodesics = default_geodesic_cache("/tmp/sg_cache")
+    geodesics = default_geodesic_cache(cache)
     return [(p2p, evaluate_map(p2p, mesh_x, rec["gt_x"], rec["gt_y"], geodesics=geodesics).strict)
             for p2p in (full, limbs)]
 
 
-def score_records(path: str, k_smooths=(10, 20, 30, 60, 100), data: str | None = None) -> list[dict]:
+def score_records(path: str, data: str | None, cache: str, k_smooths=(10, 20, 30, 60, 100)) -> list[dict]:
+    """Every criterion of every candidate map in the records of ``path`` (``data``: TOSCA_r, for
+    the mirrored candidates; ``cache``: the collector's cache of bases and geodesics)."""
     from tqdm.auto import tqdm
 
     from torch_fmaps.mesh import TriangleMesh
@@ -122,12 +124,12 @@ def score_records(path: str, k_smooths=(10, 20, 30, 60, 100), data: str | None =
     for rec in tqdm(torch.load(path, weights_only=False), desc=Path(path).stem, unit="pair"):
         mx = TriangleMesh(rec["verts_x"], rec["faces_x"])
         my = TriangleMesh(rec["verts_y"], rec["faces_y"])
-        bx = SpectralBasis.from_mesh(mx, 150, cache_dir="/tmp/sg_cache")
-        by = SpectralBasis.from_mesh(my, 150, cache_dir="/tmp/sg_cache")
+        bx = SpectralBasis.from_mesh(mx, 150, cache_dir=cache)
+        by = SpectralBasis.from_mesh(my, 150, cache_dir=cache)
         names = list(rec["candidates"])
         p2ps = [rec["candidates"][n]["p2p_yx"].long() for n in names]
         errors = [100 * float(rec["candidates"][n]["strict"].mean()) for n in names]
-        mirror = None if data is None or rec["kind"] not in MIRRORED else _mirror_candidate(rec, mx, data)
+        mirror = None if data is None or rec["kind"] not in MIRRORED else _mirror_candidate(rec, mx, data, cache)
         for name, (p2p, err) in zip(("learned_mirror", "learned_limbswap"), mirror or []):
             names.append(name)
             p2ps.append(p2p)
@@ -222,10 +224,11 @@ def main() -> None:
     parser.add_argument("--save", default=None, help="save the scored rows (torch.save) here")
     parser.add_argument("--data", default=str(TOSCA), help="TOSCA_r, for the mirror candidate")
     parser.add_argument("--only", default=None, help="report only these criteria (comma-separated)")
+    parser.add_argument("--cache", default="/tmp/sg_cache", help="the collector's cache directory")
     args = parser.parse_args()
     all_rows = {}
     for path in args.records:
-        rows = torch.load(path, weights_only=False) if args.scored else score_records(path, data=args.data)
+        rows = torch.load(path, weights_only=False) if args.scored else score_records(path, args.data, args.cache)
         all_rows[path] = rows
     if args.save:
         torch.save(all_rows if len(all_rows) > 1 else rows, args.save)

@@ -3,6 +3,8 @@ on vertex order, pose in space or scale, and ``match(descriptor="auto")`` return
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -122,6 +124,11 @@ def test_auto_returns_the_picked_candidates_map():
     assert torch.equal(auto.C_xy, single[auto.picked].C_xy)
     assert all(not r.candidates and r.picked == name for name, r in single.items())
     assert "safeguard" in auto.timings
+    # scoring the maps before ZoomOut refines only the kept one, and it is still that one's map
+    early = match(mesh_x, mesh_y, config=replace(SMALL, safeguard_before_refine=True))
+    assert set(early.candidates) == {"learned", "wks"}
+    assert torch.equal(early.p2p_yx, single[early.picked].p2p_yx)
+    assert torch.equal(early.p2p_yx_init, single[early.picked].p2p_yx_init)
 
 
 def test_unknown_descriptor_name_is_refused():

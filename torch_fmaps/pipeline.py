@@ -66,6 +66,9 @@ class MatchConfig:
             of a TOSCA_r pair), ``"keep"`` leaves them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
+        safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),
+            score their maps before ZoomOut and refine only the one kept (one ZoomOut instead of
+            one per candidate); ``False`` scores the refined maps.
         unit_area: scale each shape to unit surface area before matching (the default), so the
             map does not depend on either shape's units; ``False`` scales both by x's factor,
             keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
@@ -93,6 +96,7 @@ class MatchConfig:
     nonmanifold: NonmanifoldPolicy = "repair"
     holes: HolesPolicy = "fill"
     adapt_steps: int = 0
+    safeguard_before_refine: bool = False
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 8000
@@ -193,8 +197,8 @@ def _infer(model: DescriptorModel, ops: tuple) -> tuple[torch.Tensor, torch.Tens
 class _CandidateMap(NamedTuple):
     C_xy_init: torch.Tensor
     p2p_yx_init: torch.Tensor
-    C_xy: torch.Tensor
-    p2p_yx: torch.Tensor
+    C_xy: torch.Tensor | None  # None until refined
+    p2p_yx: torch.Tensor | None
 
 
 def _candidates(descriptor: "DescriptorSpec", cfg: MatchConfig) -> dict[str, DescriptorFn | DescriptorModel]:
@@ -218,10 +222,10 @@ def _candidates(descriptor: "DescriptorSpec", cfg: MatchConfig) -> dict[str, Des
     return {"model" if isinstance(descriptor, DescriptorModel) else "custom": descriptor}
 
 
-def _candidate_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
-                   meshes: tuple[TriangleMesh, TriangleMesh], bases: tuple[SpectralBasis, SpectralBasis],
-                   cache_dir: str | None, timer: _Timer) -> _CandidateMap:
-    """One descriptor's map: descriptors, the layer's solve at ``cfg.k``, then ZoomOut."""
+def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
+                 meshes: tuple[TriangleMesh, TriangleMesh], bases: tuple[SpectralBasis, SpectralBasis],
+                 cache_dir: str | None, timer: _Timer) -> _CandidateMap:
+    """One descriptor's map before refinement: descriptors, the layer's solve at ``cfg.k``."""
     mesh_x, mesh_y = meshes
     basis_x, basis_y = bases
     small_x, small_y = basis_x.truncate(cfg.k), basis_y.truncate(cfg.k)
@@ -248,8 +252,17 @@ def _candidate_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
     with torch.no_grad():
         C_init = layer(feat_x.double(), feat_y.double(), small_x, small_y, mesh_x=mesh_x, mesh_y=mesh_y)
     p2p_init = fmap_to_p2p(C_init, small_x, small_y)
-    t = timer.lap("solve", t)
+    timer.lap("solve", t)
+    return _CandidateMap(C_init, p2p_init, None, None)
 
+
+def _refined(initial: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
+             bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
+    """``initial`` with its ZoomOut refinement (itself when ``cfg`` asks for none)."""
+    mesh_x, mesh_y = meshes
+    basis_x, basis_y = bases
+    C_init, p2p_init = initial.C_xy_init, initial.p2p_yx_init
+    t = time.perf_counter()
     if cfg.zoomout and cfg.k_final > cfg.k:
         subsample = None
         if cfg.zoomout_samples and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.zoomout_samples:
@@ -260,7 +273,7 @@ def _candidate_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
         C_xy, p2p = refined.C_xy, refined.p2p_yx
     else:
         C_xy, p2p = C_init, p2p_init
-    t = timer.lap("refine", t)
+    timer.lap("refine", t)
     return _CandidateMap(C_init, p2p_init, C_xy, p2p)
 
 
@@ -335,16 +348,21 @@ def match(
     # The safeguard: with several candidates, keep the one whose map scores best without ground
     # truth (orientation-aware, so a mirror map loses; torch_fmaps.safeguard).
     scorer = MapScorer(mesh_x, mesh_y, basis_x, basis_y) if len(candidates) > 1 else None
+    meshes, bases = (mesh_x, mesh_y), (basis_x, basis_y)
     maps: dict[str, _CandidateMap] = {}
     scores: dict[str, MapScores] = {}
     for name, candidate in candidates.items():
-        maps[name] = _candidate_map(candidate, cfg, (mesh_x, mesh_y), (basis_x, basis_y), cache_dir, timer)
+        maps[name] = _initial_map(candidate, cfg, meshes, bases, cache_dir, timer)
+        if scorer is None or not cfg.safeguard_before_refine:
+            maps[name] = _refined(maps[name], cfg, meshes, bases, timer)
         if scorer is not None:
             t = time.perf_counter()
-            scores[name] = scorer.score(maps[name].p2p_yx)
+            scores[name] = scorer.score(maps[name].p2p_yx_init if cfg.safeguard_before_refine else maps[name].p2p_yx)
             timer.lap("safeguard", t)
     names = list(scores)
     picked = names[pick_best([scores[n] for n in names])] if scores else next(iter(maps))
+    if maps[picked].p2p_yx is None:
+        maps[picked] = _refined(maps[picked], cfg, meshes, bases, timer)
     C_init, p2p_init, C_xy, p2p = maps[picked]
     t = time.perf_counter()
     if proxy_x is not None or proxy_y is not None:
