@@ -8,7 +8,8 @@ Both shapes of each pair are damaged (``torch_fmaps.synthetic.damage``, seeds 0 
 y): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-box diagonal);
 ``duplicate_faces`` appends 5 faces a second time (15 edges with 3 faces); ``fins`` adds 5
 triangles standing on interior edges; ``hole`` removes the faces around the 1 % of vertices nearest
-a random vertex, leaving those vertices unreferenced. Vertex indices are kept, so the clean ground
+a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``split_vertices``
+duplicates 10 vertices and rewires a face of each to its copy. Vertex indices are kept, so the clean ground
 truth applies. Each damaged pair goes through ``torch_fmaps.match`` with the default
 configuration; the table gives the clean and damaged strict geodesic errors ×100, the relative
 change, and the repair warnings ``match`` emitted (one per mesh expected).
@@ -64,6 +65,8 @@ def main() -> None:
     parser.add_argument("--descriptors", nargs="+", choices=["wks", "learned"], default=["wks", "learned"])
     parser.add_argument("--kinds", nargs="+", choices=DAMAGE_KINDS, default=list(DAMAGE_KINDS))
     parser.add_argument("--study", choices=["default", "nonmanifold"], default="default")
+    parser.add_argument("--hole-fraction", type=float, default=0.01,
+                        help="share of the vertices whose faces the hole removes (default 0.01)")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -79,7 +82,8 @@ def main() -> None:
     rows, summary = [], {}
     for name_x, name_y in pairs:
         pair = dataset.pair(name_x, name_y)
-        damaged = {k: (damage(pair.mesh_x, k, seed=0), damage(pair.mesh_y, k, seed=1)) for k in kinds}
+        size = {"hole_fraction": args.hole_fraction}
+        damaged = {k: (damage(pair.mesh_x, k, seed=0, **size), damage(pair.mesh_y, k, seed=1, **size)) for k in kinds}
         for desc in args.descriptors:
             for label, changes in variants.items():
                 config = replace(MatchConfig(), **changes)

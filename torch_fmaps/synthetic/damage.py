@@ -110,8 +110,8 @@ def remove_patch(mesh: TriangleMesh, fraction: float = 0.01, *, seed: int = 0) -
     raise ValueError(f"{mesh.name}: no patch of {fraction:.1%} of the vertices leaves the mesh in one piece.")
 
 
-def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0) -> TriangleMesh:
-    """One of :data:`DAMAGE_KINDS` with its default size."""
+def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0, hole_fraction: float = 0.01) -> TriangleMesh:
+    """One of :data:`DAMAGE_KINDS` with its default size (a hole: ``hole_fraction`` of the vertices)."""
     if kind == "component":
         return add_detached_sphere(mesh)
     if kind == "duplicate_faces":
@@ -119,7 +119,7 @@ def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0) -> TriangleMe
     if kind == "fins":
         return add_fins(mesh, seed=seed)
     if kind == "hole":
-        return remove_patch(mesh, seed=seed)
+        return remove_patch(mesh, hole_fraction, seed=seed)
     if kind == "split_vertices":
         return split_vertices(mesh, seed=seed)
     raise ValueError(f"damage kind must be one of {DAMAGE_KINDS}, got {kind!r}.")
