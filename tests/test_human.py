@@ -8,6 +8,7 @@ machine builds it in minutes); they are deselected by default and run with ``-m 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from dataclasses import replace
@@ -302,6 +303,9 @@ def test_export_writes_human_classes_with_mirrored_ground_truth(tmp_path):
     assert a.startswith("human_") and shape_class(a) == shape_class(b)
     pair = ds.pair(a, b)
     assert pair.sym_gt_x is not None and pair.sym_gt_x.shape == pair.gt_x.shape
+    meta = json.loads((out / "synthetic.json").read_text())["creatures"][0]
+    assert meta["kind"] == "human" and set(meta["phenotype"]) == {"gender", "age", "muscle", "weight",
+                                                                  "height", "proportions"}
     np.testing.assert_array_equal(pair.gt_x.numpy(), np.arange(pair.mesh_x.n_verts))  # x is shape 0
     # on shape 0 the mirrored ground truth is a map of x to itself that swaps the sides: moved
     # almost everywhere, and an involution up to the rounding of two nearest-vertex steps

@@ -72,9 +72,12 @@ def export_creature(out_dir: str | os.PathLike, seed: int, config: PairConfig,
             mirrored = human_mirror_p2p(shape, reference)
             _write_text(out / "corres" / f"{shape_name}.sym.vts", "".join(f"{r + 1}\n" for r in mirrored))
         names.append(shape_name)
-    return {"seed": seed, "class": name, "kind": creature.kind, "shapes": names,
+    meta = {"seed": seed, "class": name, "kind": creature.kind, "shapes": names,
             "n_verts": [int(len(s.verts)) for s in shapes],
             "edge_change": [round(s.edge_change, 5) for s in shapes]}
+    if hasattr(creature, "phenotype"):  # a human: its Anny phenotype parameters
+        meta["phenotype"] = {k: round(v, 4) for k, v in creature.phenotype.items()}
+    return meta
 
 
 def _export_job(args: tuple[str, int, PairConfig, int]) -> dict[str, Any]:

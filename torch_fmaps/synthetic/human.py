@@ -73,10 +73,10 @@ class HumanShape(PosedShape):
         side: ``(n,)`` int8 body side of each vertex (:data:`LEFT`, :data:`MIDLINE`, :data:`RIGHT`).
     """
 
-    face: np.ndarray = None
-    bary: np.ndarray = None
-    body_rest: np.ndarray = None
-    side: np.ndarray = None
+    face: np.ndarray
+    bary: np.ndarray
+    body_rest: np.ndarray
+    side: np.ndarray
 
 
 def random_phenotype(rng: np.random.Generator) -> dict[str, float]:
