@@ -118,9 +118,16 @@ def main() -> None:
     p.add_argument("--gt-points", type=int, default=1000, help="ground-truth rows evaluated per pair (default 1000)")
     p.add_argument("--cache", default=os.path.join(os.environ.get("TMPDIR", "/tmp"), "torch_fmaps_resolution"),
                    help="geodesic cache directory (default $TMPDIR/torch_fmaps_resolution)")
-    p.add_argument("--json", default=None, help="also write all per-run records to this JSON file")
+    p.add_argument("--json", default=None, help="also write the per-run records to this JSON file (after each run)")
+    p.add_argument("--report", default=None, metavar="JSON", help="only print the tables of a saved --json file")
     p.add_argument("--png", default=None, help="also write a bar chart of the errors per class and group")
     args = p.parse_args()
+    if args.report:
+        records = json.loads(Path(args.report).read_text())
+        descs = list(dict.fromkeys(r["descriptor"] for r in records))
+        _report(records, descs, list(dict.fromkeys(r["class"] for r in records)), records[0].get("max_verts", -1),
+                records[0].get("gt_rows", -1))
+        return
 
     from tqdm.auto import tqdm
 
@@ -156,7 +163,8 @@ def main() -> None:
         res_x, res_y = group.split("-")
         out = run_worker(__file__, [str(_mesh_path(data, x, res_x)), str(_mesh_path(data, y, res_y)), desc,
                                     str(max_verts), map_path])
-        rec = {"descriptor": desc, "class": cls, "x": x, "y": y, "group": group, **out}
+        rec = {"descriptor": desc, "class": cls, "x": x, "y": y, "group": group, "max_verts": max_verts,
+               "gt_rows": len(gt.rows), **out}
         if "error" not in out:
             mesh_x = TriangleMesh.load(_mesh_path(data, x, res_x))
             p2p = torch.from_numpy(np.load(map_path))
@@ -169,13 +177,13 @@ def main() -> None:
         else:
             tqdm.write(f"{desc} {group} {x}-{y}: {out['error']}")
         records.append(rec)
+        if args.json:  # after every run, so an interrupted benchmark keeps what it measured
+            from torch_fmaps._io import atomic_write
+
+            atomic_write(args.json, lambda fh: fh.write(json.dumps(records, indent=1).encode()))
     if os.path.exists(map_path):
         os.remove(map_path)
     _report(records, descriptors, list(classes), max_verts, len(gt.rows))
-    if args.json:
-        from torch_fmaps._io import atomic_write
-
-        atomic_write(args.json, lambda fh: fh.write(json.dumps(records, indent=1).encode()))
     if args.png:
         _plot(records, descriptors, list(classes), args.png)
 
