@@ -75,7 +75,11 @@ class MatchConfig:
             5.88 strict error ×100 with it, 6.11 with per-shape unit area; learned 4.48 / 4.52).
         max_verts: vertex budget of the spectral solve: a mesh with more vertices is simplified to
             this many (a proxy, :mod:`torch_fmaps.multires`) and the map lifted back to every
-            original vertex; 0 = always match at full resolution.
+            original vertex (``C_xy`` is then between the proxies' bases); 0 = always match at full
+            resolution. 8000 keeps TOSCA_r's 4.3k-5k meshes as given; on one TOSCA_fullres pair
+            per class WKS matched full against full resolution at 0.65 of the TOSCA_r error and
+            across resolutions at 1.06 / 0.95 (benchmarks/resolution.py); a 52.6k pair took
+            11.8 s of CPU for the whole CLI process.
         solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
             channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
             TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
