@@ -111,7 +111,8 @@ def _mirror_candidate(rec, mesh_x, data: str, cache: str):
             for p2p in (full, limbs)]
 
 
-def score_records(path: str, data: str | None, cache: str, k_smooths=(10, 20, 30, 60, 100)) -> list[dict]:
+def score_records(path: str, data: str | None, cache: str, k_smooths=(10, 20, 30, 60, 100),
+                  skip: int = 0) -> list[dict]:
     """Every criterion of every candidate map in the records of ``path`` (``data``: TOSCA_r, for
     the mirrored candidates; ``cache``: the collector's cache of bases and geodesics)."""
     from tqdm.auto import tqdm
@@ -121,7 +122,7 @@ def score_records(path: str, data: str | None, cache: str, k_smooths=(10, 20, 30
     from torch_fmaps.spectral import SpectralBasis
 
     rows = []
-    for rec in tqdm(torch.load(path, weights_only=False), desc=Path(path).stem, unit="pair"):
+    for rec in tqdm(torch.load(path, weights_only=False)[skip:], desc=Path(path).stem, unit="pair"):
         mx = TriangleMesh(rec["verts_x"], rec["faces_x"])
         my = TriangleMesh(rec["verts_y"], rec["faces_y"])
         bx = SpectralBasis.from_mesh(mx, 150, cache_dir=cache)
@@ -217,21 +218,52 @@ def report(rows: list[dict], title: str, subset: tuple[str, ...]) -> None:
           ", ".join(f"{k} {np.mean(v):.3f}" for k, v in secs.items()))
 
 
+def grid(all_rows: dict[str, list[dict]]) -> None:
+    """``orientation(k_smooth) + w * laplacian(k)`` (laplacian stored negated) over a small grid,
+    learned against WKS on every file: decisive picks right and the picked mean error."""
+    crits = [f"orient{ks}+{w}*lapcomm{kl}" for ks in (30, 60) for kl in (30, 60) for w in (0.5, 1, 2, 4)]
+    crits += ["orient30", "orient60", "lapcomm30", "lapcomm60"]
+    header, table = ["criterion"], []
+    for path in all_rows:
+        header += [f"{Path(path).stem} decisive", "picked"]
+    for crit in crits:
+        line = [crit]
+        for rows in all_rows.values():
+            rows = [r for r in rows if r["names"][:2] == ["learned", "wks"]]
+            err = np.array([r["error"][:2] for r in rows])
+            picked = np.array([_criterion(r, crit)[:2] for r in rows]).argmax(1)
+            decisive = err.max(1) - err.min(1) > 1.0
+            ok = (picked == err.argmin(1))[decisive].sum()
+            line += [f"{ok}/{decisive.sum()}", err[np.arange(len(rows)), picked].mean()]
+        table.append(line)
+    print_table(header, table)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("records", nargs="+", help="files written by safeguard_collect.py (or --scored ones)")
-    parser.add_argument("--scored", action="store_true", help="the files hold scored rows (from --save)")
+    parser.add_argument("--scored", action="store_true",
+                        help="the files hold scored rows (from --save); rows of several files of one "
+                             "kind are joined with '+': a.pt+b.pt")
     parser.add_argument("--save", default=None, help="save the scored rows (torch.save) here")
     parser.add_argument("--data", default=str(TOSCA), help="TOSCA_r, for the mirror candidate")
     parser.add_argument("--only", default=None, help="report only these criteria (comma-separated)")
     parser.add_argument("--cache", default="/tmp/sg_cache", help="the collector's cache directory")
+    parser.add_argument("--grid", action="store_true", help="only the grid of orientation + Laplacian weights")
+    parser.add_argument("--skip", type=int, default=0, help="score only the records after the first SKIP")
     args = parser.parse_args()
+    if args.save and len(args.records) > 1:
+        parser.error("--save takes one records file at a time")
     all_rows = {}
     for path in args.records:
-        rows = torch.load(path, weights_only=False) if args.scored else score_records(path, args.data, args.cache)
+        rows = (sum((torch.load(p, weights_only=False) for p in path.split("+")), []) if args.scored
+                else score_records(path, args.data, args.cache, skip=args.skip))
         all_rows[path] = rows
     if args.save:
-        torch.save(all_rows if len(all_rows) > 1 else rows, args.save)
+        torch.save(rows, args.save)
+    if args.grid:
+        grid(all_rows)
+        return
     for path, rows in all_rows.items():
         if args.only:
             for r in rows:

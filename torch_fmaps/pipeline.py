@@ -8,6 +8,7 @@ descriptor model is given. Every stage is timed; with ground truth the geodesic 
 from __future__ import annotations
 
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -147,13 +148,17 @@ def wks_descriptor(n_energies: int = 100) -> DescriptorFn:
 
 
 class _Timer:
+    """Seconds per stage, summed over calls (and over the threads of parallel candidates)."""
+
     def __init__(self) -> None:
         self.timings: dict[str, float] = {}
         self._start = time.perf_counter()
+        self._lock = threading.Lock()
 
     def lap(self, name: str, since: float) -> float:
         now = time.perf_counter()
-        self.timings[name] = self.timings.get(name, 0.0) + now - since
+        with self._lock:
+            self.timings[name] = self.timings.get(name, 0.0) + now - since
         return now
 
     def total(self) -> dict[str, float]:
@@ -353,16 +358,24 @@ def match(
     # truth (orientation-aware, so a mirror map loses; torch_fmaps.safeguard).
     scorer = MapScorer(mesh_x, mesh_y, basis_x, basis_y) if len(candidates) > 1 else None
     meshes, bases = (mesh_x, mesh_y), (basis_x, basis_y)
-    maps: dict[str, _CandidateMap] = {}
+    early = scorer is not None and cfg.safeguard_before_refine
+
+    def run(candidate: DescriptorFn | DescriptorModel) -> _CandidateMap:
+        initial = _initial_map(candidate, cfg, meshes, bases, cache_dir, timer)
+        return initial if early else _refined(initial, cfg, meshes, bases, timer)
+
+    # Candidates are independent: on several cores they run in threads (the solves and ZoomOut
+    # spend their time in BLAS and the sparse solvers, which release the GIL), as the bases do.
+    if len(candidates) > 1 and (os.cpu_count() or 1) > 1:
+        with ThreadPoolExecutor(max_workers=len(candidates)) as pool:
+            maps = dict(zip(candidates, pool.map(run, candidates.values())))
+    else:
+        maps = {name: run(candidate) for name, candidate in candidates.items()}
     scores: dict[str, MapScores] = {}
-    for name, candidate in candidates.items():
-        maps[name] = _initial_map(candidate, cfg, meshes, bases, cache_dir, timer)
-        if scorer is None or not cfg.safeguard_before_refine:
-            maps[name] = _refined(maps[name], cfg, meshes, bases, timer)
-        if scorer is not None:
-            t = time.perf_counter()
-            scores[name] = scorer.score(maps[name].p2p_yx_init if cfg.safeguard_before_refine else maps[name].p2p_yx)
-            timer.lap("safeguard", t)
+    if scorer is not None:
+        t = time.perf_counter()
+        scores = {name: scorer.score(m.p2p_yx_init if early else m.p2p_yx) for name, m in maps.items()}
+        timer.lap("safeguard", t)
     names = list(scores)
     picked = names[pick_best([scores[n] for n in names])] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
