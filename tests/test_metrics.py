@@ -271,3 +271,18 @@ def test_side_swap_rate_counts_lateral_vertices_sent_to_the_other_side():
         side_swap_rate(identity, side, torch.zeros_like(side))
     with pytest.raises(metrics.EvaluationError, match="one entry per vertex of y"):
         side_swap_rate(identity[:-1], side, side)
+
+
+def test_distances_stream_beyond_the_cache_budget(monkeypatch):
+    """Above MAX_CACHED_ENTRIES the distances are streamed (no rows kept) and equal the cached ones."""
+    mesh = grid(9)
+    src = torch.tensor([4, 0, 4, 80, 17, 17])
+    dst = torch.tensor([1, 2, 3, 40, 17, 60])
+    cached = GeodesicCache().distances(mesh, src, dst)
+    monkeypatch.setattr(metrics, "MAX_CACHED_ENTRIES", 10)
+    cache = GeodesicCache()
+    streamed = cache.distances(mesh, src, dst)
+    assert torch.allclose(streamed, cached, atol=1e-6)  # the cache stores float32 rows
+    assert streamed[4] == 0.0 and not cache._memory  # nothing was cached
+    with pytest.raises(EvaluationError, match="sources span"):
+        cache.distances(mesh, torch.tensor([0, 81]), torch.tensor([0, 0]))

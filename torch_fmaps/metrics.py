@@ -46,6 +46,11 @@ PCK_MAX_THRESHOLD = 0.25
 PCK_N_THRESHOLDS = 101
 
 GEODESIC_CACHE_VERSION = 1
+#: :meth:`GeodesicCache.distances` keeps whole rows (for reuse) up to this many float32 entries
+#: (sources × vertices, 1 GiB); beyond it, e.g. identity ground truth on a 52k-vertex mesh
+#: (52k × 52k rows would be 11 GB), it streams: one factorisation, one solve per source, only the
+#: requested entries kept.
+MAX_CACHED_ENTRIES = 2**28
 
 
 class EvaluationError(TorchFmapsError):
@@ -72,13 +77,38 @@ def heat_geodesic_rows(mesh: TriangleMesh, sources: torch.Tensor, *, t_coef: flo
     Returns:
         ``(s, n)`` float64 distances.
     """
-    import potpourri3d as pp3d
-
-    solver = pp3d.MeshHeatMethodDistanceSolver(mesh.verts.cpu().numpy(), mesh.faces.cpu().numpy(), t_coef=t_coef,
-                                               use_robust=True)
+    solver = _heat_solver(mesh, t_coef)
     out = np.empty((len(sources), mesh.n_verts), dtype=np.float64)
     for row, source in enumerate(torch.as_tensor(sources).tolist()):
         out[row] = solver.compute_distance(int(source))
+    return out
+
+
+def _heat_solver(mesh: TriangleMesh, t_coef: float):
+    """potpourri3d's heat-method solver of ``mesh`` (factorises once; one solve per source)."""
+    import potpourri3d as pp3d
+
+    return pp3d.MeshHeatMethodDistanceSolver(mesh.verts.cpu().numpy(), mesh.faces.cpu().numpy(), t_coef=t_coef,
+                                             use_robust=True)
+
+
+def streamed_distances(mesh: TriangleMesh, sources: np.ndarray, targets: np.ndarray, *, t_coef: float = 1.0,
+                       progress: bool = True) -> np.ndarray:
+    """``(g,)`` float64 ``D[sources[i], targets[i]]`` in ``O(n)`` memory: one solve per distinct source.
+
+    No row is kept beyond its use, so the memory is one row whatever the number of sources (the
+    time is the heat method's, one sparse solve per distinct source).
+    """
+    from tqdm.auto import tqdm
+
+    solver = _heat_solver(mesh, t_coef)
+    out = np.empty(sources.size, dtype=np.float64)
+    order = np.argsort(sources, kind="stable")
+    unique, starts = np.unique(sources[order], return_index=True)
+    groups = np.split(order, starts[1:])
+    for source, rows in tqdm(zip(unique, groups), total=unique.size, desc=f"geodesics {mesh.name}",
+                             unit="source", disable=not progress or unique.size < 1000):
+        out[rows] = solver.compute_distance(int(source))[targets[rows]]
     return out
 
 
@@ -204,6 +234,11 @@ class GeodesicCache:
         dst = torch.as_tensor(targets).long().cpu().numpy()
         if src.shape != dst.shape:
             raise EvaluationError(f"distances: sources {src.shape} and targets {dst.shape} must match.")
+        if np.unique(src).size * mesh.n_verts > MAX_CACHED_ENTRIES:
+            if src.size and (src.min() < 0 or src.max() >= mesh.n_verts):
+                raise EvaluationError(f"{mesh.name}: geodesic sources span [{src.min()}, {src.max()}] "
+                                      f"but the mesh has {mesh.n_verts} vertices.")
+            return torch.from_numpy(streamed_distances(mesh, src, dst, t_coef=self.t_coef))
         entry = self._entry(mesh, src)
         return torch.from_numpy(entry.dist[np.searchsorted(entry.sources, src), dst].astype(np.float64))
 
