@@ -183,15 +183,15 @@ def _criterion(row, crit: str) -> list[float]:
     return row["crit"][crit]
 
 
-DERIVED = ("orient30+0.5*distortion", "orient30+1*coverage", "orient30+1*lapcomm30", "orient30+2*lapcomm30", "orient60+1*lapcomm30", "orient30+1*ortho30", "orient_raw+1*lapcomm30")
+DERIVED = ("orient30+2*lapcomm30", "orient30+1*lapcomm30", "orient60+2*lapcomm30", "orient30+0.5*distortion", "orient30+1*coverage")
 
 
-def report(rows: list[dict], title: str, subset: tuple[str, ...]) -> None:
+def report(rows: list[dict], title: str, subset: tuple[str, ...], only: list[str] | None = None) -> None:
     """Per criterion and class: how often the best-scoring of ``subset`` is the better map."""
     rows = [r for r in rows if all(n in r["names"] for n in subset)]
     if not rows:
         return
-    crits = list(rows[0]["crit"]) + list(DERIVED)
+    crits = [c for c in list(rows[0]["crit"]) + list(DERIVED) if only is None or c in only]
     classes = sorted({r["kind"] for r in rows})
     print(f"\n{title}: {len(rows)} pairs; candidates {', '.join(subset)} (errors: mean strict x100)")
     table = []
@@ -265,12 +265,9 @@ def main() -> None:
         grid(all_rows)
         return
     for path, rows in all_rows.items():
-        if args.only:
-            for r in rows:
-                r["crit"] = {k: v for k, v in r["crit"].items() if k in args.only.split(",")}
         for subset in (("learned", "wks"), ("learned", "learned_mirror"), ("wks", "learned_mirror"),
                        ("wks", "learned_limbswap"), ("learned", "wks", "learned_mirror")):
-            report(rows, path, subset)
+            report(rows, path, subset, None if args.only is None else args.only.split(","))
 
 
 if __name__ == "__main__":

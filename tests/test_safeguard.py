@@ -53,7 +53,7 @@ def test_true_map_beats_its_mirror_image(symmetric_pair):
     # both are bijective isometries: coverage and the Laplacian term cannot tell them apart
     assert true.coverage == mirror.coverage == 1.0
     assert true.laplacian < 1e-6 and mirror.laplacian < 1e-6
-    assert true.score == pytest.approx(true.orientation - true.laplacian)  # w_isometry = 1
+    assert true.score == pytest.approx(true.orientation - scorer.w_isometry * true.laplacian)
     assert pick_best([mirror, true]) == 1 and pick_best([true, mirror]) == 0
 
 

@@ -125,9 +125,13 @@ def _descriptor(args: argparse.Namespace):
 
 
 def _print_result(result, label: str = "") -> None:
-    if result.candidates:
-        scores = ", ".join(f"{name} {s.score:.3f}" for name, s in result.candidates.items())
-        print(f"{label}safeguard: picked {result.picked} (orientation-aware score, higher is better: {scores})")
+    from .safeguard import DEFAULT_W_ISOMETRY
+
+    if result.candidates:  # the safeguard ran: say which map it kept and why
+        scores = ", ".join(f"{name} {s.score:.3f} (orientation {s.orientation:.3f}, Laplacian {s.laplacian:.3f})"
+                           for name, s in result.candidates.items())
+        print(f"{label}safeguard: picked {result.picked}, the highest score = orientation agreement - "
+              f"{DEFAULT_W_ISOMETRY:g} x Laplacian residual: {scores}; a mirror map has orientation near 0")
     stages = ", ".join(f"{name} {sec:.2f} s" for name, sec in result.timings.items())
     print(f"{label}timings: {stages}")
     if result.errors is not None:

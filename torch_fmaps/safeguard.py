@@ -6,7 +6,7 @@ bodies with a left-right symmetry is a *mirror* map: limbs land on their twins. 
 it, since a reflection is an isometry. What sees it is orientation: a correct map between
 consistently (outward) oriented meshes keeps the orientation, a mirror map reverses it.
 
-The score of a map is ``orientation - w_isometry * laplacian`` (:class:`MapScores`):
+The score of a map is ``orientation - w_isometry * laplacian`` (:class:`MapScores`; weight 2):
 
 - ``orientation``: each triangle of y is carried through a low-pass filtered copy of the point map
   (its image positions and x's normals there, filtered in y's first eigenfunctions); the area
@@ -31,10 +31,14 @@ from .mesh import TriangleMesh
 from .spectral import SpectralBasis
 
 
-#: Defaults of :class:`MapScorer`, chosen on the measurements of ``benchmarks/safeguard.py``.
+#: Defaults of :class:`MapScorer`, chosen on the measurements of ``benchmarks/safeguard.py``
+#: (model against WKS on 43 TOSCA_r pairs, 40 procedural humanoids and 30 anny humans, plus
+#: mirrored and limb-swapped copies of the model's TOSCA_r maps). The selection is flat in the
+#: weight between 0.5 and 4 for model against WKS; 2 rather than 1 rejects more limb-swapped maps
+#: (35 instead of 30 of 40 decisive TOSCA_r pairs) and never keeps a mirror image.
 DEFAULT_K_SMOOTH = 30
 DEFAULT_K_LAPLACIAN = 30
-DEFAULT_W_ISOMETRY = 1.0
+DEFAULT_W_ISOMETRY = 2.0
 
 
 def _vertex_normals(mesh: TriangleMesh) -> torch.Tensor:
