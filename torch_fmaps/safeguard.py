@@ -28,6 +28,7 @@ import torch
 
 from .errors import ShapeError
 from .mesh import TriangleMesh
+from .pointwise import p2p_to_fmap
 from .spectral import SpectralBasis
 
 
@@ -148,7 +149,7 @@ class MapScorer:
     def _laplacian(self, p2p: torch.Tensor) -> float:
         """``‖C Λ_x − Λ_y C‖² / ‖Λ_y C‖²`` of ``C = Φ_y⁺ Π Φ_x``, eigenvalues over each one's largest."""
         bx, by = self._lap_x, self._lap_y
-        C = (by.evecs * by.mass[:, None]).T @ bx.evecs[p2p]  # (k, k) functional map x -> y
+        C = p2p_to_fmap(p2p, bx, by)  # (k, k) functional map x -> y
         lam_x, lam_y = bx.evals / bx.evals[-1], by.evals / by.evals[-1]
         return float((C * lam_x - lam_y[:, None] * C).square().sum() / (lam_y[:, None] * C).square().sum())
 
