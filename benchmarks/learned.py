@@ -201,6 +201,7 @@ def main() -> None:
     parser.add_argument("--class-fraction", type=float, default=None, metavar="F",
                         help="instead of --pairs: F of each class's pairs (at least one), evenly spaced, "
                              "the human classes first")
+    parser.add_argument("--classes", default=None, help="comma list: keep only these TOSCA_r classes")
     parser.add_argument("--model", default=None, help="checkpoint (default: the shipped model)")
     parser.add_argument("--descriptors", default="wks,learned", help="comma list of wks, learned")
     parser.add_argument("--adapt", type=int, default=0, help="also run with this many adaptation steps")
@@ -252,7 +253,12 @@ def main() -> None:
             pairs = class_subset(pairs, args.class_fraction)
         elif args.pairs:
             pairs = evenly_spaced(pairs, args.pairs)
-        sections.append(("TOSCA_r", tosca_jobs(dataset, pairs), lambda n: shape_class(n.split("-")[0])))
+        if args.classes:
+            pairs = [p for p in pairs if shape_class(p[0]) in args.classes.split(",")]
+        if pairs:
+            sections.append(("TOSCA_r", tosca_jobs(dataset, pairs), lambda n: shape_class(n.split("-")[0])))
+        else:
+            print("no TOSCA_r pair selected (--classes?)")
     else:
         print(f"{args.data} not found: no TOSCA_r")
     if args.synthetic_humans:
