@@ -77,18 +77,6 @@ def test_first_build_of_the_anny_cache_is_announced(monkeypatch, capsys):
         human_body._build_model(BrokenAnny)
 
 
-def test_side_swap_fraction_counts_limbs_on_the_other_side():
-    from torch_fmaps.synthetic.human import side_swap_fraction
-
-    side = np.array([-1, -1, 0, 1, 1], dtype=np.int8)
-    mirror = np.array([4, 3, 2, 1, 0])
-    assert side_swap_fraction(np.arange(5), side, side) == 0.0
-    assert side_swap_fraction(mirror, side, side) == 1.0
-    assert side_swap_fraction(torch.tensor([0, 3, 2, 3, 4]), torch.from_numpy(side), torch.from_numpy(side)) == 0.25
-    with pytest.raises(ValueError, match="midline"):
-        side_swap_fraction(np.arange(3), side[:3], np.zeros(3, dtype=np.int8))
-
-
 def test_unknown_family_is_refused():
     with pytest.raises(ValueError, match="human"):
         PairConfig(kinds=("humans",))
@@ -248,10 +236,10 @@ def test_side_labels_follow_the_map_and_flip_under_the_mirror(human_pair, human_
     assert 0.3 < sided.mean() < 0.9
     assert np.mean(side_x[pair.p2p_yx.numpy()][sided] == side_y[sided]) > 0.97
     assert np.mean(side_x[pair.p2p_sym_yx.numpy()][sided] == -side_y[sided]) > 0.97
-    from torch_fmaps.synthetic.human import side_swap_fraction
+    from torch_fmaps.metrics import side_swap_rate
 
-    assert side_swap_fraction(pair.p2p_yx, pair.side_x, pair.side_y) < 0.01
-    assert side_swap_fraction(pair.p2p_sym_yx, pair.side_x, pair.side_y) > 0.97
+    assert side_swap_rate(pair.p2p_yx, pair.side_x, pair.side_y) < 0.01
+    assert side_swap_rate(pair.p2p_sym_yx, pair.side_x, pair.side_y) > 0.97
     # the body's left is at +x in the canonical pose
     _, (x, _) = human_shapes
     assert x.rest_verts[x.side == -1, 0].min() > -0.02 and x.rest_verts[x.side == 1, 0].max() < 0.02

@@ -17,7 +17,6 @@ from .creatures import CREATURE_KINDS, Creature, random_creature
 from .dataset import SyntheticPairDataset, collate_pairs
 from .distortion import GeodesicDistortion, edge_length_change, geodesic_distortion
 from .export import add_synth_parser, export_dataset, run_synth
-from .human import side_swap_fraction
 from .pairs import FAMILIES, PairConfig, PosedShape, SyntheticPair, make_pair, make_shapes
 from .render import contact_sheet, correspondence_figure
 
@@ -26,5 +25,5 @@ __all__ = [
     "FAMILIES", "PairConfig", "PosedShape", "SyntheticPair", "make_pair", "make_shapes",
     "SyntheticPairDataset", "collate_pairs", "export_dataset", "add_synth_parser", "run_synth",
     "contact_sheet", "correspondence_figure",
-    "GeodesicDistortion", "edge_length_change", "geodesic_distortion", "side_swap_fraction",
+    "GeodesicDistortion", "edge_length_change", "geodesic_distortion",
 ]

@@ -171,18 +171,3 @@ def human_mirror_p2p(x: HumanShape, y: HumanShape) -> np.ndarray:
     swapped), on x's body in the canonical pose."""
     points = _surface_points(x.body_rest, anny_body().faces, y.face, y.bary) * np.array([-1.0, 1.0, 1.0])
     return cKDTree(x.rest_verts).query(points)[1].astype(np.int64)
-
-
-def side_swap_fraction(p2p_yx, side_x, side_y) -> float:
-    """Share of the sided vertices of y (left or right) that a point map sends to the other side
-    of x: 0 for a map that keeps every limb on its side, about 1 for a left-right mirrored map.
-
-    Args:
-        p2p_yx: ``(n_y,)`` vertex of x for each vertex of y (numpy or torch).
-        side_x, side_y: ``(n_x,)`` / ``(n_y,)`` body sides (-1, 0, +1), e.g. ``pair.side_x``.
-    """
-    p2p_yx, side_x, side_y = (np.asarray(a) for a in (p2p_yx, side_x, side_y))
-    sided = side_y != MIDLINE
-    if not sided.any():
-        raise ValueError("side_y has no vertex on a side (all midline): no side swaps to count")
-    return float(np.mean(side_x[p2p_yx[sided]] == -side_y[sided]))
