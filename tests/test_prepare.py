@@ -239,3 +239,44 @@ def test_detached_sphere_damage_keeps_input_indices():
     damaged = add_detached_sphere(mesh)
     assert torch.equal(damaged.verts[: mesh.n_verts], mesh.verts) and damaged.n_verts == mesh.n_verts + 162
     assert np.unique(damaged.connected_components()).size == 2
+
+
+def signed_volume(mesh: TriangleMesh) -> float:
+    v, f = mesh.verts, mesh.faces
+    return float(torch.linalg.det(torch.stack([v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]], dim=1)).sum()) / 6.0
+
+
+def test_inward_winding_is_reversed_outward():
+    mesh = bumpy_sphere(2)
+    assert signed_volume(mesh) > 0
+    inward = TriangleMesh(mesh.verts, mesh.faces[:, [0, 2, 1]], name="inward")
+    prepared = prepare_mesh(inward)
+    assert any("inward" in note for note in prepared.notes)
+    assert torch.equal(prepared.kept, torch.arange(mesh.n_verts))
+    assert torch.equal(prepared.mesh.faces, mesh.faces)  # exactly the outward faces back
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_inconsistent_winding_is_made_consistent_and_outward(seed):
+    mesh = bumpy_sphere(2)
+    rng = np.random.default_rng(seed)
+    faces = mesh.faces.clone()
+    flip = torch.from_numpy(rng.random(mesh.n_faces) < 0.4)
+    faces[flip] = faces[flip][:, [0, 2, 1]]
+    prepared = prepare_mesh(TriangleMesh(mesh.verts, faces, name="mixed"))
+    assert half_edges_unique(prepared.mesh.faces)  # every edge traversed once each way
+    assert signed_volume(prepared.mesh) > 0
+    assert torch.equal(prepared.mesh.faces, mesh.faces)
+
+
+def test_match_does_not_depend_on_the_winding():
+    x, y = bumpy_sphere(3), bumpy_sphere(3, seed=1)
+    from torch_fmaps.pipeline import MatchConfig, match
+
+    cfg = MatchConfig(k=20, k_final=30, zoomout_samples=0)
+    inward = TriangleMesh(y.verts, y.faces[:, [0, 2, 1]], name="inward")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeshRepairWarning)
+        direct = match(x, y, config=cfg, descriptor="wks")
+        flipped = match(x, inward, config=cfg, descriptor="wks")
+    assert torch.equal(direct.p2p_yx, flipped.p2p_yx)

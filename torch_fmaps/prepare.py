@@ -15,7 +15,12 @@ gives the counts:
 5. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed with
    triangles between their boundary vertices (a 1 % hole in one TOSCA_r cat doubled the WKS
    error, 7.25 -> 15.2 strict ×100; filled, 7.62);
-6. vertices no kept face uses are dropped.
+6. the faces are wound consistently (a breadth-first pass over the face adjacency flips the
+   faces that disagree with their neighbours) and outward (all faces reversed when the signed
+   volume about the centroid is negative): the orientation term of the layer and the safeguard
+   read the winding, and one inward-wound shape of TOSCA_r david0-david1 took the error from
+   2.58 to 46.9 strict ×100 (WKS; 47.3 with the default);
+7. vertices no kept face uses are dropped.
 
 Every input vertex is then *lifted* to a prepared vertex: a kept vertex to itself, a merged
 duplicate to its representative, a dropped vertex to the nearest prepared vertex (a KD-tree), so
@@ -247,6 +252,52 @@ def _fill_holes(verts: np.ndarray, faces: np.ndarray, max_perimeter: float) -> t
     return np.concatenate([faces] + [tris for _, tris in patches if tris is not None]), filled
 
 
+def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
+    """Faces flipped so that every two faces sharing an edge traverse it in opposite directions.
+
+    Args:
+        faces: ``(m, 3)`` faces of an edge-manifold mesh, ``n`` vertices.
+
+    Returns:
+        ``(faces, n_flipped)``; the faces themselves when the winding is already consistent. Each
+        edge-connected patch keeps the winding of its first face.
+    """
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    if np.unique(directed[:, 0] * n + directed[:, 1]).size == directed.shape[0]:
+        return faces, 0
+    undirected = np.sort(directed, axis=1)
+    key = undirected[:, 0] * n + undirected[:, 1]
+    order = np.argsort(key, kind="stable")
+    shared = key[order[1:]] == key[order[:-1]]
+    a, b = order[:-1][shared], order[1:][shared]
+    # parity 1: the two faces traverse their shared edge the same way, so one must flip
+    parity = (directed[a, 0] == directed[b, 0]).astype(np.int8)
+    m = faces.shape[0]
+    adjacency = sp.coo_matrix((parity + 1, (a // 3, b // 3)), shape=(m, m)).tocsr()
+    adjacency = (adjacency + adjacency.T).tocsr()
+    flip = np.zeros(m, dtype=np.int8)
+    seen = np.zeros(m, dtype=bool)
+    for root in range(m):
+        if seen[root]:
+            continue
+        visit, pred = sp.csgraph.breadth_first_order(adjacency, root, directed=True, return_predecessors=True)
+        seen[visit] = True
+        child = visit[1:]
+        rel = np.asarray(adjacency[child, pred[child]]).ravel() - 1
+        for f, p, r in zip(child.tolist(), pred[child].tolist(), rel.tolist()):
+            flip[f] = flip[p] ^ r
+    flipped = flip.astype(bool)
+    faces = faces.copy()
+    faces[flipped] = faces[flipped][:, [0, 2, 1]]
+    return faces, int(flipped.sum())
+
+
+def _signed_volume(verts: np.ndarray, faces: np.ndarray) -> float:
+    """Signed volume enclosed by the faces, about the vertices' centroid (positive: outward)."""
+    v = verts - verts[np.unique(faces)].mean(axis=0)
+    return float(np.einsum("ij,ij->i", v[faces[:, 0]], np.cross(v[faces[:, 1]], v[faces[:, 2]])).sum()) / 6.0
+
+
 def _plural(count: int, word: str, plural: str | None = None) -> str:
     return f"{count} {word if count == 1 else plural or word + 's'}"
 
@@ -346,6 +397,14 @@ def prepare_mesh(
         faces, filled = _fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
         if filled:
             notes.append(f"filled {_plural(len(filled), 'hole')} ({' + '.join(map(str, filled))} boundary vertices)")
+
+    if nonmanifold != "keep":
+        faces, n_flipped = _wind_consistently(faces, n)
+        if n_flipped:
+            notes.append(f"made the winding consistent ({_plural(n_flipped, 'face')} flipped)")
+    if _signed_volume(verts, faces) < 0:
+        faces = faces[:, [0, 2, 1]]
+        notes.append("faces were wound inward: reversed them")
 
     used = np.zeros(n, dtype=bool)
     used[faces.ravel()] = True
