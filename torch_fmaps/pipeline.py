@@ -265,18 +265,24 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
     return _CandidateMap(C_init, p2p_init, None, None)
 
 
-def _refined(initial: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
-             bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
-    """``initial`` with its ZoomOut refinement (itself when ``cfg`` asks for none)."""
+def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]) -> tuple | None:
+    """The vertices ZoomOut iterates on, ``((s,), (s,))``, or ``None`` for all; one draw per pair
+    (the candidates of the safeguard share it)."""
     mesh_x, mesh_y = meshes
+    if not (cfg.zoomout and cfg.k_final > cfg.k and cfg.zoomout_samples
+            and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.zoomout_samples):
+        return None
+    return (farthest_point_sampling(mesh_x.verts, cfg.zoomout_samples),
+            farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples))
+
+
+def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasis, SpectralBasis],
+             subsample: tuple | None, timer: _Timer) -> _CandidateMap:
+    """``initial`` with its ZoomOut refinement on ``subsample`` (itself when ``cfg`` asks for none)."""
     basis_x, basis_y = bases
     C_init, p2p_init = initial.C_xy_init, initial.p2p_yx_init
     t = time.perf_counter()
     if cfg.zoomout and cfg.k_final > cfg.k:
-        subsample = None
-        if cfg.zoomout_samples and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.zoomout_samples:
-            subsample = (farthest_point_sampling(mesh_x.verts, cfg.zoomout_samples),
-                         farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples))
         refined = zoomout(C_init, basis_x, basis_y, k_final=cfg.k_final, step=cfg.zoomout_step,
                           subsample=subsample)
         C_xy, p2p = refined.C_xy, refined.p2p_yx
@@ -359,10 +365,13 @@ def match(
     scorer = MapScorer(mesh_x, mesh_y, basis_x, basis_y) if len(candidates) > 1 else None
     meshes, bases = (mesh_x, mesh_y), (basis_x, basis_y)
     early = scorer is not None and cfg.safeguard_before_refine
+    t = time.perf_counter()
+    subsample = _zoomout_samples(cfg, meshes)
+    timer.lap("refine", t)
 
     def run(candidate: DescriptorFn | DescriptorModel) -> _CandidateMap:
         initial = _initial_map(candidate, cfg, meshes, bases, cache_dir, timer)
-        return initial if early else _refined(initial, cfg, meshes, bases, timer)
+        return initial if early else _refined(initial, cfg, bases, subsample, timer)
 
     # Candidates are independent: on several cores they run in threads (the solves and ZoomOut
     # spend their time in BLAS and the sparse solvers, which release the GIL), as the bases do.
@@ -379,7 +388,7 @@ def match(
     names = list(scores)
     picked = names[pick_best([scores[n] for n in names])] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
-        maps[picked] = _refined(maps[picked], cfg, meshes, bases, timer)
+        maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
     C_init, p2p_init, C_xy, p2p = maps[picked]
     t = time.perf_counter()
     if proxy_x is not None or proxy_y is not None:
