@@ -251,8 +251,6 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
             feat_x, feat_y = descriptor(mesh_x, small_x), descriptor(mesh_y, small_y)
     t = timer.lap("descriptors", t)
 
-    if cfg.solve_dtype not in ("auto", "float64", "float32"):
-        raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {cfg.solve_dtype!r}.")
     learned = isinstance(descriptor, DescriptorModel)
     solve_dtype = torch.float32 if cfg.solve_dtype == "float32" or (cfg.solve_dtype == "auto" and learned) \
         else torch.float64
@@ -330,6 +328,10 @@ def match(
     """
     cfg = config
     k_basis = max(cfg.k, cfg.k_final if cfg.zoomout else cfg.k)
+    # settings checked before any work
+    check_budget(cfg.max_verts, k_basis)
+    if cfg.solve_dtype not in ("auto", "float64", "float32"):
+        raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {cfg.solve_dtype!r}.")
     # Repair what the spectral solve cannot take (extra components, non-manifold edges, duplicate
     # vertices, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.
     prep_x, prep_y = prepare_pair(mesh_x, mesh_y, components=cfg.components, nonmanifold=cfg.nonmanifold,
@@ -349,7 +351,6 @@ def match(
     timer = _Timer()
     t = time.perf_counter()
     # Above the budget the spectral part runs on simplified proxies (given bases do not fit them).
-    check_budget(cfg.max_verts, k_basis)
     full_x, full_y = mesh_x, mesh_y
     proxy_x, proxy_y = make_proxy(mesh_x, cfg.max_verts), make_proxy(mesh_y, cfg.max_verts)
     if proxy_x is not None or proxy_y is not None:
@@ -442,6 +443,8 @@ def evaluate_pairs(dataset, pairs: list[tuple[str, str]], *, config: MatchConfig
     """Run :func:`match` on ``pairs`` of a :class:`~torch_fmaps.data.ShapeDataset` with a progress bar."""
     from tqdm.auto import tqdm
 
+    if isinstance(descriptor, str) or descriptor is None:
+        descriptor = _candidates(descriptor, config)  # load the shipped model once, not per pair
     strict, init, sym, seconds, per_pair = [], [], [], [], []
     for name_x, name_y in tqdm(pairs, desc="pairs", unit="pair", disable=not progress):
         pair = dataset.pair(name_x, name_y)
