@@ -301,7 +301,7 @@ class SupervisedObjective(nn.Module):
     unsupervised weights. Weights of 0 drop a term.
     """
 
-    def __init__(self, fmap_supervision: float = 1.0, soft_correspondence: float = 0.0,
+    def __init__(self, fmap_supervision: float = 0.0, soft_correspondence: float = 0.0,
                  tau_correspondence: float = 0.07, **unsupervised: float):
         super().__init__()
         self.unsupervised = UnsupervisedObjective(**unsupervised)

@@ -152,17 +152,13 @@ def make_human_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairCon
     return HumanSubject(phenotype), shapes
 
 
-def human_ground_truth(x: HumanShape, y: HumanShape, mirror: bool = False
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def human_ground_truth(x: HumanShape, y: HumanShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(p2p_yx (n_y,), face_yx (n_y,), bary_yx (n_y, 3))`` between two shapes of a body.
 
     Each vertex of y, an Anny point, is placed on x's body in the canonical pose and its closest
-    point on x's mesh taken there. ``mirror``: the Anny point's mirror image instead (the
-    ground truth of the left-right flipped map; the canonical body is mirror-symmetric).
+    point on x's mesh taken there (the mirrored ground truth: :func:`human_mirror_p2p`).
     """
     points = _surface_points(x.body_rest, anny_body().faces, y.face, y.bary)
-    if mirror:
-        points = points * np.array([-1.0, 1.0, 1.0])
     return transfer_points(x.rest_verts, x.faces, points)
 
 
