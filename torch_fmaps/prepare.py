@@ -255,12 +255,16 @@ def _fill_holes(verts: np.ndarray, faces: np.ndarray, max_perimeter: float) -> t
 def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
     """Faces flipped so that every two faces sharing an edge traverse it in opposite directions.
 
+    The orientation double cover: node ``2f`` is face ``f`` as given, ``2f + 1`` face ``f``
+    flipped; two faces sharing an edge link the nodes that agree on it. Each orientable patch of
+    faces gives two components of this graph (its two windings); every face takes the winding of
+    the component with the smaller label.
+
     Args:
         faces: ``(m, 3)`` faces of an edge-manifold mesh, ``n`` vertices.
 
     Returns:
-        ``(faces, n_flipped)``; the faces themselves when the winding is already consistent. Each
-        edge-connected patch keeps the winding of its first face.
+        ``(faces, n_flipped)``; the faces themselves when the winding is already consistent.
     """
     directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     if np.unique(directed[:, 0] * n + directed[:, 1]).size == directed.shape[0]:
@@ -269,24 +273,15 @@ def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
     key = undirected[:, 0] * n + undirected[:, 1]
     order = np.argsort(key, kind="stable")
     shared = key[order[1:]] == key[order[:-1]]
-    a, b = order[:-1][shared], order[1:][shared]
-    # parity 1: the two faces traverse their shared edge the same way, so one must flip
-    parity = (directed[a, 0] == directed[b, 0]).astype(np.int8)
+    a, b = order[:-1][shared] // 3, order[1:][shared] // 3
+    # the two faces traverse their shared edge the same way: one of them must flip
+    same = (directed[order[:-1][shared], 0] == directed[order[1:][shared], 0]).astype(np.int64)
     m = faces.shape[0]
-    adjacency = sp.coo_matrix((parity + 1, (a // 3, b // 3)), shape=(m, m)).tocsr()
-    adjacency = (adjacency + adjacency.T).tocsr()
-    flip = np.zeros(m, dtype=np.int8)
-    seen = np.zeros(m, dtype=bool)
-    for root in range(m):
-        if seen[root]:
-            continue
-        visit, pred = sp.csgraph.breadth_first_order(adjacency, root, directed=True, return_predecessors=True)
-        seen[visit] = True
-        child = visit[1:]
-        rel = np.asarray(adjacency[child, pred[child]]).ravel() - 1
-        for f, p, r in zip(child.tolist(), pred[child].tolist(), rel.tolist()):
-            flip[f] = flip[p] ^ r
-    flipped = flip.astype(bool)
+    rows = np.concatenate([2 * a, 2 * a + 1])
+    cols = np.concatenate([2 * b + same, 2 * b + 1 - same])
+    graph = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(2 * m, 2 * m))
+    _, label = sp.csgraph.connected_components(graph, directed=False)
+    flipped = label[0::2] > label[1::2]
     faces = faces.copy()
     faces[flipped] = faces[flipped][:, [0, 2, 1]]
     return faces, int(flipped.sum())
