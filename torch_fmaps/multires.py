@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from .errors import MeshError, TorchFmapsError
 from .mesh import TriangleMesh
+from .prepare import prepare_mesh
 
 #: Original vertices of y scored per block in :func:`lift_map` (bounds its memory).
 LIFT_BLOCK = 4096
@@ -160,28 +161,12 @@ class Proxy:
         return self.projection.interpolate(self.mesh.faces, values)
 
 
-def _without_nonmanifold_faces(faces: np.ndarray) -> np.ndarray:
-    """``faces`` without those on an edge shared by more than two faces (decimation leaves a few).
-
-    Drops every face of such an edge (a hole of a few faces in the proxy; the original vertices
-    there still project onto the faces around it).
-    """
-    for _ in range(4):  # dropping faces can leave no new non-manifold edge; a few rounds at most
-        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-        _, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
-        bad = (counts[inverse.ravel()] > 2).reshape(-1, 3).any(axis=1)
-        if not bad.any():
-            break
-        faces = faces[~bad]
-    return faces
-
-
 def simplify(mesh: TriangleMesh, n_target: int) -> TriangleMesh:
     """Quadric decimation of ``mesh`` to about ``n_target`` vertices, cleaned for the spectral solve.
 
-    Drops faces that repeat a vertex, have zero area or lie on a non-manifold edge, the vertices no
-    face uses, and all but the largest connected component. Raises :class:`MultiresError` when what remains is not one
-    manifold surface with more than half the target (then raise the budget, ``--max-verts``).
+    Repaired as an input mesh is (:func:`torch_fmaps.prepare.prepare_mesh`, holes kept). Raises
+    :class:`MultiresError` when that fails or keeps less than half the target (then raise the
+    budget, ``--max-verts``).
     """
     import fast_simplification
 
@@ -189,21 +174,14 @@ def simplify(mesh: TriangleMesh, n_target: int) -> TriangleMesh:
     reduction = 1.0 - n_target / mesh.n_verts
     v, f = fast_simplification.simplify(verts, faces.astype(np.int32), target_reduction=reduction)
     v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
-    area = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    f = _without_nonmanifold_faces(
-        f[(area > 1e-12 * area.mean()) & (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])])
-    used = np.unique(f)
-    remap = np.full(v.shape[0], -1, dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    proxy = TriangleMesh(torch.from_numpy(v[used]), torch.from_numpy(remap[f]), name=f"{mesh.name} (proxy)")
-    if np.unique(proxy.connected_components()).size > 1:
-        proxy, _ = proxy.largest_component()
+    # decimation can leave repeated vertices, slivers, a few non-manifold edges and specks: the
+    # same repairs as for an input mesh (holes are left; the input's were filled before)
     try:
-        proxy = proxy.validate()
+        proxy = prepare_mesh(TriangleMesh(torch.from_numpy(v), torch.from_numpy(f), name=f"{mesh.name} (proxy)"),
+                             holes="keep").mesh
     except MeshError as exc:
-        raise MultiresError(f"{mesh.name}: the simplified mesh ({proxy.n_verts} vertices) cannot be used for "
-                            f"the spectral solve ({exc}); raise the budget (--max-verts) or 0 to "
-                            "match at full resolution.") from None
+        raise MultiresError(f"{mesh.name}: the simplified mesh cannot be used for the spectral solve ({exc}); "
+                            "raise the budget (--max-verts) or 0 to match at full resolution.") from None
     if proxy.n_verts < n_target // 2:
         raise MultiresError(f"{mesh.name}: simplification to {n_target} vertices kept only {proxy.n_verts}; "
                             "raise the budget (--max-verts) or 0 to match at full resolution.")
