@@ -137,3 +137,21 @@ def test_unknown_descriptor_name_is_refused():
         match(mesh, mesh, config=SMALL, descriptor="hks")
     with pytest.raises(tf.ShapeError, match="empty mapping"):
         match(mesh, mesh, config=SMALL, descriptor={})
+
+
+def test_safeguard_rejects_a_candidate_whose_map_is_wrong():
+    """A candidate of random channels (a map with no structure) loses to WKS, whichever order the
+    candidates come in, and the result is then exactly WKS's map."""
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(1))
+    mesh_y = _moved(mesh_x, 5).permuted(perm)
+
+    def noise(mesh, basis):
+        return torch.randn(mesh.n_verts, 30, generator=torch.Generator().manual_seed(mesh.n_verts), dtype=torch.float64)
+
+    wks_only = match(mesh_x, mesh_y, config=SMALL, descriptor="wks")
+    for candidates in ({"noise": noise, "wks": None}, {"wks": None, "noise": noise}):
+        result = match(mesh_x, mesh_y, config=SMALL, descriptor=candidates)
+        assert result.picked == "wks"
+        assert result.candidates["noise"].score < result.candidates["wks"].score
+        assert torch.equal(result.p2p_yx, wks_only.p2p_yx)
