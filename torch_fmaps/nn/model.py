@@ -19,7 +19,7 @@ from torch import nn
 
 from .._io import atomic_write
 from ..descriptors import wks
-from ..errors import CheckpointError
+from ..errors import CheckpointError, MeshError
 from ..geometry import random_rotation as draw_rotation
 from ..mesh import TriangleMesh
 from ..spectral import SpectralBasis
@@ -98,6 +98,10 @@ class DescriptorModel(nn.Module):
                   cache_dir: str | os.PathLike | None = None) -> DiffusionOperators:
         """The network's operators for ``mesh`` (reusing ``basis`` when it is large enough)."""
         k = self.config.k_diffusion
+        if mesh.n_verts <= k:
+            raise MeshError(f"{mesh.name}: {mesh.n_verts} vertices, too few for the learned descriptor, whose "
+                            f"network runs on k = {k} eigenpairs of each shape (k_diffusion of the model, not "
+                            f"the matching k); use descriptor='wks', or a mesh with more than {k} vertices.")
         if basis is not None and basis.k >= k:
             return prepare_operators(mesh, basis=basis.truncate(k), cache_dir=cache_dir)
         return prepare_operators(mesh, k, cache_dir=cache_dir)
@@ -172,9 +176,12 @@ class DescriptorModel(nn.Module):
             raise CheckpointError(f"{path}: no such checkpoint file; check the path.")
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:
-            raise CheckpointError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {str(exc)[:200]}); "
-                                  "the file is truncated or corrupt -- re-download or retrain it.") from None
+        except Exception:
+            # torch's own message advises weights_only=False, which would run any code in the file
+            raise CheckpointError(f"{path}: unreadable checkpoint: not a readable torch_fmaps model file "
+                                  "(truncated or corrupt); re-download it, retrain it (python -m "
+                                  "train.unsupervised), or point --model at a file written by train/ "
+                                  "(DescriptorModel.save).") from None
         return cls.from_checkpoint(payload, str(path))
 
 
