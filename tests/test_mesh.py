@@ -239,7 +239,9 @@ def test_fast_off_reader_matches_trimesh(tmp_path):
     assert torch.equal(TriangleMesh.load(path).faces, mesh.faces)
     quad = write(tmp_path, "quad.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
     coff = write(tmp_path, "c.off", "COFF\n3 1 0\n0 0 0 1 1 1 1\n1 0 0 1 1 1 1\n0 1 0 1 1 1 1\n3 0 1 2\n")
-    short = write(tmp_path, "short.off", "OFF\n3 2 0\n" + TRI + "3 0 1 2\n")
-    for p in (quad, coff, short):
+    for p in (quad, coff):
         assert _read_ascii_off(p) is None
+    short = write(tmp_path, "short.off", "OFF\n3 2 0\n" + TRI + "3 0 1 2\n")
+    with pytest.raises(MeshError, match="truncated OFF file: header declares 2 faces, file has 1"):
+        _read_ascii_off(short)  # refused before trimesh, which would read one face
     assert TriangleMesh.load(quad).n_faces == 2  # trimesh triangulates the quad

@@ -11,6 +11,7 @@ for those who ask for them.
 from __future__ import annotations
 
 import os
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,35 +31,136 @@ ComponentPolicy = Literal["error", "warn", "largest"]
 DEGENERATE_REL_AREA = 1e-12
 
 
-def _read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """Vertices and faces of a plain ASCII triangle ``OFF`` file, or ``None`` if it needs trimesh.
+#: The mesh formats :meth:`TriangleMesh.load` reads, by file suffix (read by trimesh except plain
+#: ASCII ``OFF``). STL works but stores each triangle's corners separately (no shared vertices).
+MESH_FORMATS = {".off": "OFF", ".obj": "OBJ", ".ply": "PLY", ".stl": "STL"}
+_FORMATS_READ = "OFF, OBJ, PLY or STL"
 
-    The common case (``OFF`` header, ``#`` comments, one ``3 i j k`` line per face) read with
-    numpy alone: 10 ms for a 5k-vertex TOSCA_r file against trimesh's 38 ms plus its 0.2 s import,
-    same arrays in the same order (all 100 meshes of ``../shared/data``). Anything else (``COFF``/``NOFF``/binary variants, polygons, extra columns,
-    truncated files) returns ``None`` and goes through trimesh, which also reports the errors.
+#: ``OFF`` header keywords whose files hold one vertex line and one face line per declared item
+#: (texture coordinates, colours or normals add columns, not lines).
+_OFF_KEYWORDS = re.compile(r"(ST)?C?N?OFF")
+
+
+def _unreadable(path: Path, reason: str) -> MeshError:
+    """The error for a file that is not a mesh in any format :meth:`TriangleMesh.load` reads."""
+    return MeshError(f"{path}: could not be read as a mesh ({reason}); torch_fmaps reads triangle "
+                     f"meshes in {_FORMATS_READ}: check that the file is one, or re-export it.")
+
+
+def _reader_reason(exc: Exception, fmt: str) -> str:
+    """What a reader's exception says about the file, or that it is not valid ``fmt``.
+
+    An ``ImportError`` (trimesh decodes non-UTF-8 text with an optional package) and messages that
+    quote binary garbage say nothing about the file: they become "not a valid OBJ file".
     """
-    try:
-        text = path.read_bytes().decode("ascii")
-    except (OSError, UnicodeDecodeError):
-        return None
-    lines = [ln for ln in (raw.split("#", 1)[0].strip() for raw in text.splitlines()) if ln]
-    if not lines or lines[0].split()[0] != "OFF":
-        return None
-    head = lines[0].split()[1:]
+    text = str(exc)
+    if isinstance(exc, ImportError) or not (0 < len(text) <= 120 and text.isascii() and text.isprintable()):
+        return f"not a valid {fmt} file"
+    return f"not a valid {fmt} file: {type(exc).__name__}: {text}"
+
+
+def _is_off_face(tokens: list[str]) -> bool:
+    """Whether an ``OFF`` body line reads as a face: a count ``n >= 3``, then ``n`` vertex indices."""
+    if not tokens[0].isdigit():
+        return False
+    n = int(tokens[0])
+    return n >= 3 and len(tokens) > n and all(t.isdigit() for t in tokens[1 : n + 1])
+
+
+def _check_off_counts(path: Path, n_verts: int, n_faces: int, body: list[str]) -> None:
+    """Refuse an ``OFF`` body that does not hold exactly the declared vertex and face lines.
+
+    Args:
+        n_verts, n_faces: the header's counts.
+        body: the non-empty, comment-free lines after the counts.
+
+    Raises:
+        MeshError: naming each count the file disagrees with (the vertex lines are the lines
+            before the first one that reads as a face).
+    """
+    if len(body) == n_verts + n_faces:
+        return
+    found_v = next((i for i, line in enumerate(body) if _is_off_face(line.split())), len(body))
+    found_f = len(body) - found_v
+    found, declared = (found_v, found_f), (n_verts, n_faces)
+    problems = "; ".join(f"header declares {d} {what}, file has {f}"
+                         for what, d, f in zip(("vertices", "faces"), declared, found) if d != f)
+    if all(f <= d for f, d in zip(found, declared)):
+        raise MeshError(f"{path}: truncated OFF file: {problems}; re-export the mesh.")
+    longer = all(f >= d for f, d in zip(found, declared))
+    kind = "longer than its header says" if longer else "does not match its header"
+    raise MeshError(f"{path}: OFF file {kind}: {problems}; fix the header counts or re-export the mesh.")
+
+
+def _read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vertices and faces of an ASCII ``OFF`` file, or ``None`` if it needs trimesh.
+
+    Every ASCII ``OFF`` file is checked first: an ``OFF`` header and exactly as many vertex and
+    face lines as the header declares (trimesh silently reads a truncated file as a mesh with a
+    hole). The common case (``OFF`` header, ``#`` comments, one ``3 i j k`` line per face) is then
+    read with numpy alone: 10 ms for a 5k-vertex TOSCA_r file against trimesh's 38 ms plus its
+    0.2 s import, same arrays in the same order (all 124 meshes of ``../shared/data``). Anything
+    else (``COFF``/``NOFF``/``4OFF``/binary variants, polygons, extra columns, out-of-range
+    indices) returns ``None`` and goes through trimesh, which also reports those errors.
+
+    Raises:
+        MeshError: no ``OFF`` header, malformed counts, or a body that disagrees with them.
+    """
+    lines = [ln for ln in (raw.split("#", 1)[0].strip()
+                           for raw in path.read_bytes().decode("ascii", errors="replace").splitlines()) if ln]
+    keyword, *head = lines[0].split() if lines else ["", ""]
+    if not keyword.endswith("OFF"):
+        raise _unreadable(path, "no OFF header: an OFF file starts with the keyword OFF")
+    if not _OFF_KEYWORDS.fullmatch(keyword) or head[:1] == ["BINARY"]:
+        return None  # 4OFF / nOFF (other dimensions) and binary OFF: trimesh
     counts, body = (head, lines[1:]) if head else (lines[1].split() if len(lines) > 1 else [], lines[2:])
-    try:
-        n_verts, n_faces = int(counts[0]), int(counts[1])
-        verts = np.array(" ".join(body[:n_verts]).split(), dtype=np.float64)
-        faces = np.array(" ".join(body[n_verts : n_verts + n_faces]).split(), dtype=np.int64)
-    except (IndexError, ValueError):
+    if len(counts) < 2 or not all(c.isdigit() for c in counts[:2]):
+        raise MeshError(f"{path}: malformed OFF header: expected the counts 'vertices faces edges' after "
+                        f"{keyword}, got {' '.join(counts)!r}; re-export the mesh.")
+    n_verts, n_faces = int(counts[0]), int(counts[1])
+    _check_off_counts(path, n_verts, n_faces, body)
+    if keyword != "OFF":
         return None
-    if len(body) != n_verts + n_faces or verts.size != 3 * n_verts or faces.size != 4 * n_faces:
+    try:
+        verts = np.array(" ".join(body[:n_verts]).split(), dtype=np.float64)
+        faces = np.array(" ".join(body[n_verts:]).split(), dtype=np.int64)
+    except ValueError:
+        return None
+    if verts.size != 3 * n_verts or faces.size != 4 * n_faces:
         return None
     faces = faces.reshape(n_faces, 4)
-    if n_faces == 0 or np.any(faces[:, 0] != 3) or faces[:, 1:].min() < 0 or faces[:, 1:].max() >= n_verts:
+    if n_faces and (np.any(faces[:, 0] != 3) or faces[:, 1:].min() < 0 or faces[:, 1:].max() >= n_verts):
         return None
     return verts.reshape(n_verts, 3), faces[:, 1:]
+
+
+def _read_with_trimesh(path: Path, fmt: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, 3)`` float64 vertices and ``(m, 3)`` int64 faces of ``path`` read by trimesh, in file order.
+
+    Raises:
+        MeshError: a file trimesh cannot read as ``fmt``, or one with no vertices, saying so
+            (never an inner message about a missing optional package).
+    """
+    if fmt == "OBJ":
+        with path.open("rb") as fh:
+            if b"\0" in fh.read(1 << 16):
+                raise _unreadable(path, "binary data where OBJ text was expected")
+    import trimesh
+
+    def read(**force: str):
+        try:
+            return trimesh.load(path, process=False, maintain_order=True, **force)
+        except Exception as exc:  # trimesh raises many types on malformed files
+            raise _unreadable(path, _reader_reason(exc, fmt)) from None
+
+    empty = np.zeros((0, 3))
+    loaded = read(force="mesh")
+    verts, faces = getattr(loaded, "vertices", empty), getattr(loaded, "faces", empty)
+    if len(verts) == 0:  # force="mesh" empties a point cloud: read the file as what it is
+        verts, faces = getattr(read(), "vertices", empty), empty
+    if len(verts) == 0:
+        raise _unreadable(path, f"no vertices found in it as {fmt}")
+    return np.asarray(verts, dtype=np.float64), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
 
 
 @dataclass(frozen=True)
@@ -98,7 +200,7 @@ class TriangleMesh:
         components: ComponentPolicy | None = None,
         allow_nonmanifold: bool | None = None,
     ) -> "TriangleMesh":
-        """Read an OFF/OBJ/PLY (any format trimesh reads) without touching vertex order.
+        """Read an OFF, OBJ, PLY or STL triangle mesh (:data:`MESH_FORMATS`) without touching vertex order.
 
         Args:
             path: mesh file.
@@ -109,32 +211,32 @@ class TriangleMesh:
                 with it instead (``components="error"`` refuses several components, ...).
 
         Raises:
-            MeshError: unreadable or empty file, or a failed check.
+            MeshError: missing, empty, truncated or unreadable file, unsupported suffix, a file
+                with no faces (a point cloud), or a failed check.
         """
         path = Path(path)
         name = path.name
         if not path.is_file():
             raise MeshError(f"{path}: no such file; check the path.")
+        fmt = MESH_FORMATS.get(path.suffix.lower())
+        if fmt is None:
+            suffix = f"'{path.suffix}'" if path.suffix else "(no file suffix)"
+            raise MeshError(f"{path}: unsupported mesh format {suffix}: use {_FORMATS_READ} (files ending "
+                            f"{', '.join(MESH_FORMATS)}); convert the mesh to one of them.")
         if path.stat().st_size == 0:
             raise MeshError(f"{path}: the file is empty; re-export the mesh.")
-        arrays = _read_ascii_off(path) if path.suffix.lower() == ".off" else None
-        if arrays is None:
-            import trimesh
-
-            try:
-                loaded = trimesh.load(path, process=False, maintain_order=True, force="mesh")
-            except Exception as exc:  # trimesh raises many types on malformed files
-                raise MeshError(
-                    f"{path}: could not be read as a mesh ({type(exc).__name__}: {exc}); "
-                    "check that the file is a valid OFF/OBJ/PLY triangle mesh."
-                ) from exc
-            arrays = (getattr(loaded, "vertices", np.zeros((0, 3))), getattr(loaded, "faces", np.zeros((0, 3))))
-        verts = np.asarray(arrays[0], dtype=np.float64)
-        faces = np.asarray(arrays[1], dtype=np.int64)
+        arrays = _read_ascii_off(path) if fmt == "OFF" else None
+        verts, faces = arrays if arrays is not None else _read_with_trimesh(path, fmt)
+        strict = components is not None or allow_nonmanifold is not None
         if verts.shape[0] == 0:
             raise MeshError(f"{path}: the file holds no vertices; re-export the mesh.")
+        if faces.size == 0 and (validate or strict):
+            raise MeshError(f"{path} holds {verts.shape[0]} vertices and no faces (a point cloud); torch_fmaps "
+                            "matches triangle meshes: reconstruct a surface first (e.g. Poisson or ball-pivoting "
+                            "reconstruction in Open3D or MeshLab), or use SpectralBasis.from_points for a "
+                            "point-cloud basis.")
         mesh = cls(torch.from_numpy(verts.copy()), torch.from_numpy(faces.reshape(-1, 3).copy()), name=name)
-        if components is not None or allow_nonmanifold is not None:
+        if strict:
             return mesh.validate(components=components or "error", allow_nonmanifold=bool(allow_nonmanifold))
         if validate:
             mesh.check_matchable()
