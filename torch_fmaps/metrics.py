@@ -11,12 +11,17 @@ fractions of ``sqrt(area_x)``; the number the field reports is the mean ×100
 ``min(e_i, D_x[sym_gt_x[i], p2p_yx[gt_y[i]]] / sqrt(area_x))`` with ``sym_gt_x`` the mirrored
 ground truth (``.sym.vts``).
 
-Geodesics: the heat method (Crane, Weischedel & Wardetzky 2013) as implemented by potpourri3d's
-``MeshHeatMethodDistanceSolver`` with its intrinsic-Delaunay ("robust") Laplacian. potpourri3d
-has no exact (MMP) solver; its fast marching is first-order and measured no more accurate here
-(on a 41×41 unit flat grid both are within 0.026 of the exact distance), while the heat method
-factors once per shape and then costs ~1.5 ms per source on a 5k-vertex mesh. Only the rows of the
-ground-truth vertices of x are computed (duplicates once), and kept per shape in a
+Geodesics: the heat method (Crane, Weischedel & Wardetzky 2013) on the intrinsic Delaunay ("robust")
+triangulation, as potpourri3d's ``MeshHeatMethodDistanceSolver(use_robust=True)`` defines it, computed
+by :mod:`torch_fmaps.geodesics`: the same operators built in numpy, factorised once per shape, then
+16 sources per pair of multi-column sparse solves (0.45 ms per source on a 5k-vertex mesh, one
+thread, against potpourri3d's 1.7 ms; ``benchmarks/geodesics.py``). Its rows equal potpourri3d's
+to round-off (1e-13 relative) except where the Delaunay triangulation is not unique (a cocircular
+quad, where the flip order picks the diagonal; up to 3e-4 of a row's maximum on TOSCA_r david0);
+meshes it does not build (non-manifold edges, vertices in no face) use potpourri3d itself.
+potpourri3d has no exact (MMP) solver; its fast marching is first-order and measured no more
+accurate here (on a 41×41 unit flat grid both are within 0.026 of the exact distance). Only the rows
+of the ground-truth vertices of x are computed (duplicates once), and kept per shape in a
 :class:`GeodesicCache` (memory, LRU) and optionally on disk (atomic ``.npz`` files keyed by a
 hash of the mesh).
 """
@@ -24,7 +29,6 @@ hash of the mesh).
 from __future__ import annotations
 
 import hashlib
-import io
 import os
 import warnings
 from collections import OrderedDict
@@ -38,6 +42,7 @@ import torch
 
 from ._io import atomic_write
 from .errors import TorchFmapsError
+from .geodesics import DEFAULT_BLOCK, heat_solver
 from .mesh import TriangleMesh
 from .spectral import CACHE_ENV
 
@@ -45,10 +50,12 @@ from .spectral import CACHE_ENV
 PCK_MAX_THRESHOLD = 0.25
 PCK_N_THRESHOLDS = 101
 
-GEODESIC_CACHE_VERSION = 1
+#: 2: rows from :mod:`torch_fmaps.geodesics` (potpourri3d's distances to round-off, except at
+#: Delaunay ties), not from potpourri3d itself.
+GEODESIC_CACHE_VERSION = 2
 #: :meth:`GeodesicCache.distances` keeps whole rows (for reuse) up to this many float32 entries
 #: (sources × vertices, 1 GiB); beyond it, e.g. identity ground truth on a 52k-vertex mesh
-#: (52k × 52k rows would be 11 GB), it streams: one factorisation, one solve per source, only the
+#: (52k × 52k rows would be 11 GB), it streams: one factorisation, blocks of sources, only the
 #: requested entries kept.
 MAX_CACHED_ENTRIES = 2**28
 
@@ -66,49 +73,54 @@ class GeodesicDistances(Protocol):
 
 
 # --------------------------------------------------------------------- geodesics
-def heat_geodesic_rows(mesh: TriangleMesh, sources: torch.Tensor, *, t_coef: float = 1.0) -> np.ndarray:
+def heat_geodesic_rows(mesh: TriangleMesh, sources: torch.Tensor, *, t_coef: float = 1.0,
+                       block: int = DEFAULT_BLOCK, dtype: type = np.float64, progress: bool = False) -> np.ndarray:
     """Heat-method geodesic distances from each source vertex (no caching).
 
     Args:
         mesh: the surface (``n`` vertices).
         sources: ``(s,)`` vertex indices.
         t_coef: heat-method time step factor (potpourri3d's; 1 is the method's default).
+        block: sources solved together (the result does not depend on it).
+        dtype: of the result (the cache keeps ``float32``; computed in float64 either way).
+        progress: show a tqdm bar (for 1000 sources or more).
 
     Returns:
-        ``(s, n)`` float64 distances.
+        ``(s, n)`` distances.
     """
-    solver = _heat_solver(mesh, t_coef)
-    out = np.empty((len(sources), mesh.n_verts), dtype=np.float64)
-    for row, source in enumerate(torch.as_tensor(sources).tolist()):
-        out[row] = solver.compute_distance(int(source))
+    sources = torch.as_tensor(sources).long().cpu().numpy()
+    out = np.empty((sources.size, mesh.n_verts), dtype=dtype)
+    for part, rows in _solved_blocks(mesh, sources, t_coef, block, progress):
+        out[part] = rows
     return out
 
 
-def _heat_solver(mesh: TriangleMesh, t_coef: float):
-    """potpourri3d's heat-method solver of ``mesh`` (factorises once; one solve per source)."""
-    import potpourri3d as pp3d
+def _solved_blocks(mesh: TriangleMesh, sources: np.ndarray, t_coef: float, block: int, progress: bool):
+    """``(slice into sources, (b, n) float64 rows)`` blocks, with a progress bar over the sources."""
+    from tqdm.auto import tqdm
 
-    return pp3d.MeshHeatMethodDistanceSolver(mesh.verts.cpu().numpy(), mesh.faces.cpu().numpy(), t_coef=t_coef,
-                                             use_robust=True)
+    solver = heat_solver(mesh.verts.cpu().numpy(), mesh.faces.cpu().numpy(), t_coef=t_coef, name=mesh.name)
+    with tqdm(total=sources.size, desc=f"geodesics {mesh.name}", unit="source",
+              disable=not progress or sources.size < 1000) as bar:
+        for part, rows in solver.rows(sources, block=block):
+            yield part, rows
+            bar.update(part.stop - part.start)
 
 
 def streamed_distances(mesh: TriangleMesh, sources: np.ndarray, targets: np.ndarray, *, t_coef: float = 1.0,
-                       progress: bool = True) -> np.ndarray:
-    """``(g,)`` float64 ``D[sources[i], targets[i]]`` in ``O(n)`` memory: one solve per distinct source.
+                       block: int = DEFAULT_BLOCK, progress: bool = True) -> np.ndarray:
+    """``(g,)`` float64 ``D[sources[i], targets[i]]`` in ``O(n · block)`` memory.
 
-    No row is kept beyond its use, so the memory is one row whatever the number of sources (the
-    time is the heat method's, one sparse solve per distinct source).
+    Each distinct source is solved once, ``block`` at a time; no row is kept beyond its block, so
+    the memory does not grow with the number of sources.
     """
-    from tqdm.auto import tqdm
-
-    solver = _heat_solver(mesh, t_coef)
     out = np.empty(sources.size, dtype=np.float64)
     order = np.argsort(sources, kind="stable")
     unique, starts = np.unique(sources[order], return_index=True)
     groups = np.split(order, starts[1:])
-    for source, rows in tqdm(zip(unique, groups), total=unique.size, desc=f"geodesics {mesh.name}",
-                             unit="source", disable=not progress or unique.size < 1000):
-        out[rows] = solver.compute_distance(int(source))[targets[rows]]
+    for part, rows in _solved_blocks(mesh, unique, t_coef, block, progress):
+        for row, wanted in zip(rows, groups[part]):
+            out[wanted] = row[targets[wanted]]
     return out
 
 
@@ -185,12 +197,7 @@ class GeodesicCache:
         if path is None:
             return
 
-        def write(fh):
-            buf = io.BytesIO()
-            np.savez(buf, key=np.array(key), sources=entry.sources, dist=entry.dist)
-            fh.write(buf.getvalue())
-
-        atomic_write(path, write)
+        atomic_write(path, lambda fh: np.savez(fh, key=np.array(key), sources=entry.sources, dist=entry.dist))
 
     def _remember(self, key: str, entry: _ShapeRows) -> None:
         self._memory[key] = entry
@@ -209,8 +216,9 @@ class GeodesicCache:
             entry = _ShapeRows(np.zeros(0, dtype=np.int64), np.zeros((0, mesh.n_verts), dtype=np.float32))
         missing = entry.missing(np.unique(sources))
         if missing.size:
-            dist = heat_geodesic_rows(mesh, torch.from_numpy(missing), t_coef=self.t_coef)
-            entry = entry.merged(missing, dist.astype(np.float32))
+            dist = heat_geodesic_rows(mesh, torch.from_numpy(missing), t_coef=self.t_coef, dtype=np.float32,
+                                      progress=True)
+            entry = entry.merged(missing, dist)
             self._save_disk(key, entry)
         self._remember(key, entry)
         return entry
