@@ -15,7 +15,7 @@ import pytest
 import torch
 import trimesh
 
-from torch_fmaps.errors import CheckpointError, MeshError
+from torch_fmaps.errors import CheckpointError, MeshError, ShapeError
 from torch_fmaps.mesh import TriangleMesh
 from torch_fmaps.nn.model import SHIPPED_MODEL, DescriptorModel, ModelConfig
 
@@ -158,6 +158,33 @@ def test_learned_descriptor_names_its_own_basis(tmp_path):
     assert "k = 30 eigenpairs" in message and "descriptor='wks'" in message
 
 
+def test_match_names_the_part_that_needs_more_vertices(tmp_path):
+    """--k 3 on a tetrahedron: ZoomOut's k_final, the safeguard and the learned descriptor's own
+    basis need the vertices, not the k the user gave; each is named with its fix."""
+    from torch_fmaps.pipeline import MatchConfig, match
+
+    tetra = TriangleMesh.load(tetrahedron(tmp_path))
+    with pytest.raises(MeshError) as err:
+        match(tetra, tetra, config=MatchConfig(k=3, k_final=150))
+    assert str(err.value) == (
+        "tetra.off: 4 vertices, too few for ZoomOut's k_final = 150 eigenpairs, the safeguard of "
+        "descriptor='auto' (30 eigenfunctions) and the learned descriptor's operator basis (k = 96 "
+        "eigenpairs, the model's k_diffusion); use k_final=3 or less and descriptor='wks', or a mesh "
+        "with more than 150 vertices.")
+    with pytest.raises(MeshError, match=r"too few for the functional map's k = 5 eigenpairs; use k=3 or less"):
+        match(tetra, tetra, config=MatchConfig(k=5, zoomout=False), descriptor="wks")
+
+
+def test_auto_needs_a_basis_for_its_safeguard(sphere):
+    """descriptor='auto' with a 10-eigenpair basis failed on any mesh with 'k_smooth must be in [2, 10]'."""
+    from torch_fmaps.pipeline import MatchConfig, match
+
+    mesh = TriangleMesh(sphere.vertices, sphere.faces, name="sphere")
+    with pytest.raises(ShapeError, match=r"descriptor='auto' scores its candidate maps in 30 eigenfunctions, "
+                                         r"but the basis has only 10 .*use k_final=30 or more"):
+        match(mesh, mesh, config=MatchConfig(k=10, zoomout=False))
+
+
 # ------------------------------------------------------------ model files
 @pytest.mark.parametrize("content", ["random", "half"])
 def test_corrupt_model_file(tmp_path, content):
@@ -204,6 +231,13 @@ def test_cli_refuses_bad_files_in_one_line(tmp_path, sphere, capsys):
     noise.write_bytes(np.random.default_rng(2).bytes(3000))
     err = cli_error(capsys, ["match", str(noise), str(good), "--out", out, *FAST])
     assert "noise.obj: could not be read as a mesh" in err and FORMATS in err
+
+
+def test_cli_names_the_flag_for_the_basis_size(tmp_path, capsys):
+    tetra = str(tetrahedron(tmp_path))
+    err = cli_error(capsys, ["match", tetra, tetra, "--out", str(tmp_path / "m.txt"), "--k", "3"])
+    assert err.startswith("torch-fmaps match: error: tetra.off: 4 vertices, too few for ZoomOut's k_final = 150")
+    assert "use --k-final 3 or less" in err and "k = 96" in err and "learned descriptor" in err
 
 
 def test_cli_refuses_a_corrupt_model_file(tmp_path, sphere, capsys):

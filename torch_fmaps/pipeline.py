@@ -23,6 +23,7 @@ from .mesh import TriangleMesh
 from .nn.adapt import adapt
 from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
+from .basis_sizes import check_basis_sizes
 from .multires import check_budget, lift_map, lift_nearest, make_proxy
 from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
 from .prepare import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy, PreparedMesh, input_map, prepare_pair
@@ -332,11 +333,13 @@ def match(
     check_budget(cfg.max_verts, k_basis)
     if cfg.solve_dtype not in ("auto", "float64", "float32"):
         raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {cfg.solve_dtype!r}.")
+    candidates = _candidates(descriptor, cfg)
     # Repair what the spectral solve cannot take (extra components, non-manifold edges, duplicate
     # vertices, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.
     prep_x, prep_y = prepare_pair(mesh_x, mesh_y, components=cfg.components, nonmanifold=cfg.nonmanifold,
                                   holes=cfg.holes)
     mesh_x, mesh_y = prep_x.mesh, prep_y.mesh
+    check_basis_sizes((mesh_x, mesh_y), cfg, candidates)  # each part's k named, before any solve
     basis_x = basis_x if prep_x.identity else None  # given bases are of the input meshes
     basis_y = basis_y if prep_y.identity else None
     # The energy and the point-map recovery compare eigenvalues and eigenvector values across the
@@ -360,7 +363,6 @@ def match(
     basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir)
     t = timer.lap("basis", t)
 
-    candidates = _candidates(descriptor, cfg)
     # The safeguard: with several candidates, keep the one whose map scores best without ground
     # truth (orientation-aware, so a mirror map loses; torch_fmaps.safeguard).
     scorer = MapScorer(mesh_x, mesh_y, basis_x, basis_y) if len(candidates) > 1 else None
