@@ -20,7 +20,7 @@ import torch
 from torch_fmaps import TriangleMesh
 from torch_fmaps.geometry import surface_area, unique_edges
 from torch_fmaps.synthetic import PairConfig, make_pair
-from torch_fmaps.synthetic.export import add_synth_parser
+from torch_fmaps.cli.parser import add_synth_parser
 from torch_fmaps.synthetic.groundtruth import closest_points_on_mesh
 from torch_fmaps.synthetic.human_pose import DOFS, mirror_rotvecs, pose_rotvecs, random_pose_angles
 from torch_fmaps.synthetic.mesh_remesh import midpoint_subdivision, remesh_mesh

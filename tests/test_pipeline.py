@@ -97,8 +97,8 @@ def test_cli_bad_arguments_give_clear_messages(tmp_path, permuted_pair, capsys):
                    "--k", "60", "--k-final", "40"])
     assert rc == 2 and "need 2 <= --k <= --k-final" in capsys.readouterr().err
     assert not (tmp_path / "m.txt").exists()  # nothing half-written
-    with pytest.raises(SystemExit):
-        cli_main(["match", str(tmp_path / "x.off")])  # argparse: missing arguments
+    assert cli_main(["match", str(tmp_path / "x.off")]) == 2  # missing Y and --out, named
+    assert "missing Y, --out" in capsys.readouterr().err
 
 
 def test_console_script_help():

@@ -17,7 +17,8 @@ from torch_fmaps import TriangleMesh
 from torch_fmaps.synthetic import PairConfig, make_pair, make_shapes
 from torch_fmaps.synthetic.dataset import SyntheticPairDataset, collate_pairs
 from torch_fmaps.synthetic.deform import dual_quaternion_skinning
-from torch_fmaps.synthetic.export import add_synth_parser, class_name, export_dataset
+from torch_fmaps.cli.parser import add_synth_parser
+from torch_fmaps.synthetic.export import class_name, export_dataset
 from torch_fmaps.synthetic.groundtruth import closest_points_on_mesh
 from torch_fmaps.synthetic.isosurface import marching_tetrahedra
 from torch_fmaps.synthetic.render import contact_sheet, correspondence_figure

@@ -1,25 +1,58 @@
-"""torch_fmaps: differentiable functional maps with descriptor commutativity, in PyTorch."""
+"""torch_fmaps: differentiable functional maps with descriptor commutativity, in PyTorch.
 
-from .descriptors import hks, l2_normalise, wks
-from .errors import BasisError, CheckpointError, MeshError, ShapeError, TorchFmapsError
-from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, pad_features
-from .mesh import TriangleMesh
-from .nn.model import DescriptorModel, load_default_model
-from .operators import multiplicative_operators, orientation_operators
-from .pipeline import MatchConfig, MatchResult, match
-from .prepare import MeshRepairWarning, PreparedMesh, prepare_mesh
-from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
-from .spectral import SpectralBasis, cotangent_laplacian, eigenbasis
+The public names are imported on first use (PEP 562), so that ``import torch_fmaps`` and the
+command line's ``--help`` do not pay for torch's import (seconds) before they need it;
+``tf.match``, ``from torch_fmaps import match`` and ``dir(torch_fmaps)`` behave as usual.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "TriangleMesh", "SpectralBasis", "cotangent_laplacian", "eigenbasis",
-    "hks", "wks", "l2_normalise",
-    "multiplicative_operators", "orientation_operators", "CommutativeFMapLayer",
-    "BasisBatch", "pad_features", "ConvergenceWarning",
-    "fmap_to_p2p", "p2p_to_fmap", "icp_refine", "zoomout",
-    "match", "MatchConfig", "MatchResult", "DescriptorModel", "load_default_model",
-    "prepare_mesh", "PreparedMesh", "MeshRepairWarning",
-    "TorchFmapsError", "MeshError", "BasisError", "ShapeError", "CheckpointError",
-]
+#: Public name -> submodule that defines it.
+_EXPORTS = {
+    "TriangleMesh": ".mesh",
+    "SpectralBasis": ".spectral", "cotangent_laplacian": ".spectral", "eigenbasis": ".spectral",
+    "hks": ".descriptors", "wks": ".descriptors", "l2_normalise": ".descriptors",
+    "multiplicative_operators": ".operators", "orientation_operators": ".operators",
+    "CommutativeFMapLayer": ".fmap", "BasisBatch": ".fmap", "pad_features": ".fmap",
+    "ConvergenceWarning": ".fmap",
+    "fmap_to_p2p": ".pointwise", "p2p_to_fmap": ".pointwise", "icp_refine": ".pointwise",
+    "zoomout": ".pointwise",
+    "match": ".pipeline", "MatchResult": ".pipeline", "MatchConfig": ".config",
+    "DescriptorModel": ".nn.model", "load_default_model": ".nn.model",
+    "prepare_mesh": ".prepare", "PreparedMesh": ".prepare", "MeshRepairWarning": ".prepare",
+    "TorchFmapsError": ".errors", "MeshError": ".errors", "BasisError": ".errors",
+    "ShapeError": ".errors", "CheckpointError": ".errors",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'torch_fmaps' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # static type checkers and IDEs see the real names
+    from .config import MatchConfig
+    from .descriptors import hks, l2_normalise, wks
+    from .errors import BasisError, CheckpointError, MeshError, ShapeError, TorchFmapsError
+    from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, pad_features
+    from .mesh import TriangleMesh
+    from .nn.model import DescriptorModel, load_default_model
+    from .operators import multiplicative_operators, orientation_operators
+    from .pipeline import MatchResult, match
+    from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
+    from .prepare import MeshRepairWarning, PreparedMesh, prepare_mesh
+    from .spectral import SpectralBasis, cotangent_laplacian, eigenbasis

@@ -12,7 +12,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Literal, Mapping, NamedTuple, Union
+from typing import Callable, Mapping, NamedTuple, Union
 
 import torch
 
@@ -26,7 +26,8 @@ from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes
 from .multires import check_budget, lift_map, lift_nearest, make_proxy
 from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
-from .prepare import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy, PreparedMesh, input_map, prepare_pair
+from .config import MatchConfig
+from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best
 from .spectral import SpectralBasis
 
@@ -39,73 +40,6 @@ DESCRIPTOR_NAMES = ("auto", "learned", "wks")
 #: ``{name: descriptor}`` of candidates for the safeguard.
 DescriptorSpec = Union[str, DescriptorFn, DescriptorModel, None,
                        Mapping[str, Union[DescriptorFn, DescriptorModel, None]]]
-
-
-@dataclass(frozen=True)
-class MatchConfig:
-    """Settings of :func:`match`; the defaults are the best axiomatic pipeline we measured.
-
-    Measured on TOSCA_r (16 pairs, benchmarks/commutativity.py --sweep): k = 100 with ZoomOut on
-    1000 samples gave 7.2 strict error ×100 against 12.4 for k = 50 / 2000 samples, mostly by
-    avoiding left-right flips; dropping the orientation term more than doubles the strict error.
-
-    Attributes:
-        k: basis size of the commutativity solve.
-        k_final: basis size after ZoomOut (``zoomout=False`` keeps ``k``).
-        n_descriptors: WKS energies (the paper's 100).
-        w_desc, w_lap, w_comm, w_orient: layer weights (normalised: only ratios matter).
-        zoomout: refine with ZoomOut.
-        zoomout_step: basis functions added per ZoomOut iteration.
-        zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
-        laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
-        components: several connected components: ``"largest"`` matches the largest and gives
-            the other vertices their nearest vertex's match (:mod:`torch_fmaps.prepare`);
-            ``"error"`` refuses them.
-        nonmanifold: edges with more than two faces: ``"repair"`` drops duplicate faces and then
-            the fewest faces that cause them; ``"keep"`` keeps them (with ``laplacian="robust"``);
-            ``"error"`` refuses them.
-        holes: ``"fill"`` closes small holes (no new vertices; a 1 % hole doubled the WKS error
-            of a TOSCA_r pair), ``"keep"`` leaves them.
-        adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
-            (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
-        safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),
-            score their maps before ZoomOut and refine only the one kept (one ZoomOut instead of
-            one per candidate); ``False`` scores the refined maps.
-        unit_area: scale each shape to unit surface area before matching (the default), so the
-            map does not depend on either shape's units; ``False`` scales both by x's factor,
-            keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
-            5.88 strict error ×100 with it, 6.11 with per-shape unit area; learned 4.48 / 4.52).
-        max_verts: vertex budget of the spectral solve: a mesh with more vertices is simplified to
-            this many (a proxy, :mod:`torch_fmaps.multires`) and the map lifted back to every
-            original vertex (``C_xy`` is then between the proxies' bases); 0 = always match at full
-            resolution. 8000 keeps TOSCA_r's 4.3k-5k meshes as given; on one TOSCA_fullres pair
-            per class WKS matched full against full resolution at 0.65 of the TOSCA_r error and
-            across resolutions at 1.06 / 0.95 (benchmarks/resolution.py); a 52.6k pair took
-            11.8 s of CPU for the whole CLI process.
-        solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
-            channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
-            TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
-    """
-
-    k: int = 100
-    k_final: int = 150
-    n_descriptors: int = 100
-    w_desc: float = 0.1
-    w_lap: float = 1e-3
-    w_comm: float = 1.0
-    w_orient: float = 1.0
-    zoomout: bool = True
-    zoomout_step: int = 1
-    zoomout_samples: int = 1000
-    laplacian: Literal["cotan", "robust"] = "cotan"
-    components: ComponentsPolicy = "largest"
-    nonmanifold: NonmanifoldPolicy = "repair"
-    holes: HolesPolicy = "fill"
-    adapt_steps: int = 0
-    safeguard_before_refine: bool = False
-    unit_area: bool = True
-    solve_dtype: Literal["auto", "float64", "float32"] = "auto"
-    max_verts: int = 8000
 
 
 @dataclass
@@ -167,8 +101,13 @@ class _Timer:
         return self.timings
 
 
+def _stage_threads(cfg: MatchConfig) -> bool:
+    """Whether independent stages run in two threads: asked for, and more than one core."""
+    return cfg.concurrent_stages and (os.cpu_count() or 1) > 1
+
+
 def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis | None, SpectralBasis | None],
-           k: int, laplacian: str, cache_dir: str | None) -> list[SpectralBasis]:
+           k: int, laplacian: str, cache_dir: str | None, threads: bool = True) -> list[SpectralBasis]:
     """Both shapes' bases with ``k`` eigenpairs: the given ones truncated, the others computed.
 
     Two missing bases are computed in two threads (the eigen-solves spend their time in BLAS and
@@ -182,7 +121,7 @@ def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis
             return given[i].truncate(k)
         return SpectralBasis.from_mesh(meshes[i], k, laplacian=laplacian, cache_dir=cache_dir)
 
-    if not any(usable) and (os.cpu_count() or 1) > 1:
+    if not any(usable) and threads:
         with ThreadPoolExecutor(max_workers=2) as pool:
             return list(pool.map(build, (0, 1)))
     return [build(0), build(1)]
@@ -360,7 +299,8 @@ def match(
         mesh_x, basis_x = (mesh_x, basis_x) if proxy_x is None else (proxy_x.mesh, None)
         mesh_y, basis_y = (mesh_y, basis_y) if proxy_y is None else (proxy_y.mesh, None)
         t = timer.lap("simplify", t)
-    basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir)
+    basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir,
+                               threads=_stage_threads(cfg))
     t = timer.lap("basis", t)
 
     # The safeguard: with several candidates, keep the one whose map scores best without ground
@@ -378,7 +318,7 @@ def match(
 
     # Candidates are independent: on several cores they run in threads (the solves and ZoomOut
     # spend their time in BLAS and the sparse solvers, which release the GIL), as the bases do.
-    if len(candidates) > 1 and (os.cpu_count() or 1) > 1:
+    if len(candidates) > 1 and _stage_threads(cfg):
         with ThreadPoolExecutor(max_workers=len(candidates)) as pool:
             maps = dict(zip(candidates, pool.map(run, candidates.values())))
     else:
@@ -415,6 +355,40 @@ def match(
 
 
 @dataclass
+class PairEvaluation:
+    """:func:`match` on one ground-truth pair, evaluated (what a worker process sends back).
+
+    Attributes:
+        name_x, name_y: the pair.
+        strict, strict_init: ``(g,)`` per-point strict errors after / before refinement.
+        symmetric: ``(g,)`` symmetric-allowed errors, or ``None`` without mirrored ground truth.
+        match_seconds: the pipeline's time, without the evaluation.
+        eval_seconds: the ground-truth geodesic evaluation's time.
+        picked: the descriptor whose map was kept.
+    """
+
+    name_x: str
+    name_y: str
+    strict: torch.Tensor
+    strict_init: torch.Tensor
+    symmetric: torch.Tensor | None
+    match_seconds: float
+    eval_seconds: float
+    picked: str
+
+
+def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = MatchConfig(),
+                  descriptor: DescriptorSpec = "auto", cache_dir: str | None = None) -> PairEvaluation:
+    """:func:`match` on the pair ``(name_x, name_y)`` of a :class:`~torch_fmaps.data.ShapeDataset`."""
+    pair = dataset.pair(name_x, name_y)
+    res = match(pair.mesh_x, pair.mesh_y, config=config, descriptor=descriptor, gt=(pair.gt_x, pair.gt_y),
+                sym_gt_x=pair.sym_gt_x, cache_dir=cache_dir)
+    evaluate = res.timings.get("evaluate", 0.0)
+    return PairEvaluation(name_x, name_y, res.errors.strict, res.errors_init.strict, res.errors.symmetric,
+                          res.timings["total"] - evaluate, evaluate, res.picked)
+
+
+@dataclass
 class DatasetEvaluation:
     """Errors of a pipeline over pairs of a dataset, pooled over all ground-truth points.
 
@@ -425,6 +399,8 @@ class DatasetEvaluation:
         symmetric: ``(G,)`` symmetric-allowed errors after refinement, or ``None``.
         seconds: per-pair pipeline time without the evaluation itself.
         per_pair: per-pair mean strict errors ×100 (after refinement).
+        eval_seconds: per-pair time of the ground-truth geodesic evaluation.
+        picked: per-pair descriptor whose map was kept.
     """
 
     pairs: list[tuple[str, str]]
@@ -433,30 +409,40 @@ class DatasetEvaluation:
     symmetric: torch.Tensor | None
     seconds: list[float]
     per_pair: list[float]
+    eval_seconds: list[float] = field(default_factory=list)
+    picked: list[str] = field(default_factory=list)
+
+    @classmethod
+    def merged(cls, results: list[PairEvaluation]) -> "DatasetEvaluation":
+        """The pooled evaluation of per-pair results, in their order."""
+        sym = [r.symmetric for r in results]
+        return cls([(r.name_x, r.name_y) for r in results], torch.cat([r.strict for r in results]),
+                   torch.cat([r.strict_init for r in results]),
+                   torch.cat(sym) if results and all(s is not None for s in sym) else None,
+                   [r.match_seconds for r in results], [100.0 * float(r.strict.mean()) for r in results],
+                   [r.eval_seconds for r in results], [r.picked for r in results])
 
     def mean_x100(self, which: str = "strict") -> float:
         values = {"strict": self.strict, "init": self.strict_init, "symmetric": self.symmetric}[which]
         return float("nan") if values is None else 100.0 * float(values.mean())
 
 
+def resolve_descriptor(descriptor: DescriptorSpec, config: MatchConfig) -> DescriptorSpec:
+    """A named descriptor as the models and functions it stands for, loaded once for many pairs."""
+    return _candidates(descriptor, config) if isinstance(descriptor, str) or descriptor is None else descriptor
+
+
 def evaluate_pairs(dataset, pairs: list[tuple[str, str]], *, config: MatchConfig = MatchConfig(),
                    descriptor: DescriptorSpec = "auto", cache_dir: str | None = None,
                    progress: bool = True) -> DatasetEvaluation:
-    """Run :func:`match` on ``pairs`` of a :class:`~torch_fmaps.data.ShapeDataset` with a progress bar."""
+    """Run :func:`match` on ``pairs`` of a :class:`~torch_fmaps.data.ShapeDataset` with a progress bar.
+
+    In this process; ``torch-fmaps eval`` runs the same per pair (:func:`evaluate_pair`) on every
+    core and merges to the same result.
+    """
     from tqdm.auto import tqdm
 
-    if isinstance(descriptor, str) or descriptor is None:
-        descriptor = _candidates(descriptor, config)  # load the shipped model once, not per pair
-    strict, init, sym, seconds, per_pair = [], [], [], [], []
-    for name_x, name_y in tqdm(pairs, desc="pairs", unit="pair", disable=not progress):
-        pair = dataset.pair(name_x, name_y)
-        res = match(pair.mesh_x, pair.mesh_y, config=config, descriptor=descriptor,
-                    gt=(pair.gt_x, pair.gt_y), sym_gt_x=pair.sym_gt_x, cache_dir=cache_dir)
-        strict.append(res.errors.strict)
-        init.append(res.errors_init.strict)
-        if res.errors.symmetric is not None:
-            sym.append(res.errors.symmetric)
-        seconds.append(res.timings["total"] - res.timings.get("evaluate", 0.0))
-        per_pair.append(res.errors.strict_x100)
-    return DatasetEvaluation(list(pairs), torch.cat(strict), torch.cat(init),
-                             torch.cat(sym) if len(sym) == len(pairs) else None, seconds, per_pair)
+    descriptor = resolve_descriptor(descriptor, config)  # load the shipped model once, not per pair
+    return DatasetEvaluation.merged([
+        evaluate_pair(dataset, x, y, config=config, descriptor=descriptor, cache_dir=cache_dir)
+        for x, y in tqdm(pairs, desc="pairs", unit="pair", disable=not progress)])

@@ -32,19 +32,16 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
+from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
 from .geometry import face_cross
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
-ComponentsPolicy = Literal["largest", "error"]
-NonmanifoldPolicy = Literal["repair", "error", "keep"]
-HolesPolicy = Literal["fill", "keep"]
 
 #: Fewest vertices a prepared mesh may have (a tetrahedron); below it nothing can be matched.
 MIN_VERTS = 4

@@ -26,7 +26,8 @@ def training_layer(model: DescriptorModel) -> tuple[CommutativeFMapLayer, int]:
 def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, basis_x: SpectralBasis,
           basis_y: SpectralBasis, *, steps: int = 10, lr: float = 1e-4,
           objective: UnsupervisedObjective | None = None,
-          ops: tuple[DiffusionOperators, DiffusionOperators] | None = None) -> DescriptorModel:
+          ops: tuple[DiffusionOperators, DiffusionOperators] | None = None,
+          progress: bool | None = None) -> DescriptorModel:
     """A copy of ``model`` fine-tuned for ``steps`` Adam steps on the unsupervised loss of one pair.
 
     No ground truth is used. The original model is left untouched.
@@ -38,7 +39,10 @@ def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, ba
         steps, lr: optimisation budget.
         objective: the loss (default: the training objective's default weights).
         ops: the network operators of x and y when already built (else made here).
+        progress: show a progress bar with the loss (``None``: on a terminal only).
     """
+    from tqdm.auto import tqdm
+
     tuned = copy.deepcopy(model)
     tuned.train()
     layer, k = training_layer(model)
@@ -47,12 +51,16 @@ def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, ba
     dtype = next(tuned.parameters()).dtype
     bx, by = basis_x.truncate(k).to(dtype=dtype), basis_y.truncate(k).to(dtype=dtype)
     opt = torch.optim.Adam(tuned.parameters(), lr=lr)
-    for _ in range(steps):
+    # tqdm's disable=None: shown on a terminal only
+    bar = tqdm(range(steps), desc="adapting", unit="step", disable=None if progress is None else not progress)
+    for _ in bar:
         feat_x, feat_y = tuned(ops_x), tuned(ops_y)
         C_xy, C_yx = layer(feat_x, feat_y, bx, by, mesh_x=mesh_x, mesh_y=mesh_y)
         loss, _ = objective(C_xy, C_yx, feat_x, feat_y, bx, by)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        bar.set_postfix(loss=f"{loss.item():.4g}")
+    bar.close()
     tuned.eval()
     return tuned

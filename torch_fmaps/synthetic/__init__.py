@@ -16,14 +16,14 @@ with per-vertex body sides and a mirror ground truth.
 from .creatures import CREATURE_KINDS, Creature, random_creature
 from .dataset import SyntheticPairDataset, collate_pairs
 from .distortion import GeodesicDistortion, edge_length_change, geodesic_distortion
-from .export import add_synth_parser, export_dataset, run_synth
+from .export import export_dataset
 from .pairs import FAMILIES, PairConfig, PosedShape, SyntheticPair, make_pair, make_shapes
 from .render import contact_sheet, correspondence_figure
 
 __all__ = [
     "CREATURE_KINDS", "Creature", "random_creature",
     "FAMILIES", "PairConfig", "PosedShape", "SyntheticPair", "make_pair", "make_shapes",
-    "SyntheticPairDataset", "collate_pairs", "export_dataset", "add_synth_parser", "run_synth",
+    "SyntheticPairDataset", "collate_pairs", "export_dataset",
     "contact_sheet", "correspondence_figure",
     "GeodesicDistortion", "edge_length_change", "geodesic_distortion",
 ]

@@ -1,4 +1,4 @@
-"""Export synthetic shapes in the TOSCA_r layout, and the ``torch-fmaps synth`` command.
+"""Export synthetic shapes in the TOSCA_r layout (what ``torch-fmaps synth`` writes).
 
 Layout (that of the TOSCA_r benchmark, so every reader of it understands)::
 
@@ -19,7 +19,6 @@ vertex of shape ``i`` at each of those points (closest points in the rest frame)
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -141,36 +140,3 @@ def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: i
             meshes.append((mesh.verts.numpy(), mesh.faces.numpy()))
         contact_sheet(meshes, out / "contact_sheet.png", titles=[c["class"] for c in shown])
     return out
-
-
-def add_synth_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``synth`` to a ``torch-fmaps`` subparser set; it sets ``func`` to :func:`run_synth`."""
-    p = subparsers.add_parser("synth", help="write procedural near-isometric shapes in the TOSCA_r layout",
-                              description=export_dataset.__doc__.split("\n")[0])
-    p.add_argument("out_dir", type=Path, help="output directory")
-    p.add_argument("--n", type=int, default=100, help="number of creatures (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--n-verts", type=int, default=5000, help="vertices per mesh, nominal (default 5000)")
-    p.add_argument("--poses", type=int, default=2, help="shapes per creature (default 2)")
-    p.add_argument("--pose-strength", type=float, default=1.0, help="joint rotation scale (default 1)")
-    p.add_argument("--noise", type=float, default=0.0,
-                   help="non-isometric noise: 0 none, 0.05 mild, 0.2 strong (default 0)")
-    p.add_argument("--anisotropic", action="store_true",
-                   help="harder variant: anisotropic triangles (no relaxation after decimation)")
-    p.add_argument("--kinds", "--family", dest="kinds", default=None,
-                   help="comma-separated families cycled over the seeds: humanoid, quadruped, freeform, "
-                        "human (Anny bodies: pip install -e \".[humans]\"); default the three creatures")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
-    p.add_argument("--no-sheet", action="store_true", help="skip contact_sheet.png")
-    p.set_defaults(func=run_synth)
-    return p
-
-
-def run_synth(args: argparse.Namespace) -> int:
-    """Entry point of ``torch-fmaps synth``; returns the exit status."""
-    out = export_dataset(args.out_dir, args.n, seed=args.seed, n_verts=args.n_verts, poses=args.poses,
-                         pose_strength=args.pose_strength, noise=args.noise, anisotropic=args.anisotropic,
-                         kinds=None if args.kinds is None else tuple(k.strip() for k in args.kinds.split(",")),
-                         workers=args.workers, sheet=not args.no_sheet)
-    print(f"wrote {args.n} creatures x {args.poses} shapes to {out}")
-    return 0

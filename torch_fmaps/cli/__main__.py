@@ -1,0 +1,7 @@
+"""``python -m torch_fmaps.cli``: the ``torch-fmaps`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

@@ -1,0 +1,134 @@
+"""Many pairs on every core: worker processes on one machine, shards across ``torchrun`` processes.
+
+Work comes in *groups* (the pairs that share a source shape, so a worker computes that shape's
+geodesics and basis once) and results go back in the groups' order, whoever computed them: the
+merged results are those of one process, bit for bit, because every process runs each pair with
+the same thread settings.
+
+- One machine: :func:`run_groups` with ``workers > 1`` starts that many spawned processes (torch,
+  BLAS and OpenMP limited to ``threads`` each), which ignore Ctrl-C: the parent gets it, stops them
+  and exits with one line.
+- ``torchrun --nproc-per-node N ...`` (any number of machines): :func:`sharded` gives rank ``r``
+  the groups ``r, r + world, ...`` and gathers every rank's results on all ranks with
+  ``torch.distributed`` (gloo), as training does; rank 0 prints and writes the shared outputs.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Callable, Sequence
+from datetime import timedelta
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: How long a rank waits for the slowest one before giving up (the gloo default, 30 min, is
+#: shorter than a large evaluation).
+GATHER_TIMEOUT = timedelta(hours=24)
+
+
+def limit_threads(threads: int):
+    """Limit this process's torch, BLAS and OpenMP threads to ``threads``.
+
+    Returns:
+        threadpoolctl's limits; ``.restore_original_limits()`` undoes the BLAS part.
+    """
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(threads)
+    # unlimited, numpy/scipy's BLAS threads fight the eigen-solver's small GEMMs (a 5k-vertex
+    # basis took 20 s instead of 0.5 s on a busy 2-core machine)
+    return threadpool_limits(limits=threads)
+
+
+def _init_worker(threads: int, setup: Callable[..., None] | None, setup_args: tuple) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
+    limit_threads(threads)
+    if setup is not None:
+        setup(*setup_args)
+
+
+def run_groups(work: Callable[[T], R], groups: Sequence[T], *, workers: int, threads: int,
+               setup: Callable[..., None] | None = None, setup_args: tuple = (),
+               sizes: Sequence[int] | None = None, desc: str = "pairs", progress: bool = True) -> list[R]:
+    """``[work(g) for g in groups]``, in ``workers`` processes when ``workers > 1``.
+
+    Args:
+        work: a module-level function (it is pickled by name); it runs after ``setup``.
+        groups: the work items; results come back in this order.
+        workers: processes; ``<= 1`` runs here, in this process (``setup`` called here too).
+        threads: torch/BLAS threads of each worker process.
+        setup: called once per process with ``setup_args`` before any work (load a model, ...).
+        sizes: pairs per group, for the progress bar (default 1 each).
+        desc: progress bar label.
+    """
+    from tqdm.auto import tqdm
+
+    sizes = list(sizes) if sizes is not None else [1] * len(groups)
+    bar = tqdm(total=sum(sizes), desc=desc, unit="pair", disable=not progress)
+    results: list[Any] = [None] * len(groups)
+    try:
+        if workers <= 1 or len(groups) <= 1:
+            if setup is not None:
+                setup(*setup_args)
+            for i, group in enumerate(groups):
+                results[i] = work(group)
+                bar.update(sizes[i])
+            return results
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(min(workers, len(groups)), initializer=_init_worker,
+                                            initargs=(threads, setup, setup_args))
+        try:
+            for i, result in pool.imap_unordered(_indexed, [(work, i, g) for i, g in enumerate(groups)]):
+                results[i] = result
+                bar.update(sizes[i])
+            pool.close()
+        finally:
+            pool.terminate()  # on Ctrl-C or an error: no orphaned workers
+            pool.join()
+        return results
+    finally:
+        bar.close()
+
+
+def _indexed(job: tuple[Callable[[Any], Any], int, Any]) -> tuple[int, Any]:
+    work, i, group = job
+    return i, work(group)
+
+
+def world() -> tuple[int, int]:
+    """``(rank, world size)`` of this process under ``torchrun`` (``(0, 1)`` otherwise)."""
+    return int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+
+
+def sharded(run: Callable[[list[T]], list[R]], groups: Sequence[T]) -> list[R]:
+    """``run(groups)``, split across the ``torchrun`` processes and merged in ``groups``' order.
+
+    Each rank runs its share (groups ``rank, rank + world, ...``); every rank returns the merged
+    list of all results. Without ``torchrun`` (world size 1) this is ``run(list(groups))``.
+    """
+    rank, size = world()
+    if size <= 1:
+        return run(list(groups))
+    import torch.distributed as dist
+
+    ready = dist.is_initialized()
+    if not ready:
+        dist.init_process_group("gloo", timeout=GATHER_TIMEOUT)
+    try:
+        mine = list(range(rank, len(groups), size))
+        local = run([groups[i] for i in mine])
+        gathered: list[Any] = [None] * size
+        dist.all_gather_object(gathered, (mine, local))
+    finally:
+        if not ready:
+            dist.destroy_process_group()
+    merged: list[Any] = [None] * len(groups)
+    for indices, results in gathered:
+        for i, result in zip(indices, results):
+            merged[i] = result
+    return merged

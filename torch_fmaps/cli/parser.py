@@ -1,0 +1,162 @@
+"""The ``torch-fmaps`` argument parser, built without importing torch.
+
+Everything here is argparse and :class:`~torch_fmaps.config.MatchConfig`'s defaults, so that
+``torch-fmaps --help`` and ``torch-fmaps CMD --help`` answer in a fraction of a second; the commands
+(:mod:`torch_fmaps.cli.commands`) import what they need when they run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from ..config import MatchConfig
+
+#: Descriptor of ``match``/``demo``/``eval`` when none is asked for, the same as ``tf.match``'s:
+#: ``auto`` runs the shipped model and WKS and keeps the map that scores best without ground truth
+#: (:mod:`torch_fmaps.safeguard`), since the model alone maps limbs of real human scans onto their
+#: mirror twins.
+DEFAULT_DESCRIPTOR = "auto"
+#: Seed of ``demo``'s pair: a humanoid held out from training (seeds 0-399) and validation
+#: (100000-100015) of the shipped model, the one shown in docs/img/synthetic_contact_sheet.png.
+DEMO_SEED = 1002
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
+    d = MatchConfig()
+    p.add_argument("--k", type=int, default=d.k, help=f"basis size of the commutativity solve (default {d.k})")
+    p.add_argument("--k-final", type=int, default=None,
+                   help=f"basis size after ZoomOut (default {d.k_final}; not with --no-zoomout)")
+    p.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
+    p.add_argument("--zoomout-step", type=int, default=None,
+                   help=f"basis functions added per ZoomOut iteration (default {d.zoomout_step}; 2 is "
+                        "~40 %% faster, 0.15 worse on TOSCA_r)")
+    p.add_argument("--zoomout-samples", type=int, default=None,
+                   help=f"vertices sampled per shape for ZoomOut iterations, 0 = all (default {d.zoomout_samples})")
+    p.add_argument("--max-verts", type=int, default=d.max_verts,
+                   help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
+                        f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")
+    p.add_argument("--components", choices=["largest", "error"], default=d.components,
+                   help="several connected components: match the largest and give the other vertices their "
+                        f"nearest vertex's match, or refuse (default {d.components})")
+    p.add_argument("--nonmanifold", choices=["repair", "keep", "error"], default=d.nonmanifold,
+                   help="edges with more than two faces: drop duplicate faces and the fewest faces causing "
+                        f"them, keep them (with --laplacian robust), or refuse (default {d.nonmanifold})")
+    p.add_argument("--holes", choices=["fill", "keep"], default=d.holes,
+                   help=f"close small holes with triangles between their boundary vertices (default {d.holes})")
+    p.add_argument("--laplacian", choices=["cotan", "robust"], default=d.laplacian,
+                   help="Laplacian of the eigenbases: cotangent weights, or the robust intrinsic-Delaunay / "
+                        f"tufted-cover one (default {d.laplacian})")
+    p.add_argument("--descriptor", choices=["auto", "learned", "wks"], default=None,
+                   help="per-vertex descriptor: auto = both of the others, keeping the map that scores "
+                        "best without ground truth (it sees mirror maps); learned = the shipped model "
+                        f"trained on procedural shapes; wks = the axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
+    p.add_argument("--model", default=None,
+                   help="descriptor model checkpoint instead of the shipped one (with auto: it and WKS)")
+    p.add_argument("--adapt", type=int, default=0, metavar="STEPS",
+                   help="test-time adaptation steps of the learned model on the pair (default 0)")
+    p.add_argument("--keep-relative-scale", action="store_true",
+                   help="scale both shapes by X's factor instead of each to unit area (for shapes known "
+                        "to share units)")
+    p.add_argument("--w-orient", type=float, default=d.w_orient,
+                   help=f"orientation term weight, 0 = off (default {d.w_orient})")
+    p.add_argument("--cache", default=None,
+                   help="cache directory for eigenbases and geodesics (default $TORCH_FMAPS_CACHE)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch and BLAS threads per process (default 1: on a small or busy machine more "
+                        "threads are slower)")
+
+
+def _add_many_pairs_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes, one pair at a time each (default 0 = one per core, here "
+                        f"{available_cores()}; under torchrun: one per launched process)")
+
+
+def add_synth_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``synth`` to a subparser set; its ``func`` is :func:`torch_fmaps.cli.commands.cmd_synth`."""
+    from .commands import cmd_synth
+
+    p = subparsers.add_parser("synth", help="write procedural near-isometric shapes in the TOSCA_r layout",
+                              description="Write synthetic shape pairs with ground truth in the TOSCA_r layout.")
+    p.add_argument("out_dir", type=Path, help="output directory")
+    p.add_argument("--n", type=int, default=100, help="number of creatures (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--n-verts", type=int, default=5000, help="vertices per mesh, nominal (default 5000)")
+    p.add_argument("--poses", type=int, default=2, help="shapes per creature (default 2)")
+    p.add_argument("--pose-strength", type=float, default=1.0, help="joint rotation scale (default 1)")
+    p.add_argument("--noise", type=float, default=0.0,
+                   help="non-isometric noise: 0 none, 0.05 mild, 0.2 strong (default 0)")
+    p.add_argument("--anisotropic", action="store_true",
+                   help="harder variant: anisotropic triangles (no relaxation after decimation)")
+    p.add_argument("--kinds", "--family", dest="kinds", default=None,
+                   help="comma-separated families cycled over the seeds: humanoid, quadruped, freeform, "
+                        "human (Anny bodies: pip install -e \".[humans]\"); default the three creatures")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--no-sheet", action="store_true", help="skip contact_sheet.png")
+    p.set_defaults(func=cmd_synth)
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``torch-fmaps`` parser: ``info``, ``match``, ``demo``, ``eval``, ``synth``."""
+    from . import commands as c
+
+    parser = argparse.ArgumentParser(prog="torch-fmaps", description="Functional maps with descriptor "
+                                     "commutativity: shape correspondence from mesh files.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    info = sub.add_parser("info", help="check a mesh and print its spectrum")
+    info.add_argument("mesh", help="OFF/OBJ/PLY file")
+    info.add_argument("--k", type=int, default=30, help="number of eigenpairs (default 30)")
+    info.add_argument("--laplacian", choices=["cotan", "robust"], default="cotan")
+    info.add_argument("--cache", default=None, help="spectral cache directory (default $TORCH_FMAPS_CACHE)")
+    info.set_defaults(func=c.cmd_info)
+
+    m = sub.add_parser("match", help="match two meshes (or a list of pairs): write the point map, print "
+                                     "timings and error")
+    m.add_argument("x", nargs="?", help="source mesh X")
+    m.add_argument("y", nargs="?", help="target mesh Y")
+    m.add_argument("--out", default=None,
+                   help="map file: line j = 0-based vertex of X matched to vertex j of Y")
+    m.add_argument("--png", default=None, help="write a picture of the correspondence")
+    m.add_argument("--gt-x", default=None, help="ground truth of X (.vts, 1-based)")
+    m.add_argument("--gt-y", default=None, help="ground truth of Y (.vts, 1-based)")
+    m.add_argument("--sym-gt-x", default=None, help="mirrored ground truth of X (.sym.vts)")
+    m.add_argument("--up", choices=["x", "y", "z"], default="z", help="vertical axis of the picture (default z)")
+    m.add_argument("--pairs", default=None, metavar="FILE",
+                   help="match many pairs instead of X and Y: one 'X Y' pair of mesh paths per line (relative "
+                        "to FILE's folder; '#' starts a comment); with --out-dir")
+    m.add_argument("--out-dir", default=None,
+                   help="with --pairs: folder for one map per pair (<X stem>__<Y stem>.txt) and pairs.tsv")
+    _add_pipeline_options(m)
+    _add_many_pairs_options(m)
+    m.set_defaults(func=c.cmd_match)
+
+    demo = sub.add_parser("demo", help="match a synthetic pair made on the fly; print the error, write a picture")
+    demo.add_argument("--out", default="out", help="output directory for map.txt and demo_match.png (default ./out)")
+    demo.add_argument("--seed", type=int, default=DEMO_SEED,
+                      help=f"pair seed (default {DEMO_SEED}: held out from the shipped model's training)")
+    demo.add_argument("--n-verts", type=int, default=5000)
+    _add_pipeline_options(demo)
+    demo.set_defaults(func=c.cmd_demo)
+
+    ev = sub.add_parser("eval", help="run the pipeline on every listed pair of a dataset folder")
+    ev.add_argument("dataset", help="folder with off/, corres/ and test_pairs.txt (TOSCA_r layout)")
+    ev.add_argument("--max-pairs", type=int, default=0, help="evenly spaced subset of the pairs (0 = all)")
+    ev.add_argument("--out", default="out", help="output directory for pck.png and pairs.tsv (default ./out)")
+    _add_pipeline_options(ev)
+    _add_many_pairs_options(ev)
+    ev.set_defaults(func=c.cmd_eval)
+
+    add_synth_parser(sub)
+    return parser

@@ -1,0 +1,89 @@
+"""Settings of :func:`torch_fmaps.match`, importable without torch.
+
+The command line builds its options from :class:`MatchConfig`'s defaults, so ``torch-fmaps --help``
+must not import torch (it takes seconds); this module holds the configuration and the repair
+policies' names and nothing else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+#: Several connected components: match the largest (the others get their nearest vertex's match) or refuse.
+ComponentsPolicy = Literal["largest", "error"]
+#: Edges with more than two faces: repair, refuse, or keep them (for the robust Laplacian).
+NonmanifoldPolicy = Literal["repair", "error", "keep"]
+#: Small holes: fill them, or keep them.
+HolesPolicy = Literal["fill", "keep"]
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Settings of :func:`match`; the defaults are the best axiomatic pipeline we measured.
+
+    Measured on TOSCA_r (16 pairs, benchmarks/commutativity.py --sweep): k = 100 with ZoomOut on
+    1000 samples gave 7.2 strict error ×100 against 12.4 for k = 50 / 2000 samples, mostly by
+    avoiding left-right flips; dropping the orientation term more than doubles the strict error.
+
+    Attributes:
+        k: basis size of the commutativity solve.
+        k_final: basis size after ZoomOut (``zoomout=False`` keeps ``k``).
+        n_descriptors: WKS energies (the paper's 100).
+        w_desc, w_lap, w_comm, w_orient: layer weights (normalised: only ratios matter).
+        zoomout: refine with ZoomOut.
+        zoomout_step: basis functions added per ZoomOut iteration.
+        zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
+        laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
+        components: several connected components: ``"largest"`` matches the largest and gives
+            the other vertices their nearest vertex's match (:mod:`torch_fmaps.prepare`);
+            ``"error"`` refuses them.
+        nonmanifold: edges with more than two faces: ``"repair"`` drops duplicate faces and then
+            the fewest faces that cause them; ``"keep"`` keeps them (with ``laplacian="robust"``);
+            ``"error"`` refuses them.
+        holes: ``"fill"`` closes small holes (no new vertices; a 1 % hole doubled the WKS error
+            of a TOSCA_r pair), ``"keep"`` leaves them.
+        adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
+            (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
+        safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),
+            score their maps before ZoomOut and refine only the one kept (one ZoomOut instead of
+            one per candidate); ``False`` scores the refined maps.
+        unit_area: scale each shape to unit surface area before matching (the default), so the
+            map does not depend on either shape's units; ``False`` scales both by x's factor,
+            keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
+            5.88 strict error ×100 with it, 6.11 with per-shape unit area; learned 4.48 / 4.52).
+        max_verts: vertex budget of the spectral solve: a mesh with more vertices is simplified to
+            this many (a proxy, :mod:`torch_fmaps.multires`) and the map lifted back to every
+            original vertex (``C_xy`` is then between the proxies' bases); 0 = always match at full
+            resolution. 8000 keeps TOSCA_r's 4.3k-5k meshes as given; on one TOSCA_fullres pair
+            per class WKS matched full against full resolution at 0.65 of the TOSCA_r error and
+            across resolutions at 1.06 / 0.95 (benchmarks/resolution.py); a 52.6k pair took
+            11.8 s of CPU for the whole CLI process.
+        solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
+            channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
+            TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
+        concurrent_stages: on a machine with several cores, compute the two bases, and run the
+            safeguard's candidates, in two threads each (same results as one after the other).
+            Runs of many pairs turn it off in their worker processes, which already fill the cores.
+    """
+
+    k: int = 100
+    k_final: int = 150
+    n_descriptors: int = 100
+    w_desc: float = 0.1
+    w_lap: float = 1e-3
+    w_comm: float = 1.0
+    w_orient: float = 1.0
+    zoomout: bool = True
+    zoomout_step: int = 1
+    zoomout_samples: int = 1000
+    laplacian: Literal["cotan", "robust"] = "cotan"
+    components: ComponentsPolicy = "largest"
+    nonmanifold: NonmanifoldPolicy = "repair"
+    holes: HolesPolicy = "fill"
+    adapt_steps: int = 0
+    safeguard_before_refine: bool = False
+    unit_area: bool = True
+    solve_dtype: Literal["auto", "float64", "float32"] = "auto"
+    max_verts: int = 8000
+    concurrent_stages: bool = True
