@@ -73,6 +73,9 @@ def test_count_check_covers_files_read_by_trimesh(tmp_path, sphere):
         TriangleMesh.load(write(tmp_path / "c_cut.off", coff[:-3]))
     with pytest.raises(MeshError, match=r"truncated OFF file: header declares 2 faces, file has 1"):
         TriangleMesh.load(write(tmp_path / "q_cut.off", [quads[0], "4 2 0", *quads[2:]]))
+    homogeneous = off_lines(sphere, "4OFF", " 1")
+    with pytest.raises(MeshError, match=r"truncated OFF file: header declares 320 faces, file has 319"):
+        TriangleMesh.load(write(tmp_path / "h_cut.off", homogeneous[:-1]))
 
 
 def test_valid_off_reads_as_before(tmp_path, sphere):

@@ -37,8 +37,9 @@ MESH_FORMATS = {".off": "OFF", ".obj": "OBJ", ".ply": "PLY", ".stl": "STL"}
 _FORMATS_READ = "OFF, OBJ, PLY or STL"
 
 #: ``OFF`` header keywords whose files hold one vertex line and one face line per declared item
-#: (texture coordinates, colours or normals add columns, not lines).
-_OFF_KEYWORDS = re.compile(r"(ST)?C?N?OFF")
+#: (texture coordinates, colours, normals or a homogeneous coordinate add columns, not lines);
+#: ``nOFF`` (a dimension line first) and ``OFF BINARY`` are left to trimesh unchecked.
+_OFF_KEYWORDS = re.compile(r"(ST)?C?N?4?OFF")
 
 
 def _unreadable(path: Path, reason: str) -> MeshError:
@@ -112,7 +113,7 @@ def _read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if not keyword.endswith("OFF"):
         raise _unreadable(path, "no OFF header: an OFF file starts with the keyword OFF")
     if not _OFF_KEYWORDS.fullmatch(keyword) or head[:1] == ["BINARY"]:
-        return None  # 4OFF / nOFF (other dimensions) and binary OFF: trimesh
+        return None  # nOFF (any dimension) and binary OFF: trimesh
     counts, body = (head, lines[1:]) if head else (lines[1].split() if len(lines) > 1 else [], lines[2:])
     if len(counts) < 2 or not all(c.isdigit() for c in counts[:2]):
         raise MeshError(f"{path}: malformed OFF header: expected the counts 'vertices faces edges' after "
