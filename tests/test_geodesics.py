@@ -153,3 +153,14 @@ def test_cache_key_changes_with_the_engine_version(monkeypatch):
     key = metrics.mesh_hash(mesh)
     monkeypatch.setattr(metrics, "GEODESIC_CACHE_VERSION", 1)  # entries of potpourri3d's own rows
     assert metrics.mesh_hash(mesh) != key
+
+
+def test_tosca_rows_equal_potpourri3d_through_a_delaunay_tie(data_dir):
+    # david0 holds a cocircular quad: checking the edges in another order than geometry-central's
+    # left its two sheets with different diagonals and moved rows by 3e-4 of their maximum.
+    mesh = TriangleMesh.load(data_dir / "TOSCA_r" / "off" / "david0.off")
+    verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
+    sources = np.array([180, 1535, 4000])
+    new = HeatGeodesicSolver(verts, faces).solve(sources).T
+    ref = reference_rows(verts, faces, sources)
+    assert np.abs(new - ref).max() <= 1e-10 * ref.max()

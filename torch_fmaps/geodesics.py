@@ -10,17 +10,22 @@ The operators are built exactly as potpourri3d's ``MeshHeatMethodDistanceSolver(
 same up to round-off: the tufted cover of the mesh (each face twice, front and back, glued around
 each edge; a boundary edge glues a face to its own back), intrinsic mollification (every length
 ``+ε`` so each triangle inequality holds by ``1e-5`` × mean edge length), edge flips to the
-intrinsic Delaunay triangulation (cotan weight ``< -1e-6``), then lumped mass ``M``, cotan
-Laplacian ``L`` (shifted by ``1e-6 I`` for the Poisson solve), ``t = t_coef · h²`` with ``h`` the
-mean intrinsic edge length. Meshes it does not build (an edge with three or more faces, where the cover's gluing order is
-potpourri3d's arbitrary one; a vertex in no face, where potpourri3d's own result is undefined) raise
-:class:`UnsupportedMeshError`; :func:`heat_solver` then falls back to potpourri3d, one source at a
-time (:class:`PotpourriHeatSolver`, the reference the tests and ``benchmarks/geodesics.py`` compare
-against).
+intrinsic Delaunay triangulation (cotan weight ``< -1e-6``; the edges checked in geometry-central's
+queue order, so that ties, cocircular quads where either diagonal passes, fall the same way), then
+lumped mass ``M``, cotan Laplacian ``L`` (shifted by ``1e-6 I`` for the Poisson solve) and
+``t = t_coef · h²`` with ``h`` the mean intrinsic edge length, all on the cover (whose ``L`` and
+``M`` are twice the surface's).
+
+Meshes it does not build (an edge with three or more faces, where the cover's gluing order is
+potpourri3d's arbitrary one; a vertex in no face, where potpourri3d's own result is undefined)
+raise :class:`UnsupportedMeshError`; :func:`heat_solver` then falls back to potpourri3d, one source
+at a time (:class:`PotpourriHeatSolver`, also the reference of the tests and of
+``benchmarks/geodesics.py``).
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections import deque
 from collections.abc import Iterator
@@ -142,73 +147,108 @@ def _cotan_weight(l_ij: float, l_jk: float, l_ki: float) -> float:
     return (l_jk * l_jk + l_ki * l_ki - l_ij * l_ij) / (8.0 * area) if area > 0 else 0.0
 
 
-def flip_to_delaunay(tri: IntrinsicTriangulation, eps: float = DELAUNAY_EPS) -> int:
-    """Flip edges of negative cotan weight (``< -eps``) until none is left; returns the flip count.
+def _next(h: int) -> int:
+    return h + 1 if h % 3 < 2 else h - 2
 
-    The queue starts with the violating edges (found vectorised) and grows by the four edges
-    around each flip; the flips themselves run in Python (a few hundred on a 5k-vertex scan).
+
+def _prev(h: int) -> int:
+    return h - 1 if h % 3 > 0 else h + 2
+
+
+def _flip(faces: list[int], lengths: list[float], twin: list[int], h: int) -> bool:
+    """Flip the edge of halfedge ``h`` in place (flat lists of the triangulation); False if it cannot.
+
+    Face f = (a, b, c) holds h = a→b, face g = (b, a, d) holds its twin t = b→a; they become
+    f = (c, a, d) and g = (d, b, c), the new edge c–d at slot 2 of each, its length from laying
+    the two triangles out in the plane.
     """
-    areas = _face_areas(tri.lengths)
-    weight = _halfedge_cotan(tri.lengths, areas).reshape(-1)
-    edge_weight = weight + weight[tri.twin]
-    start = np.flatnonzero((edge_weight < -eps) & (np.arange(tri.twin.size) < tri.twin))
-    if start.size == 0:
-        return 0
+    t = twin[h]
+    hn, hp, tn, tp = _next(h), _prev(h), _next(t), _prev(t)
+    if h // 3 == t // 3 or {twin[hn], twin[hp], twin[tn], twin[tp]} & {h, t}:
+        return False  # an edge glued to its own face, or a degree-1 vertex
+    a, b, c, d = faces[h], faces[t], faces[hp], faces[tp]
+    l_ab, l_ca, l_bc, l_ad, l_db = lengths[h], lengths[hp], lengths[hn], lengths[tn], lengths[tp]
+    cos_f = (l_ab**2 + l_ca**2 - l_bc**2) / (2 * l_ab * l_ca)  # angle at a in f
+    cos_g = (l_ab**2 + l_ad**2 - l_db**2) / (2 * l_ab * l_ad)  # angle at a in g
+    angle = math.acos(min(1.0, max(-1.0, cos_f))) + math.acos(min(1.0, max(-1.0, cos_g)))
+    new_len = math.sqrt(max(0.0, l_ca**2 + l_ad**2 - 2 * l_ca * l_ad * math.cos(angle)))
+    if not new_len > 0:
+        return False
+    f0, g0 = 3 * (h // 3), 3 * (t // 3)
+    old = [hp, tn, tp, hn]  # c→a, a→d, d→b, b→c
+    new = [f0, f0 + 1, g0, g0 + 1]
+    old_twin = [twin[o] for o in old]
+    relocate = dict(zip(old, new))
+    for slot, vertex, length in zip(new, (c, a, d, b), (l_ca, l_ad, l_db, l_bc)):
+        faces[slot], lengths[slot] = vertex, length
+    faces[f0 + 2], faces[g0 + 2] = d, c
+    lengths[f0 + 2] = lengths[g0 + 2] = new_len
+    twin[f0 + 2], twin[g0 + 2] = g0 + 2, f0 + 2
+    for slot, other in zip(new, old_twin):
+        other = relocate.get(other, other)
+        twin[slot], twin[other] = other, slot
+    return True
+
+
+def _edge_order(tri: IntrinsicTriangulation, n_front: int) -> list[int]:
+    """One halfedge per edge of a fresh cover, in geometry-central's queue order.
+
+    The front copy of each input edge in order of first appearance (face by face), then the back
+    copies in the same order (a boundary edge has one copy). With the flips checked in this order
+    the Delaunay ties (cocircular quads, where either diagonal passes) fall as in potpourri3d.
+    """
+    tail, tip = tri.faces[:n_front].reshape(-1), np.roll(tri.faces[:n_front], -1, axis=1).reshape(-1)
+    key = np.minimum(tail, tip) * (tri.n_verts + 1) + np.maximum(tail, tip)
+    front = np.sort(np.unique(key, return_index=True)[1])  # the first front halfedge of each edge
+    back = 3 * (n_front + front // 3) + (2 - front % 3)
+    return np.concatenate([front, back[tri.twin[front] != back]]).tolist()
+
+
+def flip_to_delaunay(tri: IntrinsicTriangulation, n_front: int, eps: float = DELAUNAY_EPS) -> int:
+    """Flip edges of cotan weight ``< -eps`` until none is left (in place); returns the flip count.
+
+    geometry-central's queue: every edge once, in :func:`_edge_order`; a flipped edge keeps its
+    place and appends the four sides of its quad that are not queued. Edges have stable ids
+    across flips (``edge_of`` each halfedge, ``halfedge_of`` each edge), as in a halfedge mesh.
+
+    Args:
+        tri: a fresh :func:`tufted_cover` (faces ``0..n_front-1`` the front sheet).
+        n_front: number of input faces.
+    """
     faces = tri.faces.reshape(-1).tolist()  # vertex at the tail of each halfedge
     lengths = tri.lengths.reshape(-1).tolist()
     twin = tri.twin.tolist()
-    queue = deque(start.tolist())
-    queued = set(queue)
+    halfedge_of = _edge_order(tri, n_front)
+    if 2 * len(halfedge_of) != len(twin):
+        raise UnsupportedMeshError("the cover's edges do not pair its halfedges")
+    edge_of = [0] * len(twin)
+    for edge, h in enumerate(halfedge_of):
+        edge_of[h] = edge_of[twin[h]] = edge
+    queue = deque(range(len(halfedge_of)))
+    queued = bytearray(b"\x01") * len(halfedge_of)
     n_flips = 0
-
-    def nxt(h: int) -> int:
-        return h + 1 if h % 3 < 2 else h - 2
-
-    def prv(h: int) -> int:
-        return h - 1 if h % 3 > 0 else h + 2
-
     while queue:
-        h = queue.popleft()
-        queued.discard(h)
+        edge = queue.popleft()
+        queued[edge] = 0
+        h = halfedge_of[edge]
         t = twin[h]
-        if h // 3 == t // 3:
-            continue
-        hn, hp, tn, tp = nxt(h), prv(h), nxt(t), prv(t)
-        w = (_cotan_weight(lengths[h], lengths[hn], lengths[hp])
-             + _cotan_weight(lengths[t], lengths[tn], lengths[tp]))
+        w = (_cotan_weight(lengths[h], lengths[_next(h)], lengths[_prev(h)])
+             + _cotan_weight(lengths[t], lengths[_next(t)], lengths[_prev(t)]))
         if not w < -eps:
             continue
-        if {twin[hn], twin[hp], twin[tn], twin[tp]} & {h, t}:
-            continue  # a degree-1 vertex: not flippable
-        # face f = (a, b, c) holds h = a→b, face g = (b, a, d) holds t = b→a; the new faces are
-        # f = (c, a, d) and g = (d, b, c), the new edge c–d at slot 2 of each.
-        a, b, c, d = faces[h], faces[t], faces[hp], faces[tp]
-        l_ca, l_bc, l_ad, l_db = lengths[hp], lengths[hn], lengths[tn], lengths[tp]
-        cos_f = (lengths[h] ** 2 + l_ca**2 - l_bc**2) / (2 * lengths[h] * l_ca)  # angle at a in f
-        cos_g = (lengths[h] ** 2 + l_ad**2 - l_db**2) / (2 * lengths[h] * l_ad)  # angle at a in g
-        angle = np.arccos(min(1.0, max(-1.0, cos_f))) + np.arccos(min(1.0, max(-1.0, cos_g)))
-        new_len = (l_ca**2 + l_ad**2 - 2 * l_ca * l_ad * np.cos(angle)) ** 0.5
-        if not np.isfinite(new_len):
+        sides = [edge_of[x] for x in (_prev(h), _next(t), _prev(t), _next(h))]  # c-a, a-d, d-b, b-c
+        if not _flip(faces, lengths, twin, h):
             continue
-        f0, g0 = 3 * (h // 3), 3 * (t // 3)
-        old = [hp, tn, tp, hn]  # c→a, a→d, d→b, b→c
-        new = [f0, f0 + 1, g0, g0 + 1]
-        old_twin = [twin[o] for o in old]
-        relocate = dict(zip(old, new))
-        for slot, (vertex, length) in zip(new, [(c, l_ca), (a, l_ad), (d, l_db), (b, l_bc)]):
-            faces[slot], lengths[slot] = vertex, length
-        faces[f0 + 2], faces[g0 + 2] = d, c
-        lengths[f0 + 2] = lengths[g0 + 2] = float(new_len)
-        twin[f0 + 2], twin[g0 + 2] = g0 + 2, f0 + 2
-        for slot, ot in zip(new, old_twin):
-            ot = relocate.get(ot, ot)
-            twin[slot], twin[ot] = ot, slot
         n_flips += 1
-        for e in (f0, f0 + 1, g0, g0 + 1):
-            e = min(e, twin[e])
-            if e not in queued:
-                queued.add(e)
-                queue.append(e)
+        f0, g0 = 3 * (h // 3), 3 * (t // 3)
+        for slot, side in zip((f0, f0 + 1, g0, g0 + 1), sides):
+            edge_of[slot], halfedge_of[side] = side, slot
+        edge_of[f0 + 2] = edge_of[g0 + 2] = edge
+        halfedge_of[edge] = f0 + 2
+        for side in sides:
+            if not queued[side]:
+                queued[side] = 1
+                queue.append(side)
     tri.faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     tri.lengths = np.asarray(lengths, dtype=np.float64).reshape(-1, 3)
     tri.twin = np.asarray(twin, dtype=np.int64)
@@ -235,7 +275,7 @@ def intrinsic_delaunay_cover(verts: np.ndarray, faces: np.ndarray) -> IntrinsicT
     """Tufted cover, mollified and flipped to intrinsic Delaunay (geometry-central's robust setup)."""
     tri = tufted_cover(np.asarray(verts, dtype=np.float64), faces)
     mollify(tri)
-    flip_to_delaunay(tri)
+    flip_to_delaunay(tri, int(np.asarray(faces).shape[0]))
     return tri
 
 

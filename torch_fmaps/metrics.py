@@ -16,8 +16,9 @@ triangulation, as potpourri3d's ``MeshHeatMethodDistanceSolver(use_robust=True)`
 by :mod:`torch_fmaps.geodesics`: the same operators built in numpy, factorised once per shape, then
 16 sources per pair of multi-column sparse solves (0.45 ms per source on a 5k-vertex mesh, one
 thread, against potpourri3d's 1.7 ms; ``benchmarks/geodesics.py``). Its rows equal potpourri3d's
-to round-off (1e-13 relative) except where the Delaunay triangulation is not unique (a cocircular
-quad, where the flip order picks the diagonal; up to 3e-4 of a row's maximum on TOSCA_r david0);
+to round-off (≤ 1e-13 of a row's maximum on TOSCA_r); on a 52k-vertex mesh, the far end of some
+rows, where the heat is below ~1e-148 and the two sparse solvers' round-off sets its gradient,
+differs by up to 2e-4 of the row's maximum (TOSCA_fullres david0);
 meshes it does not build (non-manifold edges, vertices in no face) use potpourri3d itself.
 potpourri3d has no exact (MMP) solver; its fast marching is first-order and measured no more
 accurate here (on a 41×41 unit flat grid both are within 0.026 of the exact distance). Only the rows
@@ -205,7 +206,7 @@ class GeodesicCache:
         while len(self._memory) > self.max_shapes_in_memory:
             self._memory.popitem(last=False)
 
-    def _entry(self, mesh: TriangleMesh, sources: np.ndarray) -> _ShapeRows:
+    def _entry(self, mesh: TriangleMesh, sources: np.ndarray, *, progress: bool = True) -> _ShapeRows:
         """The cached rows of ``mesh``, extended (and saved) to cover ``sources``."""
         if sources.size and (sources.min() < 0 or sources.max() >= mesh.n_verts):
             raise EvaluationError(f"{mesh.name}: geodesic sources span [{sources.min()}, {sources.max()}] "
@@ -217,7 +218,7 @@ class GeodesicCache:
         missing = entry.missing(np.unique(sources))
         if missing.size:
             dist = heat_geodesic_rows(mesh, torch.from_numpy(missing), t_coef=self.t_coef, dtype=np.float32,
-                                      progress=True)
+                                      progress=progress)
             entry = entry.merged(missing, dist)
             self._save_disk(key, entry)
         self._remember(key, entry)
@@ -291,7 +292,7 @@ class GeodesicCache:
 
 def _fill_cache_entry(cache_dir: str, t_coef: float, mesh: TriangleMesh, sources: np.ndarray) -> None:
     """Worker of :meth:`GeodesicCache.precompute`: make the disk entry of one shape cover ``sources``."""
-    GeodesicCache(cache_dir, max_shapes_in_memory=0, t_coef=t_coef)._entry(mesh, sources)
+    GeodesicCache(cache_dir, max_shapes_in_memory=0, t_coef=t_coef)._entry(mesh, sources, progress=False)
 
 
 _DEFAULT_CACHES: dict[str | None, GeodesicCache] = {}
