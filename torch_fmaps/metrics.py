@@ -14,11 +14,13 @@ ground truth (``.sym.vts``).
 Geodesics: the heat method (Crane, Weischedel & Wardetzky 2013) on the intrinsic Delaunay ("robust")
 triangulation, as potpourri3d's ``MeshHeatMethodDistanceSolver(use_robust=True)`` defines it, computed
 by :mod:`torch_fmaps.geodesics`: the same operators built in numpy, factorised once per shape, then
-16 sources per pair of multi-column sparse solves (0.45 ms per source on a 5k-vertex mesh, one
-thread, against potpourri3d's 1.7 ms; ``benchmarks/geodesics.py``). Its rows equal potpourri3d's
-to round-off (≤ 1e-13 of a row's maximum on TOSCA_r); on a 52k-vertex mesh, the far end of some
-rows, where the heat is below ~1e-148 and the two sparse solvers' round-off sets its gradient,
-differs by up to 2e-4 of the row's maximum (TOSCA_fullres david0);
+16 sources per pair of multi-column sparse solves (0.5 ms per source on a 5k-vertex mesh, one
+thread, against potpourri3d's 1.7-2.4 ms; ``benchmarks/geodesics.py``). Its rows equal
+potpourri3d's to round-off (≤ 1e-13 of a row's maximum on six TOSCA_r shapes; the mean errors of
+real maps move by < 1e-13 ×100). On a 52k-vertex mesh (TOSCA_fullres david0, 256 sources) the far
+end of some rows differs by up to 1.2e-3 of the row's maximum (mean 1.5e-4). There the heat is
+below ~1e-148; ours is accurate to 1e-14 relative (one step of iterative refinement moves it no
+more) and the other rows agree to 2e-13, so this is potpourri3d's round-off in the far field.
 meshes it does not build (non-manifold edges, vertices in no face) use potpourri3d itself.
 potpourri3d has no exact (MMP) solver; its fast marching is first-order and measured no more
 accurate here (on a 41×41 unit flat grid both are within 0.026 of the exact distance). Only the rows
