@@ -26,7 +26,8 @@ from conftest import icosphere
 
 def grid_faces(n: int) -> np.ndarray:
     """Faces of an ``n × n`` vertex grid, two triangles per cell."""
-    cells = [(i * n + j, i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j) for i in range(n - 1) for j in range(n - 1)]
+    cells = [(i * n + j, i * n + j + 1, (i + 1) * n + j + 1, (i + 1) * n + j)
+             for i in range(n - 1) for j in range(n - 1)]
     return np.array([f for a, b, c, d in cells for f in ((a, b, c), (a, c, d))])
 
 

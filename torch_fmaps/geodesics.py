@@ -330,7 +330,8 @@ class HeatGeodesicSolver:
         tail_u, tip_u = faces_u.reshape(-1), np.roll(faces_u, -1, axis=1).reshape(-1)
         face_of = np.repeat(np.arange(ku), 3)
         # gradient direction (times -2A), x rows then y rows: sum_i rot90(e_{i+1}) u_i, rot90(x, y) = (-y, x)
-        self._grad = sp.csr_matrix((np.concatenate([-np.roll(ey, -1, axis=1).reshape(-1), np.roll(ex, -1, axis=1).reshape(-1)]),
+        gx, gy = -np.roll(ey, -1, axis=1).reshape(-1), np.roll(ex, -1, axis=1).reshape(-1)
+        self._grad = sp.csr_matrix((np.concatenate([gx, gy]),
                                     (np.concatenate([face_of, face_of + ku]), np.concatenate([tail_u, tail_u]))),
                                    shape=(2 * ku, n))
         # divergence: halfedge i of a face adds w_i (e_i · X) at its tail and subtracts it at its tip
