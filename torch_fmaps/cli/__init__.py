@@ -11,6 +11,7 @@ naming the fix); 130 interrupted (Ctrl-C).
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import warnings
 from typing import Sequence
@@ -30,20 +31,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prefix = f"torch-fmaps {args.command}"
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), contextlib.ExitStack() as stack:
             one_line_repair_warnings(args.command)
-            limits = None
             if getattr(args, "threads", None) is not None:
                 if args.threads < 1:
                     raise TorchFmapsError(f"--threads must be at least 1, got {args.threads}.")
-                from .pairs import limit_threads
+                from .pairs import limit_threads, thread_env
 
-                limits = limit_threads(args.threads)
-            try:
-                return int(args.func(args) or 0)
-            finally:
-                if limits is not None:
-                    limits.restore_original_limits()
+                stack.enter_context(thread_env(args.threads))  # libraries loaded later, worker processes
+                stack.callback(limit_threads(args.threads).restore_original_limits)  # those loaded now
+            return int(args.func(args) or 0)
     except TorchFmapsError as exc:
         print(f"{prefix}: error: {cli_wording(str(exc))}", file=sys.stderr)
         return 2

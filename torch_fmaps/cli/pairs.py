@@ -15,9 +15,10 @@ the same thread settings.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from datetime import timedelta
 from typing import Any, TypeVar
 
@@ -27,6 +28,30 @@ R = TypeVar("R")
 #: How long a rank waits for the slowest one before giving up (the gloo default, 30 min, is
 #: shorter than a large evaluation).
 GATHER_TIMEOUT = timedelta(hours=24)
+
+
+#: Environment variables that set the thread pools of OpenMP and the BLAS libraries when they load.
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def thread_env(threads: int) -> Iterator[None]:
+    """Set :data:`THREAD_ENV` to ``threads`` while the block runs (restored after).
+
+    threadpoolctl limits only the libraries already loaded; scipy's own OpenBLAS loads later, with
+    as many threads as cores, and in one process per core that doubled the time of every sparse
+    solve. Worker processes spawned inside the block, and libraries loaded in it, start limited.
+    """
+    saved = {name: os.environ.get(name) for name in THREAD_ENV}
+    os.environ.update({name: str(threads) for name in THREAD_ENV})
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def limit_threads(threads: int):
