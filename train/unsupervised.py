@@ -211,7 +211,7 @@ def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: Commu
     ``swaps``, each pair whose family has per-vertex side labels (``side_x``, ``side_y``: +1 / -1
     on lateral body parts, 0 elsewhere) appends its limb-swap rate ×100
     (:func:`~torch_fmaps.metrics.side_swap_rate`). ``n_points`` > 0 measures the error on that many
-    fixed random vertices of y instead of all (the geodesics cost ~1.5 ms per vertex).
+    fixed random vertices of y instead of all (the geodesics cost ~0.5 ms per vertex).
     """
     model.eval()
     errors = []
