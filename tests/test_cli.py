@@ -170,6 +170,22 @@ def test_ctrl_c_prints_one_line_and_exits_130(tmp_path):
     assert not (tmp_path / "map.txt").exists()
 
 
+def test_ctrl_c_stops_the_worker_processes(dataset, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "torch_fmaps.cli", "eval", str(dataset), "--workers", "2",
+                             "--k", "16", "--k-final", "30", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    seen = b""
+    while b"pairs:" not in seen:  # the progress bar: the pool is starting its workers
+        chunk = os.read(proc.stderr.fileno(), 256)
+        assert chunk, seen
+        seen += chunk
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert b"Traceback" not in err and b"torch-fmaps eval: interrupted" in err
+    assert not (tmp_path / "pairs.tsv").exists()
+
+
 # ------------------------------------------------------------------ adaptation progress
 def test_adaptation_shows_progress(capsys):
     from torch_fmaps.nn.adapt import adapt

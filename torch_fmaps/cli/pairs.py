@@ -71,6 +71,7 @@ def limit_threads(threads: int):
 
 def _init_worker(threads: int, setup: Callable[..., None] | None, setup_args: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
+    os.environ["TQDM_DISABLE"] = "1"  # the parent's bar counts the pairs; workers' own bars would interleave
     limit_threads(threads)
     if setup is not None:
         setup(*setup_args)
