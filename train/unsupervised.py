@@ -32,7 +32,11 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
-import yaml
+
+try:
+    import yaml
+except ImportError as exc:  # the package does not need it; training does
+    raise SystemExit('train/: the training configs are YAML; install the extra: pip install -e ".[train]"') from exc
 
 from torch_fmaps._io import atomic_write
 from torch_fmaps.errors import CheckpointError
