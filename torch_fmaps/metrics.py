@@ -103,8 +103,10 @@ def _solved_blocks(mesh: TriangleMesh, sources: np.ndarray, t_coef: float, block
     from tqdm.auto import tqdm
 
     solver = heat_solver(mesh.verts.cpu().numpy(), mesh.faces.cpu().numpy(), t_coef=t_coef, name=mesh.name)
+    # shown for 1000 sources or more, on a terminal only (disable=None): in a log, a bar for the
+    # two seconds of a 5k-vertex shape is noise
     with tqdm(total=sources.size, desc=f"geodesics {mesh.name}", unit="source",
-              disable=not progress or sources.size < 1000) as bar:
+              disable=True if not progress or sources.size < 1000 else None) as bar:
         for part, rows in solver.rows(sources, block=block):
             yield part, rows
             bar.update(part.stop - part.start)
