@@ -251,6 +251,11 @@ class SoftCorrespondenceLoss(nn.Module):
         return self.weight * total / weights.sum()
 
 
+#: Keys of an objective's settings that weight ground-truth terms (:class:`SupervisedObjective`);
+#: test-time adaptation has no ground truth and drops them.
+SUPERVISED_KEYS = ("fmap_supervision", "soft_correspondence", "tau_correspondence")
+
+
 class UnsupervisedObjective(nn.Module):
     """The training objective: a weighted sum of the losses above for a bidirectional pair.
 

@@ -41,7 +41,7 @@ except ImportError as exc:  # the package does not need it; training does
 from torch_fmaps._io import atomic_write
 from torch_fmaps.errors import CheckpointError
 from torch_fmaps.fmap import CommutativeFMapLayer
-from torch_fmaps.losses import SupervisedObjective, UnsupervisedObjective
+from torch_fmaps.losses import SUPERVISED_KEYS, SupervisedObjective, UnsupervisedObjective
 from torch_fmaps.metrics import geodesic_errors, side_swap_rate
 from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 from torch_fmaps.pointwise import fmap_to_p2p
@@ -107,10 +107,6 @@ class PairModel(torch.nn.Module):
 
     def forward(self, ops_x, ops_y) -> tuple[torch.Tensor, torch.Tensor]:
         return self.model(ops_x), self.model(ops_y)
-
-
-#: Keys of a ``loss`` section that use the ground truth (losses.SupervisedObjective).
-SUPERVISED_KEYS = ("fmap_supervision", "soft_correspondence", "tau_correspondence")
 
 
 def Objective(cfg: dict[str, Any]) -> UnsupervisedObjective | SupervisedObjective:

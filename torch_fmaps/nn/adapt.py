@@ -3,24 +3,51 @@
 from __future__ import annotations
 
 import copy
+import inspect
 
 import torch
 
+from ..errors import CheckpointError
 from ..fmap import CommutativeFMapLayer
-from ..losses import UnsupervisedObjective
+from ..losses import SUPERVISED_KEYS, UnsupervisedObjective
 from ..mesh import TriangleMesh
 from ..spectral import SpectralBasis
 from .geometry import DiffusionOperators
 from .model import DescriptorModel
 
 
+def _trained_with(model: DescriptorModel, section: str) -> dict:
+    """The ``section`` (``"layer"``, ``"loss"``) of the training config in the model's metadata."""
+    return dict(getattr(model, "meta", {}).get("config", {}).get(section, {}) or {})
+
+
 def training_layer(model: DescriptorModel) -> tuple[CommutativeFMapLayer, int]:
     """The bidirectional layer (and its ``k``) the model was trained with, from its metadata."""
-    lc = dict(k=30, w_desc=0.1, w_lap=1e-3, w_comm=1.0, w_orient=1.0)
-    lc.update(getattr(model, "meta", {}).get("config", {}).get("layer", {}))
+    lc = dict(k=30, w_desc=0.1, w_lap=1e-3, w_comm=1.0, w_orient=1.0, solver="auto")
+    lc.update(_trained_with(model, "layer"))
     layer = CommutativeFMapLayer(w_desc=lc["w_desc"], w_lap=lc["w_lap"], w_comm=lc["w_comm"],
-                                 w_orient=lc.get("w_orient", 0.0), bidirectional=True)
+                                 w_orient=lc.get("w_orient", 0.0), bidirectional=True, solver=lc["solver"])
     return layer, int(lc["k"])
+
+
+def training_objective(model: DescriptorModel) -> UnsupervisedObjective:
+    """The objective the model was trained with, less its ground-truth terms (adaptation has none).
+
+    Read from the ``loss`` section of the training config in the model's metadata: every
+    unsupervised weight, the orientation loss included, as trained; the defaults for a model
+    saved without one.
+
+    Raises:
+        CheckpointError: the section names a loss term this version does not know.
+    """
+    settings = {k: v for k, v in _trained_with(model, "loss").items() if k not in SUPERVISED_KEYS}
+    known = inspect.signature(UnsupervisedObjective).parameters
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise CheckpointError(f"the model was trained with loss terms {unknown} that this version of "
+                              f"torch_fmaps does not know (it knows {sorted(known)}); adapt it with an "
+                              "explicit objective=UnsupervisedObjective(...), or update torch_fmaps.")
+    return UnsupervisedObjective(**{k: float(v) for k, v in settings.items()})
 
 
 def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, basis_x: SpectralBasis,
@@ -37,7 +64,8 @@ def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, ba
         mesh_x, mesh_y: the pair; basis_x, basis_y: their bases (``k >= model.config.k_diffusion``
             preferred, else recomputed).
         steps, lr: optimisation budget.
-        objective: the loss (default: the training objective's default weights).
+        objective: the loss (default: :func:`training_objective`, the model's own training
+            objective without its ground-truth terms).
         ops: the network operators of x and y when already built (else made here).
         progress: show a progress bar with the loss (``None``: on a terminal only).
     """
@@ -46,7 +74,7 @@ def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, ba
     tuned = copy.deepcopy(model)
     tuned.train()
     layer, k = training_layer(model)
-    objective = objective or UnsupervisedObjective()
+    objective = objective if objective is not None else training_objective(model)
     ops_x, ops_y = ops or (tuned.operators(mesh_x, basis_x), tuned.operators(mesh_y, basis_y))
     dtype = next(tuned.parameters()).dtype
     bx, by = basis_x.truncate(k).to(dtype=dtype), basis_y.truncate(k).to(dtype=dtype)
@@ -56,7 +84,7 @@ def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, ba
     for _ in bar:
         feat_x, feat_y = tuned(ops_x), tuned(ops_y)
         C_xy, C_yx = layer(feat_x, feat_y, bx, by, mesh_x=mesh_x, mesh_y=mesh_y)
-        loss, _ = objective(C_xy, C_yx, feat_x, feat_y, bx, by)
+        loss, _ = objective(C_xy, C_yx, feat_x, feat_y, bx, by, mesh_x.faces, mesh_y.faces)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
