@@ -265,7 +265,7 @@ def test_human_pairs_are_cached_with_sides(tmp_path, human_pair):
     again = SyntheticPairDataset([4], HUMAN, cache_dir=tmp_path)[0]
     for name in ("p2p_yx", "side_x", "side_y", "p2p_sym_yx"):
         assert torch.equal(item[name], getattr(human_pair, name)) and torch.equal(again[name], item[name])
-    assert len(list(tmp_path.glob(f"synthetic-{HUMAN.key()}/*.npz"))) == 1
+    assert len(list(tmp_path.glob(f"synthetic-v*-{HUMAN.key()}/*.npz"))) == 1
     assert isinstance(item["x"], TriangleMesh) and item["kind"] == "human"
 
 

@@ -233,7 +233,7 @@ def test_dataset_caches_pairs_and_bases(tmp_path):
     item = ds[1]
     assert item["basis_x"].evecs.shape == (item["x"].n_verts, 8)
     assert item["p2p_yx"].shape == (item["y"].n_verts,)
-    assert len(list(tmp_path.glob(f"synthetic-{config.key()}/*.npz"))) == 1
+    assert len(list(tmp_path.glob(f"synthetic-v*-{config.key()}/*.npz"))) == 1
     again = SyntheticPairDataset(range(2), config, cache_dir=tmp_path)[1]
     assert torch.equal(again["y"].verts, item["y"].verts) and torch.equal(again["p2p_yx"], item["p2p_yx"])
     loader = torch.utils.data.DataLoader(SyntheticPairDataset(range(2), config, cache_dir=tmp_path),

@@ -31,9 +31,7 @@ hash of the mesh).
 
 from __future__ import annotations
 
-import hashlib
 import os
-import warnings
 from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -43,11 +41,10 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from ._io import atomic_write
+from .cache import cache_root, content_key, read_entry, require, write_entry
 from .errors import TorchFmapsError
 from .geodesics import DEFAULT_BLOCK, heat_solver
 from .mesh import TriangleMesh
-from .spectral import CACHE_ENV
 
 #: PCK thresholds used by default: 101 points in [0, 0.25] (fractions of sqrt(area)).
 PCK_MAX_THRESHOLD = 0.25
@@ -131,11 +128,7 @@ def streamed_distances(mesh: TriangleMesh, sources: np.ndarray, targets: np.ndar
 
 def mesh_hash(mesh: TriangleMesh) -> str:
     """Content hash of a mesh's vertices and faces (the geodesic cache key)."""
-    h = hashlib.sha256(f"geodesic-v{GEODESIC_CACHE_VERSION}|".encode())
-    h.update(np.ascontiguousarray(mesh.verts.cpu().numpy()).tobytes())
-    h.update(b"|faces|")
-    h.update(np.ascontiguousarray(mesh.faces.cpu().numpy()).tobytes())
-    return h.hexdigest()[:32]
+    return content_key("geodesic", GEODESIC_CACHE_VERSION, mesh.verts.cpu().numpy(), mesh.faces.cpu().numpy())
 
 
 @dataclass
@@ -182,27 +175,17 @@ class GeodesicCache:
         return None if self.cache_dir is None else self.cache_dir / f"geodesic-{key}{suffix}.npz"
 
     def _load_disk(self, key: str, n: int) -> _ShapeRows | None:
-        path = self._path(key)
-        if path is None or not path.exists():
-            return None
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                if str(z["key"]) != key:
-                    raise ValueError("key mismatch")
-                entry = _ShapeRows(z["sources"], z["dist"])
-            if entry.dist.shape != (entry.sources.size, n) or not np.all(np.isfinite(entry.dist)):
-                raise ValueError("arrays do not match the mesh")
-            return entry
-        except Exception as exc:  # an unreadable entry is recomputed, never trusted
-            warnings.warn(f"geodesic cache entry {path} is corrupt ({exc}); recomputing it.", stacklevel=3)
-            return None
+        def check(z) -> None:
+            require(z["dist"].shape == (z["sources"].size, n) and bool(np.all(np.isfinite(z["dist"]))),
+                    "arrays do not match the mesh")
+            require(z["sources"].size == 0 or (z["sources"].min() >= 0 and z["sources"].max() < n),
+                    "sources outside the mesh")
+
+        z = read_entry(self._path(key), key, check, "geodesic")
+        return None if z is None else _ShapeRows(z["sources"], z["dist"])
 
     def _save_disk(self, key: str, entry: _ShapeRows) -> None:
-        path = self._path(key)
-        if path is None:
-            return
-
-        atomic_write(path, lambda fh: np.savez(fh, key=np.array(key), sources=entry.sources, dist=entry.dist))
+        write_entry(self._path(key), key, {"sources": entry.sources, "dist": entry.dist})
 
     def _remember(self, key: str, entry: _ShapeRows) -> None:
         self._memory[key] = entry
@@ -308,8 +291,8 @@ def default_geodesic_cache(cache_dir: str | os.PathLike | None = None) -> Geodes
     In memory, and on disk under ``<cache_dir>/geodesics`` (default ``$TORCH_FMAPS_CACHE``, the
     same opt-in as the spectral cache), so repeated evaluations do not recompute geodesics.
     """
-    root = cache_dir if cache_dir is not None else (os.environ.get(CACHE_ENV) or None)
-    key = None if root is None else str(Path(root) / "geodesics")
+    root = cache_root(cache_dir)
+    key = None if root is None else str(root / "geodesics")
     if key not in _DEFAULT_CACHES:
         _DEFAULT_CACHES[key] = GeodesicCache(key)
     return _DEFAULT_CACHES[key]

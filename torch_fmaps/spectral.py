@@ -19,12 +19,8 @@ space; if that fails too, a :class:`~torch_fmaps.errors.BasisError` names the li
 
 from __future__ import annotations
 
-import hashlib
-import io
 import os
-import warnings
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -32,7 +28,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 import torch
 
-from ._io import atomic_write
+from .cache import CACHE_ENV  # noqa: F401  (kept importable here, where it always was)
+from .cache import cache_root, content_key, read_entry, require, write_entry
 from .errors import BasisError
 from .mesh import TriangleMesh
 
@@ -40,8 +37,6 @@ LaplacianKind = Literal["cotan", "robust"]
 
 #: Bumped whenever the cached arrays would change for the same input.
 CACHE_VERSION = 1
-#: Environment variable naming a default cache directory (opt-in).
-CACHE_ENV = "TORCH_FMAPS_CACHE"
 
 
 # ---------------------------------------------------------------- Laplacians
@@ -271,49 +266,22 @@ def eigenbasis(W: sp.spmatrix, mass: np.ndarray, k: int, *, sigma: float | None 
 
 
 # ---------------------------------------------------------------- cache
-def _resolve_cache_dir(cache_dir: str | os.PathLike | None) -> Path | None:
-    if cache_dir is None:
-        cache_dir = os.environ.get(CACHE_ENV) or None
-    return None if cache_dir is None else Path(cache_dir)
-
-
 def spectral_cache_key(verts: np.ndarray, faces: np.ndarray | None, k: int, laplacian: str) -> str:
     """Content hash of the geometry, connectivity, ``k``, Laplacian kind and cache version."""
-    h = hashlib.sha256()
-    h.update(f"v{CACHE_VERSION}|k={k}|{laplacian}|".encode())
-    h.update(np.ascontiguousarray(verts, dtype=np.float64).tobytes())
-    h.update(b"|faces|")
-    if faces is not None:
-        h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
-    return h.hexdigest()[:32]
+    faces = None if faces is None else np.asarray(faces, dtype=np.int64)
+    return content_key("spectral", CACHE_VERSION, f"k={k}", laplacian, np.asarray(verts, dtype=np.float64), faces)
 
 
-def _load_cached(path: Path, key: str, n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Return the cached arrays, or ``None`` (with a warning) when the entry is absent or bad."""
-    if not path.exists():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["key"]) != key:
-                raise ValueError("key mismatch")
-            evals, evecs, mass = z["evals"], z["evecs"], z["mass"]
-        if evals.shape != (k,) or evecs.shape != (n, k) or mass.shape != (n,):
-            raise ValueError("array shapes do not match the mesh")
-        if not (np.all(np.isfinite(evals)) and np.all(np.isfinite(evecs)) and np.all(mass > 0)):
-            raise ValueError("non-finite values")
-        return evals, evecs, mass
-    except Exception as exc:  # any unreadable entry is recomputed, never trusted
-        warnings.warn(f"spectral cache entry {path} is corrupt ({exc}); recomputing it.", stacklevel=3)
-        return None
+def _check_entry(n: int, k: int):
+    """The spectral entry check: shapes of ``n`` vertices and ``k`` pairs, finite, positive mass."""
 
+    def check(z) -> None:
+        require(z["evals"].shape == (k,) and z["evecs"].shape == (n, k) and z["mass"].shape == (n,),
+                "array shapes do not match the mesh")
+        require(bool(np.all(np.isfinite(z["evals"])) and np.all(np.isfinite(z["evecs"])) and np.all(z["mass"] > 0)),
+                "non-finite values")
 
-def _save_cached(path: Path, key: str, evals: np.ndarray, evecs: np.ndarray, mass: np.ndarray) -> None:
-    def write(fh):
-        buf = io.BytesIO()
-        np.savez(buf, key=np.array(key), evals=evals, evecs=evecs, mass=mass)
-        fh.write(buf.getvalue())
-
-    atomic_write(path, write)
+    return check
 
 
 # ---------------------------------------------------------------- basis
@@ -382,12 +350,12 @@ class SpectralBasis:
                cache_dir: str | os.PathLike | None, name: str) -> "SpectralBasis":
         if laplacian not in ("cotan", "robust"):
             raise BasisError(f"laplacian must be 'cotan' or 'robust', got {laplacian!r}.")
-        directory = _resolve_cache_dir(cache_dir)
+        directory = cache_root(cache_dir)
         key = spectral_cache_key(verts, faces, k, laplacian)
         path = None if directory is None else directory / f"spectral-{key}.npz"
-        cached = None if path is None else _load_cached(path, key, verts.shape[0], k)
+        cached = read_entry(path, key, _check_entry(verts.shape[0], k), "spectral")
         if cached is not None:
-            evals, evecs, mass = cached
+            evals, evecs, mass = cached["evals"], cached["evecs"], cached["mass"]
         else:
             if laplacian == "cotan":
                 W, mass = cotangent_laplacian(verts, faces)
@@ -397,8 +365,7 @@ class SpectralBasis:
                 evals, evecs = eigenbasis(W, mass, k)
             except BasisError as exc:
                 raise BasisError(f"{name}: {exc}") from None
-            if path is not None:
-                _save_cached(path, key, evals, evecs, mass)
+            write_entry(path, key, {"evals": evals, "evecs": evecs, "mass": mass})
         return cls(torch.from_numpy(evecs), torch.from_numpy(evals), torch.from_numpy(mass))
 
     # -------------------------------------------------------- properties

@@ -10,20 +10,20 @@ combinations of these components, so the arbitrary choice of ``e1`` does not mat
 
 from __future__ import annotations
 
-import hashlib
-import io
 import os
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 import torch
 
-from .._io import atomic_write
+from ..cache import cache_root, content_key, read_entry, require, write_entry
 from ..geometry import vertex_normals
 from ..mesh import TriangleMesh
-from ..spectral import CACHE_VERSION, SpectralBasis, _resolve_cache_dir
+from ..spectral import SpectralBasis
+
+#: Bumped whenever the cached gradient operators would change for the same mesh.
+GRADIENT_CACHE_VERSION = 2
 
 
 def tangent_frames(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -112,33 +112,29 @@ def prepare_operators(mesh: TriangleMesh, k: int = 128, *, basis: SpectralBasis 
     if basis is None:
         basis = SpectralBasis.from_mesh(mesh, k, cache_dir=cache_dir)
     verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
-    directory = _resolve_cache_dir(cache_dir)
-    path = None
-    if directory is not None:
-        h = hashlib.sha256(f"grad-v{CACHE_VERSION}|".encode())
-        h.update(np.ascontiguousarray(verts).tobytes())
-        h.update(np.ascontiguousarray(faces).tobytes())
-        path = directory / f"gradients-{h.hexdigest()[:32]}.npz"
-    grads = None
-    if path is not None and path.exists():
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                rows, cols, vx, vy = z["rows"], z["cols"], z["vx"], z["vy"]
-            shape = (mesh.n_verts, mesh.n_verts)
-            grads = (sp.csr_matrix((vx, (rows, cols)), shape=shape), sp.csr_matrix((vy, (rows, cols)), shape=shape))
-        except Exception as exc:  # corrupt or foreign entry: recompute, never trust it
-            warnings.warn(f"gradient cache entry {path} is corrupt ({exc}); recomputing it.", stacklevel=2)
-            grads = None
-    if grads is None:
+    directory = cache_root(cache_dir)
+    key = content_key("gradients", GRADIENT_CACHE_VERSION, np.asarray(verts, dtype=np.float64),
+                      np.asarray(faces, dtype=np.int64))
+    path = None if directory is None else directory / f"gradients-{key}.npz"
+    n = mesh.n_verts
+
+    def check(z) -> None:
+        nnz = z["rows"].shape
+        require(z["cols"].shape == nnz and z["vx"].shape == nnz and z["vy"].shape == nnz and len(nnz) == 1,
+                "arrays of different lengths")
+        require(nnz[0] == 0 or (min(z["rows"].min(), z["cols"].min()) >= 0
+                                and max(z["rows"].max(), z["cols"].max()) < n), "indices outside the mesh")
+        require(bool(np.all(np.isfinite(z["vx"])) and np.all(np.isfinite(z["vy"]))), "non-finite values")
+
+    z = read_entry(path, key, check, "gradient")
+    if z is not None:
+        shape = (n, n)
+        grads = (sp.csr_matrix((z["vx"], (z["rows"], z["cols"])), shape=shape),
+                 sp.csr_matrix((z["vy"], (z["rows"], z["cols"])), shape=shape))
+    else:
         grads = gradient_matrices(verts, faces, tangent_frames(verts, faces))
         if path is not None:
             gx, gy = grads[0].tocoo(), grads[1].tocsr()
             vy = np.asarray(gy[gx.row, gx.col]).ravel()
-
-            def write(fh):
-                out = io.BytesIO()
-                np.savez(out, rows=gx.row, cols=gx.col, vx=gx.data, vy=vy)
-                fh.write(out.getvalue())
-
-            atomic_write(path, write)
+            write_entry(path, key, {"rows": gx.row, "cols": gx.col, "vx": gx.data, "vy": vy})
     return DiffusionOperators(basis, _sparse_to_torch(grads[0]), _sparse_to_torch(grads[1]), mesh.verts)

@@ -1,16 +1,14 @@
 """A ``torch.utils.data.Dataset`` of synthetic pairs made on the fly, with an on-disk cache.
 
 Item ``i`` is the pair of seed ``seeds[i]``. With a ``cache_dir``, each pair is stored once as
-``<cache_dir>/synthetic-<config key>/<seed>.npz`` (written atomically, so ``DataLoader``
+``<cache_dir>/synthetic-v<version>-<config key>/<seed>.npz`` (written atomically, so ``DataLoader``
 workers and parallel jobs can fill one cache concurrently) and spectral bases go through the
 content-keyed cache of :class:`~torch_fmaps.spectral.SpectralBasis`.
 """
 
 from __future__ import annotations
 
-import io
 import os
-import warnings
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Sequence
@@ -19,64 +17,66 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from .._io import atomic_write
+from ..cache import content_key, read_entry, require, write_entry
 from ..mesh import TriangleMesh
 from ..spectral import SpectralBasis
 from .pairs import PairConfig, SyntheticPair, make_pair
 
 #: Bumped whenever a cached pair would change for the same seed and configuration.
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 #: Optional per-pair arrays (``None`` for the creatures), stored only when present.
 _OPTIONAL = ("side_x", "side_y", "p2p_sym_yx")
 
 
-def _save_pair(path: Path, pair: SyntheticPair) -> None:
+def _pair_key(seed: int, config: PairConfig) -> str:
+    return content_key("synthetic", CACHE_VERSION, config.key(), seed)
+
+
+def _save_pair(path: Path, key: str, pair: SyntheticPair) -> None:
     optional = {name: getattr(pair, name).numpy() for name in _OPTIONAL if getattr(pair, name) is not None}
-
-    def write(fh) -> None:
-        buf = io.BytesIO()
-        np.savez(buf, version=CACHE_VERSION, verts_x=pair.x.verts.numpy(), faces_x=pair.x.faces.numpy(),
-                 verts_y=pair.y.verts.numpy(), faces_y=pair.y.faces.numpy(), p2p_yx=pair.p2p_yx.numpy(),
-                 face_yx=pair.face_yx.numpy(), bary_yx=pair.bary_yx.numpy(), seed=pair.seed,
-                 kind=pair.kind, edge_change=np.array([pair.edge_change_x, pair.edge_change_y]),
-                 **optional)
-        fh.write(buf.getvalue())
-
-    atomic_write(path, write)
+    write_entry(path, key, dict(
+        verts_x=pair.x.verts.numpy(), faces_x=pair.x.faces.numpy(), verts_y=pair.y.verts.numpy(),
+        faces_y=pair.y.faces.numpy(), p2p_yx=pair.p2p_yx.numpy(), face_yx=pair.face_yx.numpy(),
+        bary_yx=pair.bary_yx.numpy(), seed=np.array(pair.seed), kind=np.array(pair.kind),
+        edge_change=np.array([pair.edge_change_x, pair.edge_change_y]), **optional))
 
 
-def _load_pair(path: Path) -> SyntheticPair | None:
+def _check_pair(z) -> None:
+    n_x, n_y = z["verts_x"].shape[0], z["verts_y"].shape[0]
+    require(z["verts_x"].shape == (n_x, 3) and z["verts_y"].shape == (n_y, 3), "vertex arrays of the wrong shape")
+    require(bool(np.all(np.isfinite(z["verts_x"])) and np.all(np.isfinite(z["verts_y"]))), "non-finite vertices")
+    for faces, n in ((z["faces_x"], n_x), (z["faces_y"], n_y)):
+        require(faces.ndim == 2 and faces.shape[1] == 3 and faces.min() >= 0 and faces.max() < n,
+                "faces outside their mesh")
+    require(z["p2p_yx"].shape == (n_y,) and z["p2p_yx"].min() >= 0 and z["p2p_yx"].max() < n_x,
+            "ground truth outside the meshes")
+
+
+def _load_pair(path: Path, key: str) -> SyntheticPair | None:
     """The cached pair, or ``None`` (with a warning when the file exists but is unusable)."""
-    if not path.is_file():
+    z = read_entry(path, key, _check_pair, "synthetic")
+    if z is None:
         return None
-    try:
-        with np.load(path) as z:
-            if int(z["version"]) != CACHE_VERSION:
-                return None
-            seed = int(z["seed"])
-            return SyntheticPair(
-                x=TriangleMesh(torch.from_numpy(z["verts_x"]), torch.from_numpy(z["faces_x"]),
-                               name=f"synth{seed}_x"),
-                y=TriangleMesh(torch.from_numpy(z["verts_y"]), torch.from_numpy(z["faces_y"]),
-                               name=f"synth{seed}_y"),
-                p2p_yx=torch.from_numpy(z["p2p_yx"]), face_yx=torch.from_numpy(z["face_yx"]),
-                bary_yx=torch.from_numpy(z["bary_yx"]), seed=seed, kind=str(z["kind"]),
-                edge_change_x=float(z["edge_change"][0]), edge_change_y=float(z["edge_change"][1]),
-                **{name: torch.from_numpy(z[name]) for name in _OPTIONAL if name in z.files})
-    except Exception as exc:  # truncated or foreign file: recompute
-        warnings.warn(f"synthetic cache entry {path} is unreadable ({exc}); recomputing it.", stacklevel=3)
-        return None
+    seed = int(z["seed"])
+    return SyntheticPair(
+        x=TriangleMesh(torch.from_numpy(z["verts_x"]), torch.from_numpy(z["faces_x"]), name=f"synth{seed}_x"),
+        y=TriangleMesh(torch.from_numpy(z["verts_y"]), torch.from_numpy(z["faces_y"]), name=f"synth{seed}_y"),
+        p2p_yx=torch.from_numpy(z["p2p_yx"]), face_yx=torch.from_numpy(z["face_yx"]),
+        bary_yx=torch.from_numpy(z["bary_yx"]), seed=seed, kind=str(z["kind"]),
+        edge_change_x=float(z["edge_change"][0]), edge_change_y=float(z["edge_change"][1]),
+        **{name: torch.from_numpy(z[name]) for name in _OPTIONAL if name in z})
 
 
 def cached_pair(seed: int, config: PairConfig, cache_dir: str | os.PathLike | None) -> SyntheticPair:
     """:func:`make_pair` through the disk cache (no cache when ``cache_dir`` is ``None``)."""
     if cache_dir is None:
         return make_pair(seed, config)
-    path = Path(cache_dir) / f"synthetic-{config.key()}" / f"{seed}.npz"
-    pair = _load_pair(path)
+    path = Path(cache_dir) / f"synthetic-v{CACHE_VERSION}-{config.key()}" / f"{seed}.npz"
+    key = _pair_key(seed, config)
+    pair = _load_pair(path, key)
     if pair is None:
         pair = make_pair(seed, config)
-        _save_pair(path, pair)
+        _save_pair(path, key, pair)
     return pair
 
 
