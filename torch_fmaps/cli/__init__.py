@@ -18,7 +18,8 @@ from typing import Sequence
 
 from ..errors import TorchFmapsError
 from .messages import cli_wording, one_line_repair_warnings
-from .parser import DEFAULT_DESCRIPTOR, DEMO_SEED, build_parser
+from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
+from .parser import build_parser
 
 __all__ = ["main", "build_parser", "DEFAULT_DESCRIPTOR", "DEMO_SEED"]
 

@@ -19,11 +19,10 @@ from pathlib import Path
 from typing import Iterator
 
 from ..config import MatchConfig
-from .commands import DescriptorChoice, FlagError, match_config, write_map, write_table
+from .options import DescriptorChoice, FlagError, match_config
 from .messages import cli_wording, one_line_repair_warnings
-from .outputs import check_output_dir
-from .pairs import run_groups, sharded, world
-from .parser import available_cores
+from .outputs import check_output_dir, write_map, write_table
+from .pairs import available_cores, run_groups, sharded, world
 
 #: State of a worker process, set once by :func:`_setup` (the dataset, the loaded models, ...).
 _WORKER: dict = {}

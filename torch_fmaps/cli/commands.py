@@ -8,77 +8,13 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass, replace
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-from ..config import MatchConfig
-from ..errors import TorchFmapsError
-from .outputs import check_distinct, check_output_dir, check_output_file
-from .parser import DEFAULT_DESCRIPTOR
+from .options import DescriptorChoice, FlagError, match_config
+from .outputs import check_distinct, check_output_dir, check_output_file, write_map
 
 if TYPE_CHECKING:
-    from ..pipeline import DescriptorSpec, MatchResult
-
-
-class FlagError(TorchFmapsError):
-    """Command-line flags that contradict each other or are missing their partner."""
-
-
-# ------------------------------------------------------------------ options -> library arguments
-def match_config(args: argparse.Namespace) -> MatchConfig:
-    """The :class:`MatchConfig` of the pipeline flags; contradicting flags are an error."""
-    d = MatchConfig()
-    if args.no_zoomout:
-        given = [flag for flag, value in (("--k-final", args.k_final), ("--zoomout-step", args.zoomout_step),
-                                          ("--zoomout-samples", args.zoomout_samples)) if value is not None]
-        if given:
-            raise FlagError(f"{' and '.join(given)} only apply to ZoomOut, which --no-zoomout turns off; "
-                            "drop one or the other.")
-    k_final = d.k_final if args.k_final is None else args.k_final
-    if args.k < 2:
-        raise FlagError(f"--k must be at least 2, got --k {args.k}.")
-    if not args.no_zoomout and k_final < args.k:
-        default = " (its default)" if args.k_final is None else ""
-        raise FlagError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {k_final}{default}; "
-                        f"give --k-final {args.k} or more, or --no-zoomout.")
-    return replace(d, k=args.k, k_final=args.k if args.no_zoomout else k_final, zoomout=not args.no_zoomout,
-                   w_orient=args.w_orient, adapt_steps=args.adapt,
-                   zoomout_samples=d.zoomout_samples if args.zoomout_samples is None else args.zoomout_samples,
-                   zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
-                   unit_area=not args.keep_relative_scale, max_verts=args.max_verts, components=args.components,
-                   nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian)
-
-
-@dataclass(frozen=True)
-class DescriptorChoice:
-    """The descriptor flags, small enough to send to worker processes: ``--descriptor`` and ``--model``."""
-
-    name: str
-    model: str | None = None
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "DescriptorChoice":
-        name = args.descriptor or DEFAULT_DESCRIPTOR
-        if name == "wks":
-            if args.adapt:
-                raise FlagError("--adapt needs a learned descriptor; drop --descriptor wks.")
-            if args.model is not None:
-                raise FlagError("--model is a learned descriptor; drop --descriptor wks to use it.")
-        if args.model is not None and not Path(args.model).is_file():
-            from ..errors import CheckpointError
-
-            raise CheckpointError(f"--model {args.model}: no such checkpoint file; check the path.")
-        return cls(name, args.model)
-
-    def spec(self) -> "DescriptorSpec":
-        """What ``match(descriptor=...)`` gets: a name, a model, or candidates."""
-        if self.model is None:
-            return self.name
-        from ..nn.model import DescriptorModel
-
-        model = DescriptorModel.load(self.model).eval()
-        return {"learned": model, "wks": None} if self.name == "auto" else model
+    from ..pipeline import MatchResult
 
 
 # ------------------------------------------------------------------ output
@@ -98,22 +34,6 @@ def print_result(result: "MatchResult", label: str = "") -> None:
         sym_txt = "" if sym is None else f", symmetric-allowed {sym:.2f}"
         print(f"{label}mean geodesic error x100: {result.errors.strict_x100:.2f}{sym_txt} "
               f"(before refinement {result.errors_init.strict_x100:.2f})")
-
-
-def write_map(path: str | Path, p2p_yx) -> None:
-    """Write a point map, one 0-based vertex of x per line (line j: vertex j of y), atomically."""
-    from .._io import atomic_write
-
-    text = "\n".join(str(int(i)) for i in p2p_yx.tolist()) + "\n"
-    atomic_write(path, lambda fh: fh.write(text.encode()))
-
-
-def write_table(path: Path, header: list[str], rows: list[list[Any]]) -> None:
-    """A tab-separated table, written atomically."""
-    from .._io import atomic_write
-
-    text = "\n".join("\t".join(str(v) for v in row) for row in [header, *rows]) + "\n"
-    atomic_write(path, lambda fh: fh.write(text.encode()))
 
 
 # ------------------------------------------------------------------ commands

@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from ..errors import TorchFmapsError
 
@@ -79,3 +80,19 @@ def check_distinct(paths: dict[str, Path]) -> None:
         if key in seen:
             raise OutputError(f"{seen[key]} and {flag} both name {path}; give them different files.")
         seen[key] = flag
+
+
+def write_map(path: str | Path, p2p_yx) -> None:
+    """Write a point map, one 0-based vertex of x per line (line j: vertex j of y), atomically."""
+    from .._io import atomic_write
+
+    text = "\n".join(str(int(i)) for i in p2p_yx.tolist()) + "\n"
+    atomic_write(path, lambda fh: fh.write(text.encode()))
+
+
+def write_table(path: Path, header: list[str], rows: list[list[Any]]) -> None:
+    """A tab-separated table, written atomically."""
+    from .._io import atomic_write
+
+    text = "\n".join("\t".join(str(v) for v in row) for row in [header, *rows]) + "\n"
+    atomic_write(path, lambda fh: fh.write(text.encode()))

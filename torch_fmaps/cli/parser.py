@@ -8,28 +8,11 @@ Everything here is argparse and :class:`~torch_fmaps.config.MatchConfig`'s defau
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from ..config import MatchConfig
-
-#: Descriptor of ``match``/``demo``/``eval`` when none is asked for, the same as ``tf.match``'s:
-#: ``auto`` runs the shipped model and WKS and keeps the map that scores best without ground truth
-#: (:mod:`torch_fmaps.safeguard`), since the model alone maps limbs of real human scans onto their
-#: mirror twins.
-DEFAULT_DESCRIPTOR = "auto"
-#: Seed of ``demo``'s pair: a humanoid held out from training (seeds 0-399) and validation
-#: (100000-100015) of the shipped model, the one shown in docs/img/synthetic_contact_sheet.png.
-DEMO_SEED = 1002
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
+from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
+from .pairs import available_cores
 
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     d = MatchConfig()

@@ -1,0 +1,86 @@
+"""The command line's flags as the library's arguments: a :class:`MatchConfig`, a descriptor.
+
+Flags that contradict each other or miss their partner are refused here, before any work.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ..config import MatchConfig
+from ..errors import TorchFmapsError
+
+if TYPE_CHECKING:
+    from ..pipeline import DescriptorSpec
+
+#: Descriptor of ``match``/``demo``/``eval`` when none is asked for, the same as ``tf.match``'s:
+#: ``auto`` runs the shipped model and WKS and keeps the map that scores best without ground truth
+#: (:mod:`torch_fmaps.safeguard`), since the model alone maps limbs of real human scans onto their
+#: mirror twins.
+DEFAULT_DESCRIPTOR = "auto"
+#: Seed of ``demo``'s pair: a humanoid held out from training (seeds 0-399) and validation
+#: (100000-100015) of the shipped model, the one shown in docs/img/synthetic_contact_sheet.png.
+DEMO_SEED = 1002
+
+
+class FlagError(TorchFmapsError):
+    """Command-line flags that contradict each other or are missing their partner."""
+
+
+# ------------------------------------------------------------------ options -> library arguments
+def match_config(args: argparse.Namespace) -> MatchConfig:
+    """The :class:`MatchConfig` of the pipeline flags; contradicting flags are an error."""
+    d = MatchConfig()
+    if args.no_zoomout:
+        given = [flag for flag, value in (("--k-final", args.k_final), ("--zoomout-step", args.zoomout_step),
+                                          ("--zoomout-samples", args.zoomout_samples)) if value is not None]
+        if given:
+            raise FlagError(f"{' and '.join(given)} only apply to ZoomOut, which --no-zoomout turns off; "
+                            "drop one or the other.")
+    k_final = d.k_final if args.k_final is None else args.k_final
+    if args.k < 2:
+        raise FlagError(f"--k must be at least 2, got --k {args.k}.")
+    if not args.no_zoomout and k_final < args.k:
+        default = " (its default)" if args.k_final is None else ""
+        raise FlagError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {k_final}{default}; "
+                        f"give --k-final {args.k} or more, or --no-zoomout.")
+    return replace(d, k=args.k, k_final=args.k if args.no_zoomout else k_final, zoomout=not args.no_zoomout,
+                   w_orient=args.w_orient, adapt_steps=args.adapt,
+                   zoomout_samples=d.zoomout_samples if args.zoomout_samples is None else args.zoomout_samples,
+                   zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
+                   unit_area=not args.keep_relative_scale, max_verts=args.max_verts, components=args.components,
+                   nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian)
+
+
+@dataclass(frozen=True)
+class DescriptorChoice:
+    """The descriptor flags, small enough to send to worker processes: ``--descriptor`` and ``--model``."""
+
+    name: str
+    model: str | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "DescriptorChoice":
+        name = args.descriptor or DEFAULT_DESCRIPTOR
+        if name == "wks":
+            if args.adapt:
+                raise FlagError("--adapt needs a learned descriptor; drop --descriptor wks.")
+            if args.model is not None:
+                raise FlagError("--model is a learned descriptor; drop --descriptor wks to use it.")
+        if args.model is not None and not Path(args.model).is_file():
+            from ..errors import CheckpointError
+
+            raise CheckpointError(f"--model {args.model}: no such checkpoint file; check the path.")
+        return cls(name, args.model)
+
+    def spec(self) -> "DescriptorSpec":
+        """What ``match(descriptor=...)`` gets: a name, a model, or candidates."""
+        if self.model is None:
+            return self.name
+        from ..nn.model import DescriptorModel
+
+        model = DescriptorModel.load(self.model).eval()
+        return {"learned": model, "wks": None} if self.name == "auto" else model
