@@ -49,7 +49,7 @@ def _wks_terms(mesh_x, mesh_y, basis_x, basis_y, p2ps, k=50, n_channels=32):
     """Per map: WKS orientation-operator residual (0 keeps orientation, 2 mirror) and WKS
     preservation residual, both of the functional map of the point map at size k."""
     from torch_fmaps.descriptors import wks
-    from torch_fmaps.operators import orientation_operators
+    from torch_fmaps.fmap.operators import orientation_operators
     from torch_fmaps.pointwise import p2p_to_fmap
 
     bx, by = basis_x.truncate(k), basis_y.truncate(k)

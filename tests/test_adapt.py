@@ -9,7 +9,7 @@ import torch_fmaps as tf
 from torch_fmaps.errors import CheckpointError
 from torch_fmaps.losses import OrientationLoss
 from torch_fmaps.metrics import evaluate_map
-from torch_fmaps.nn.adapt import adapt, training_layer, training_objective
+from torch_fmaps.adapt import adapt, training_layer, training_objective
 from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 from torch_fmaps.spectral import SpectralBasis
 

@@ -188,7 +188,7 @@ def test_ctrl_c_stops_the_worker_processes(dataset, tmp_path):
 
 # ------------------------------------------------------------------ adaptation progress
 def test_adaptation_shows_progress(capsys):
-    from torch_fmaps.nn.adapt import adapt
+    from torch_fmaps.adapt import adapt
     from torch_fmaps.nn.model import DescriptorModel, ModelConfig
     from torch_fmaps.spectral import SpectralBasis
 

@@ -249,7 +249,7 @@ def test_side_labels_follow_the_map_and_flip_under_the_mirror(human_pair, human_
 def test_ground_truth_keeps_and_mirror_reverses_the_orientation(human_pair):
     """Both meshes are outward oriented, so the true map carries y's triangles to consistently
     oriented ones of x, and the mirrored ground truth (a reflection) reverses them."""
-    from torch_fmaps.pointwise import orientation_agreement
+    from torch_fmaps.metrics import orientation_agreement
 
     pair = human_pair
     assert orientation_agreement(pair.p2p_yx, pair.x, pair.y) > 0.9

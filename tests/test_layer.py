@@ -11,7 +11,7 @@ from torch_fmaps import SpectralBasis, wks
 from torch_fmaps.errors import ShapeError, TorchFmapsError
 from torch_fmaps.fmap.dense import IndefiniteSystemWarning
 from torch_fmaps.fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, choose_solver, pad_features
-from torch_fmaps.operators import multiplicative_operators
+from torch_fmaps.fmap.operators import multiplicative_operators
 
 from layer_helpers import bumpy_sphere, permuted_pair, random_features, rel
 

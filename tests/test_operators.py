@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-import torch_fmaps.operators as operators
+import torch_fmaps.fmap.operators as operators
 from torch_fmaps import SpectralBasis, TriangleMesh, wks
 from torch_fmaps.errors import ShapeError
 from torch_fmaps.fmap import BasisBatch
-from torch_fmaps.operators import multiplicative_operators, orientation_operators
+from torch_fmaps.fmap.operators import multiplicative_operators, orientation_operators
 
 from layer_helpers import bumpy_sphere, random_features
 

@@ -325,7 +325,7 @@ def test_sinkhorn_zoomout_recovers_permutation(iso_pair):
 
 
 def test_orientation_agreement_tells_a_map_from_its_mirror_image():
-    from torch_fmaps.pointwise import orientation_agreement
+    from torch_fmaps.metrics import orientation_agreement
 
     x = bumpy_sphere(2)
     ident = torch.arange(x.n_verts)

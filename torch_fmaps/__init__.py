@@ -17,7 +17,7 @@ _EXPORTS = {
     "TriangleMesh": ".mesh",
     "SpectralBasis": ".spectral", "cotangent_laplacian": ".spectral", "eigenbasis": ".spectral",
     "hks": ".descriptors", "wks": ".descriptors", "l2_normalise": ".descriptors",
-    "multiplicative_operators": ".operators", "orientation_operators": ".operators",
+    "multiplicative_operators": ".fmap.operators", "orientation_operators": ".fmap.operators",
     "CommutativeFMapLayer": ".fmap", "BasisBatch": ".fmap", "pad_features": ".fmap",
     "ConvergenceWarning": ".fmap",
     "fmap_to_p2p": ".pointwise", "p2p_to_fmap": ".pointwise", "icp_refine": ".pointwise",
@@ -51,7 +51,7 @@ if TYPE_CHECKING:  # static type checkers and IDEs see the real names
     from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, pad_features
     from .mesh import TriangleMesh
     from .nn.model import DescriptorModel, load_default_model
-    from .operators import multiplicative_operators, orientation_operators
+    from .fmap.operators import multiplicative_operators, orientation_operators
     from .pipeline import MatchResult, match
     from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
     from .prepare import MeshRepairWarning, PreparedMesh, prepare_mesh

@@ -44,7 +44,7 @@ class MatchConfig:
         holes: ``"fill"`` closes small holes (no new vertices; a 1 % hole doubled the WKS error
             of a TOSCA_r pair), ``"keep"`` leaves them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
-            (unsupervised, :func:`torch_fmaps.nn.adapt.adapt`); 0 = off.
+            (unsupervised, :func:`torch_fmaps.adapt.adapt`); 0 = off.
         safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),
             score their maps before ZoomOut and refine only the one kept (one ZoomOut instead of
             one per candidate); ``False`` scores the refined maps.

@@ -6,7 +6,7 @@ train a descriptor network on any pair of shapes. The supervised ones (:class:`S
 point map ``p2p_yx`` that the synthetic generator provides for free; unlike every unsupervised
 term they tell a map of a left-right symmetric body from its mirror image. The Laplacian mask and the multiplicative operators
 are the layer's own (:func:`torch_fmaps.fmap.energy.laplacian_mask`,
-:func:`torch_fmaps.operators.multiplicative_operators`), so loss and solver measure the same thing.
+:func:`torch_fmaps.fmap.operators.multiplicative_operators`), so loss and solver measure the same thing.
 
 Conventions: ``C_xy`` is ``(k_y, k_x)`` or batched ``(B, k_y, k_x)``; every loss returns a
 scalar, the batch mean of the weighted term.
@@ -19,7 +19,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from .fmap.energy import laplacian_mask
-from .operators import multiplicative_operators, orientation_operators
+from .fmap.operators import multiplicative_operators, orientation_operators
 from .pointwise import p2p_to_fmap
 from .spectral import SpectralBasis
 
@@ -161,7 +161,7 @@ class OrientationLoss(nn.Module):
     """``w Σ_p ‖C O_x,p − O_y,p C‖² / Σ_p (‖C O_x,p‖² + ‖O_y,p C‖²)``, in ``[0, 2]``.
 
     ``O_p`` are the orientation-preserving operators of the L²-normalised feature channels
-    (:func:`~torch_fmaps.operators.orientation_operators`, Ren et al. 2018). A map that keeps the
+    (:func:`~torch_fmaps.fmap.operators.orientation_operators`, Ren et al. 2018). A map that keeps the
     orientation commutes with them (0); a mirror image anti-commutes (2). The losses above cannot
     tell a map of a left-right symmetric body from its mirror image (both are near-isometries);
     this one can. The ratio makes it scale-free and keeps the features from shrinking their

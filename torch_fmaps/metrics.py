@@ -44,7 +44,9 @@ import torch
 from .cache import cache_root, content_key, read_entry, require, write_entry
 from .errors import TorchFmapsError
 from .geodesics import DEFAULT_BLOCK, heat_solver
+from .geometry import face_cross, vertex_normals
 from .mesh import TriangleMesh
+from .pointwise import check_p2p
 
 #: PCK thresholds used by default: 101 points in [0, 0.25] (fractions of sqrt(area)).
 PCK_MAX_THRESHOLD = 0.25
@@ -463,3 +465,31 @@ def side_swap_rate(p2p_yx: torch.Tensor, side_x: torch.Tensor, side_y: torch.Ten
         raise EvaluationError("side_swap_rate: no vertex of y has a side label (+1 or -1); nothing to count.")
     swapped = side_x[p2p_yx.long()] == -side_y
     return float((swapped & lateral).sum()) / float(lateral.sum())
+
+
+# --------------------------------------------------------------------- orientation
+def orientation_agreement(p2p_yx: torch.Tensor, mesh_x: TriangleMesh, mesh_y: TriangleMesh) -> float:
+    """Area fraction of ``y``'s triangles that the point map carries to consistently oriented ones.
+
+    Face ``(i, j, l)`` of ``y`` goes to the triangle ``(p(i), p(j), p(l))`` of ``x``'s vertices;
+    it agrees when that triangle's normal points the same way as ``x``'s area-weighted vertex
+    normals there. An orientation-preserving map (the true map between consistently oriented
+    meshes) scores near 1; its mirror image (a left-right flip of a symmetric shape) near 0.
+    Faces whose three images are not distinct are skipped. Needs no ground truth.
+
+    Args:
+        p2p_yx: ``(n_y,)`` index of the vertex of ``x`` matched to each vertex of ``y``.
+        mesh_x, mesh_y: the two shapes.
+
+    Returns:
+        a fraction in ``[0, 1]`` (0.5 when no face keeps distinct images).
+    """
+    p2p = check_p2p(p2p_yx, mesh_x.n_verts, mesh_y.n_verts).cpu().numpy()
+    vx = mesh_x.verts.cpu().numpy()
+    img = p2p[mesh_y.faces.cpu().numpy()]  # (m_y, 3) image triangles in x
+    distinct = (img[:, 0] != img[:, 1]) & (img[:, 1] != img[:, 2]) & (img[:, 0] != img[:, 2])
+    vert_n = vertex_normals(vx, mesh_x.faces.cpu().numpy())
+    agree = np.einsum("fc,fc->f", face_cross(vx, img), vert_n[img].sum(1)) > 0
+    w = mesh_y.face_areas().cpu().numpy() * distinct
+    total = float(w.sum())
+    return 0.5 if total == 0 else float((w * agree).sum()) / total

@@ -20,7 +20,7 @@ from .descriptors import wks
 from .errors import ShapeError
 from .fmap import CommutativeFMapLayer
 from .mesh import TriangleMesh
-from .nn.adapt import adapt
+from .adapt import adapt
 from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes

@@ -42,7 +42,6 @@ import numpy as np
 import torch
 
 from .errors import BasisError, TorchFmapsError
-from .geometry import face_cross, vertex_normals
 from .mesh import TriangleMesh
 from .spectral import SpectralBasis
 
@@ -146,7 +145,12 @@ def _check_fmap(C_xy: torch.Tensor, basis_x: SpectralBasis, basis_y: SpectralBas
     return k_y, k_x
 
 
-def _check_p2p(p2p_yx: torch.Tensor, n_x: int, n_y: int) -> torch.Tensor:
+def check_p2p(p2p_yx: torch.Tensor, n_x: int, n_y: int) -> torch.Tensor:
+    """``p2p_yx`` as int64 after checking it is a point map from y (``n_y`` vertices) to x (``n_x``).
+
+    Raises:
+        MapError: not a 1-D integer tensor, not one entry per vertex of y, or an index outside x.
+    """
     p2p_yx = torch.as_tensor(p2p_yx)
     if p2p_yx.dtype.is_floating_point or p2p_yx.dtype == torch.bool or p2p_yx.ndim != 1:
         raise MapError(f"p2p_yx must be a 1-D integer tensor, got {p2p_yx.dtype} {tuple(p2p_yx.shape)}.")
@@ -218,7 +222,7 @@ def p2p_to_fmap(
     k_y = basis_y.k if k_y is None else k_y
     _check_basis_size(basis_x, k_x, "x")
     _check_basis_size(basis_y, k_y, "y")
-    p2p_yx = _check_p2p(p2p_yx, basis_x.n, basis_y.n).to(basis_x.device)
+    p2p_yx = check_p2p(p2p_yx, basis_x.n, basis_y.n).to(basis_x.device)
     pulled_back = basis_x.evecs[p2p_yx, :k_x]  # (n_y, k_x) = Π_yx Φ_x
     weighted_y = basis_y.evecs[:, :k_y] * basis_y.mass[:, None]  # (n_y, k_y) = (Φ_y⁺)ᵀ
     return weighted_y.T @ pulled_back.to(weighted_y.dtype)
@@ -531,30 +535,3 @@ def sinkhorn_zoomout(
         soft = sinkhorn_soft_map(C_xy, basis_x, basis_y, **options)
         C_xy = soft_map_to_fmap(soft, basis_x, basis_y, k_x=max(k, k_x), k_y=max(k, k_y))
     return RefinedMap(C_xy, sinkhorn_soft_map(C_xy, basis_x, basis_y, **options).hard())
-
-
-def orientation_agreement(p2p_yx: torch.Tensor, mesh_x: TriangleMesh, mesh_y: TriangleMesh) -> float:
-    """Area fraction of ``y``'s triangles that the point map carries to consistently oriented ones.
-
-    Face ``(i, j, l)`` of ``y`` goes to the triangle ``(p(i), p(j), p(l))`` of ``x``'s vertices;
-    it agrees when that triangle's normal points the same way as ``x``'s area-weighted vertex
-    normals there. An orientation-preserving map (the true map between consistently oriented
-    meshes) scores near 1; its mirror image (a left-right flip of a symmetric shape) near 0.
-    Faces whose three images are not distinct are skipped. Needs no ground truth.
-
-    Args:
-        p2p_yx: ``(n_y,)`` index of the vertex of ``x`` matched to each vertex of ``y``.
-        mesh_x, mesh_y: the two shapes.
-
-    Returns:
-        a fraction in ``[0, 1]`` (0.5 when no face keeps distinct images).
-    """
-    p2p = _check_p2p(p2p_yx, mesh_x.n_verts, mesh_y.n_verts).cpu().numpy()
-    vx = mesh_x.verts.cpu().numpy()
-    img = p2p[mesh_y.faces.cpu().numpy()]  # (m_y, 3) image triangles in x
-    distinct = (img[:, 0] != img[:, 1]) & (img[:, 1] != img[:, 2]) & (img[:, 0] != img[:, 2])
-    vert_n = vertex_normals(vx, mesh_x.faces.cpu().numpy())
-    agree = np.einsum("fc,fc->f", face_cross(vx, img), vert_n[img].sum(1)) > 0
-    w = mesh_y.face_areas().cpu().numpy() * distinct
-    total = float(w.sum())
-    return 0.5 if total == 0 else float((w * agree).sum()) / total

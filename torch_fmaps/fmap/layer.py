@@ -11,7 +11,7 @@ from torch import nn
 from ..descriptors import l2_normalise
 from ..errors import ShapeError
 from ..mesh import TriangleMesh
-from ..operators import multiplicative_operators, orientation_operators
+from .operators import multiplicative_operators, orientation_operators
 from ..spectral import SpectralBasis
 from .batch import BasisBatch, BasisLike, as_basis_batch
 from .energy import EnergyTerms, LaplacianKind, OperatorFamily, Weights, build_system, energy, normalised_weights

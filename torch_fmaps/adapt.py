@@ -7,13 +7,13 @@ import inspect
 
 import torch
 
-from ..errors import CheckpointError
-from ..fmap import CommutativeFMapLayer
-from ..losses import SUPERVISED_KEYS, UnsupervisedObjective
-from ..mesh import TriangleMesh
-from ..spectral import SpectralBasis
-from .geometry import DiffusionOperators
-from .model import DescriptorModel
+from .errors import CheckpointError
+from .fmap import CommutativeFMapLayer
+from .losses import SUPERVISED_KEYS, UnsupervisedObjective
+from .mesh import TriangleMesh
+from .spectral import SpectralBasis
+from .nn.geometry import DiffusionOperators
+from .nn.model import DescriptorModel
 
 
 def _trained_with(model: DescriptorModel, section: str) -> dict:

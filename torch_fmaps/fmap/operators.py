@@ -26,7 +26,7 @@ from typing import Protocol
 
 import torch
 
-from .errors import ShapeError
+from ..errors import ShapeError
 
 #: Target number of entries of one intermediate block (8 MB in float64).
 BLOCK_ENTRIES = 1 << 20
