@@ -61,7 +61,7 @@ def test_blocked_nearest_neighbour_matches_brute_force(block_size):
 def test_default_blocks_stay_within_the_memory_budget(monkeypatch):
     import torch_fmaps.pointwise as pointwise
 
-    monkeypatch.setattr(pointwise, "NN_BLOCK_ELEMENTS", 1000)
+    monkeypatch.setattr(pointwise.nearest, "NN_BLOCK_ELEMENTS", 1000)  # the name the blocks read
     shapes = []
     real_addmm = torch.addmm
 

@@ -154,7 +154,7 @@ def test_cache_hit_returns_identical_arrays(tmp_path, bumpy, monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("cache hit must not recompute")
 
-    monkeypatch.setattr(spectral, "eigenbasis", fail)
+    monkeypatch.setattr(spectral.basis, "eigenbasis", fail)  # the name the basis calls
     second = SpectralBasis.from_mesh(bumpy, k=20, cache_dir=tmp_path)
     assert torch.equal(first.evecs, second.evecs) and torch.equal(first.evals, second.evals)
     assert torch.equal(first.mass, second.mass)
@@ -258,7 +258,7 @@ def test_arpack_fallback_gives_the_same_basis(bumpy, monkeypatch):
     """When the block solver gives up (returns None) ARPACK takes over with the same result."""
     W, mass = cotangent_laplacian(bumpy.verts.numpy(), bumpy.faces.numpy())
     evals, evecs = spectral.eigenbasis(W, mass, 30)
-    monkeypatch.setattr(spectral, "block_lanczos", lambda *a, **kw: None)
+    monkeypatch.setattr(spectral.eigen, "block_lanczos", lambda *a, **kw: None)
     evals_a, evecs_a = spectral.eigenbasis(W, mass, 30)
     assert np.allclose(evals, evals_a, rtol=1e-10, atol=1e-12)
     assert np.allclose(np.abs(np.sum(mass[:, None] * evecs * evecs_a, axis=0)), 1.0, atol=1e-8)

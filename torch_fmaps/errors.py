@@ -19,3 +19,7 @@ class CheckpointError(TorchFmapsError):
 
 class ShapeError(TorchFmapsError):
     """Tensors whose shapes do not fit together (feature rows vs. basis vertices, batch sizes, ...)."""
+
+
+class MapError(TorchFmapsError):
+    """A functional or point map whose shape, dtype or indices do not fit the shapes it maps."""

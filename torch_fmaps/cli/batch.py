@@ -222,6 +222,8 @@ def _match_group(group: list[tuple[int, tuple[str, str]]]) -> list[MatchedPair]:
             done.append(MatchedPair(mesh_y.n_verts, result.picked, time.perf_counter() - t0))
         except TorchFmapsError as exc:
             done.append(MatchedPair(error=str(exc)))
+        except OSError as exc:  # e.g. the disk filled up writing this map: the table says so
+            done.append(MatchedPair(error=f"{exc.strerror or exc} ({exc.filename or 'no file name'})"))
     return done
 
 

@@ -112,9 +112,12 @@ def run_groups(work: Callable[[T], R], groups: Sequence[T], *, workers: int, thr
             for i, result in pool.imap_unordered(_indexed, [(work, i, g) for i, g in enumerate(groups)]):
                 results[i] = result
                 bar.update(sizes[i])
-            pool.close()
-        finally:
+        except BaseException:
             pool.terminate()  # on Ctrl-C or an error: no orphaned workers
+            raise
+        else:
+            pool.close()  # let the workers exit on their own (terminating them leaks their semaphores)
+        finally:
             pool.join()
         return results
     finally:

@@ -1,0 +1,124 @@
+"""Functional maps <-> point maps, and their refinement (spectral ICP, ZoomOut).
+
+Directions follow the library's convention (DESIGN.md §4): ``C_xy`` (``k_y × k_x``) maps spectral
+coefficients of functions on x to functions on y, and ``p2p_yx[j]`` is the vertex of x matched to
+vertex ``j`` of y. A point map ``T: y → x`` pulls functions back, ``f_y = Π_yx f_x``, so
+
+    C_xy = Φ_y⁺ Π_yx Φ_x                          (:func:`p2p_to_fmap`)
+
+and, conversely, vertex ``j`` of y is matched to the vertex of x whose spectral embedding
+transported by ``C_xy`` is nearest (:func:`fmap_to_p2p`):
+
+    p2p_yx[j] = argmin_i ‖ (Φ_x C_xyᵀ)[i] − Φ_y[j] ‖        (default)
+    p2p_yx[j] = argmin_i ‖ Φ_x[i] − (Φ_y C_xy)[j] ‖          (adjoint: Cᵀ transports deltas y → x)
+
+Speed: every conversion is exact brute force, ``n_x n_y k`` multiply-adds; float32 bases
+(``basis.to(dtype=torch.float32)``) roughly halve the time, at the price of occasional swaps
+between near-equidistant neighbours.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..errors import BasisError, MapError
+from ..spectral import SpectralBasis
+from .nearest import nearest_neighbour
+
+
+def _check_basis_size(basis: SpectralBasis, k: int, side: str) -> None:
+    if k > basis.k:
+        raise BasisError(f"the map needs {k} basis functions on {side} but its basis has only "
+                         f"{basis.k}; compute SpectralBasis.from_mesh(..., k>={k}).")
+
+
+def _check_fmap(C_xy: torch.Tensor, basis_x: SpectralBasis, basis_y: SpectralBasis) -> tuple[int, int]:
+    if C_xy.ndim != 2:
+        raise MapError(f"C_xy must be a (k_y, k_x) matrix, got shape {tuple(C_xy.shape)}.")
+    k_y, k_x = C_xy.shape
+    _check_basis_size(basis_x, k_x, "x (the source, columns of C_xy)")
+    _check_basis_size(basis_y, k_y, "y (the target, rows of C_xy)")
+    return k_y, k_x
+
+
+def check_p2p(p2p_yx: torch.Tensor, n_x: int, n_y: int) -> torch.Tensor:
+    """``p2p_yx`` as int64 after checking it is a point map from y (``n_y`` vertices) to x (``n_x``).
+
+    Raises:
+        MapError: not a 1-D integer tensor, not one entry per vertex of y, or an index outside x.
+    """
+    p2p_yx = torch.as_tensor(p2p_yx)
+    if p2p_yx.dtype.is_floating_point or p2p_yx.dtype == torch.bool or p2p_yx.ndim != 1:
+        raise MapError(f"p2p_yx must be a 1-D integer tensor, got {p2p_yx.dtype} {tuple(p2p_yx.shape)}.")
+    if p2p_yx.numel() != n_y:
+        raise MapError(f"p2p_yx has {p2p_yx.numel()} entries but y has {n_y} vertices; it must hold "
+                       "one vertex of x per vertex of y (did you pass p2p_xy?).")
+    if n_y and (int(p2p_yx.min()) < 0 or int(p2p_yx.max()) >= n_x):
+        raise MapError(f"p2p_yx indices span [{int(p2p_yx.min())}, {int(p2p_yx.max())}] but x has {n_x} "
+                       "vertices; indices must be 0-based vertices of x.")
+    return p2p_yx.long()
+
+
+def fmap_to_p2p(
+    C_xy: torch.Tensor,
+    basis_x: SpectralBasis,
+    basis_y: SpectralBasis,
+    *,
+    adjoint: bool = False,
+    block_size: int | None = None,
+) -> torch.Tensor:
+    """Point map induced by a functional map, by nearest neighbours in the spectral embedding.
+
+    Args:
+        C_xy: ``(k_y, k_x)`` functional map x → y; the bases need at least ``k_x`` and ``k_y``
+            eigenvectors (the first ones are used).
+        basis_x, basis_y: bases of the source x (``n_x`` vertices) and the target y (``n_y``).
+        adjoint: match ``Φ_y C_xy`` against ``Φ_x`` (deltas of y transported by ``C_xyᵀ``, the
+            adjoint of an orthogonal map) instead of ``Φ_y`` against ``Φ_x C_xyᵀ``.
+        block_size: query rows per block of the nearest-neighbour search (see
+            :func:`nearest_neighbour`).
+
+    Returns:
+        ``(n_y,)`` int64 ``p2p_yx``: the vertex of x matched to each vertex of y.
+    """
+    _check_fmap(C_xy, basis_x, basis_y)
+    return _embedding_p2p(C_xy, basis_x.evecs, basis_y.evecs, adjoint, block_size)
+
+
+def _embedding_p2p(C_xy: torch.Tensor, phi_x: torch.Tensor, phi_y: torch.Tensor, adjoint: bool,
+                   block_size: int | None) -> torch.Tensor:
+    """:func:`fmap_to_p2p` on raw eigenvector rows ``phi_x (n_x', K_x)``, ``phi_y (n_y', K_y)``."""
+    k_y, k_x = C_xy.shape
+    C_xy = C_xy.to(phi_x.dtype)
+    phi_x, phi_y = phi_x[:, :k_x], phi_y[:, :k_y]
+    if adjoint:
+        return nearest_neighbour(phi_y @ C_xy, phi_x, block_size=block_size)
+    return nearest_neighbour(phi_y, phi_x @ C_xy.T, block_size=block_size)
+
+
+def p2p_to_fmap(
+    p2p_yx: torch.Tensor,
+    basis_x: SpectralBasis,
+    basis_y: SpectralBasis,
+    *,
+    k_x: int | None = None,
+    k_y: int | None = None,
+) -> torch.Tensor:
+    """Functional map ``C_xy = Φ_y⁺ Π_yx Φ_x`` of a point map (``Φ_y⁺ = Φ_yᵀ A_y``).
+
+    Args:
+        p2p_yx: ``(n_y,)`` integer, vertex of x matched to each vertex of y.
+        basis_x, basis_y: bases of x and y.
+        k_x, k_y: sizes of the map (default: the full bases).
+
+    Returns:
+        ``(k_y, k_x)`` functional map x → y, in the dtype of ``basis_x``.
+    """
+    k_x = basis_x.k if k_x is None else k_x
+    k_y = basis_y.k if k_y is None else k_y
+    _check_basis_size(basis_x, k_x, "x")
+    _check_basis_size(basis_y, k_y, "y")
+    p2p_yx = check_p2p(p2p_yx, basis_x.n, basis_y.n).to(basis_x.device)
+    pulled_back = basis_x.evecs[p2p_yx, :k_x]  # (n_y, k_x) = Π_yx Φ_x
+    weighted_y = basis_y.evecs[:, :k_y] * basis_y.mass[:, None]  # (n_y, k_y) = (Φ_y⁺)ᵀ
+    return weighted_y.T @ pulled_back.to(weighted_y.dtype)

@@ -1,0 +1,227 @@
+"""Refinement of a functional map with its point map.
+
+- :func:`icp_refine` — spectral ICP (Ovsjanikov et al. 2012): alternate point map and the nearest
+  orthogonal functional map at a fixed size.
+- :func:`zoomout` — ZoomOut (Melzi et al. 2019): alternate point map and functional map while the
+  basis grows from ``k_init`` to ``k_final``; optionally on sampled vertices only
+  (:func:`farthest_point_sampling`), which is what makes it fast on 5k+ vertex meshes.
+- :func:`~torch_fmaps.pointwise.sinkhorn.sinkhorn_zoomout` — ZoomOut with the fast Sinkhorn filter (Pai et al. 2021): each point
+  map becomes a sparse soft map from log-domain Sinkhorn scaling on the k nearest candidates
+  (:func:`sinkhorn_soft_map`), which discourages many-to-one maps; all vertices, ~4x the time
+  of :func:`zoomout` at the same step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from ..errors import MapError
+from ..spectral import SpectralBasis
+from .convert import _check_basis_size, _check_fmap, _embedding_p2p, fmap_to_p2p, p2p_to_fmap
+
+
+class RefinedMap(NamedTuple):
+    """Result of a refinement: the functional map and the point map it induces.
+
+    Attributes:
+        C_xy: ``(k_y, k_x)`` functional map from x to y.
+        p2p_yx: ``(n_y,)`` int64, vertex of x matched to each vertex of y.
+    """
+
+    C_xy: torch.Tensor
+    p2p_yx: torch.Tensor
+
+
+def nearest_orthogonal(C_xy: torch.Tensor) -> torch.Tensor:
+    """The (semi-)orthogonal matrix nearest to ``C_xy`` in Frobenius norm, ``U Vᵀ`` from its SVD.
+
+    Args:
+        C_xy: ``(k_y, k_x)``.
+
+    Returns:
+        ``(k_y, k_x)`` with orthonormal rows or columns (whichever are fewer).
+    """
+    U, _, Vh = torch.linalg.svd(C_xy, full_matrices=False)
+    return U @ Vh
+
+
+def icp_refine(
+    C_xy: torch.Tensor,
+    basis_x: SpectralBasis,
+    basis_y: SpectralBasis,
+    *,
+    n_iter: int = 10,
+    adjoint: bool = False,
+    block_size: int | None = None,
+) -> RefinedMap:
+    """Spectral ICP: alternate the point map and the nearest orthogonal functional map.
+
+    Each iteration: ``p2p_yx = fmap_to_p2p(C_xy)``, ``C_xy = nearest_orthogonal(p2p_to_fmap(p2p_yx))``
+    at the size of the input map. Stops early once the point map no longer changes.
+
+    Args:
+        C_xy: ``(k_y, k_x)`` initial map.
+        basis_x, basis_y: bases with at least ``k_x`` and ``k_y`` eigenvectors.
+        n_iter: maximum number of iterations.
+        adjoint: point-map conversion variant, see :func:`fmap_to_p2p`.
+        block_size: see :func:`nearest_neighbour`.
+
+    Returns:
+        :class:`RefinedMap` with the refined ``(k_y, k_x)`` map and its ``(n_y,)`` point map.
+    """
+    k_y, k_x = _check_fmap(C_xy, basis_x, basis_y)
+    p2p_yx = fmap_to_p2p(C_xy, basis_x, basis_y, adjoint=adjoint, block_size=block_size)
+    for _ in range(n_iter):
+        C_xy = nearest_orthogonal(p2p_to_fmap(p2p_yx, basis_x, basis_y, k_x=k_x, k_y=k_y))
+        new_p2p = fmap_to_p2p(C_xy, basis_x, basis_y, adjoint=adjoint, block_size=block_size)
+        converged = bool(torch.equal(new_p2p, p2p_yx))
+        p2p_yx = new_p2p
+        if converged:
+            break
+    return RefinedMap(C_xy, p2p_yx)
+
+
+def zoomout_sizes(k_start: int, k_final: int, step: int) -> list[int]:
+    """Basis sizes ZoomOut visits after ``k_start``: ``k_start + step, ...``, ending at ``k_final``."""
+    if step < 1:
+        raise MapError(f"ZoomOut step must be >= 1, got {step}.")
+    if k_final < k_start:
+        raise MapError(f"ZoomOut grows the basis: k_final = {k_final} is below the initial size "
+                       f"{k_start}; raise k_final or start from a smaller map.")
+    sizes = list(range(k_start + step, k_final, step))
+    return sizes + [k_final] if k_final > k_start else []
+
+
+def farthest_point_sampling(points: torch.Tensor, n_samples: int, *, start: int = 0) -> torch.Tensor:
+    """Greedy farthest-point sample of the rows of ``points`` (Euclidean distance).
+
+    Args:
+        points: ``(n, d)`` e.g. vertex positions.
+        n_samples: number of samples, ``1 <= n_samples <= n``.
+        start: index of the first sample.
+
+    Returns:
+        ``(n_samples,)`` int64 distinct row indices; deterministic.
+    """
+    n = points.shape[0]
+    if not 1 <= n_samples <= n:
+        raise MapError(f"farthest_point_sampling: n_samples must be in [1, {n}], got {n_samples}.")
+    chosen = torch.empty(n_samples, dtype=torch.int64, device=points.device)
+    chosen[0] = start
+    dist = (points - points[start]).square().sum(dim=1)
+    for i in range(1, n_samples):  # one vectorised O(n) update per sample
+        chosen[i] = dist.argmax()
+        dist = torch.minimum(dist, (points - points[chosen[i]]).square().sum(dim=1))
+    return chosen
+
+
+def _fit_fmap_full(basis_x: SpectralBasis, basis_y: SpectralBasis):
+    """``p2p_yx, k_x, k_y ↦ Φ_y⁺ Π_yx Φ_x`` on all vertices, with ``Φ_y⁺`` formed once."""
+    pinv_y = basis_y.pinv  # (K, n_y)
+
+    def fit(p2p_yx: torch.Tensor, k_x: int, k_y: int) -> torch.Tensor:
+        return pinv_y[:k_y] @ basis_x.evecs[p2p_yx, :k_x]
+
+    return fit
+
+
+def _fit_fmap_sampled(phi_x: torch.Tensor, phi_y: torch.Tensor):
+    """``p2p, k_x, k_y ↦`` least-squares ``C_xy`` with ``Φ_y[S_y] C_xy ≈ Φ_x[S_x][p2p]`` on samples.
+
+    One QR of the sampled ``Φ_y`` serves every size: the QR of its first ``k`` columns is the
+    leading block of the full one, so each fit is a product and a triangular solve.
+    """
+    Q, R = torch.linalg.qr(phi_y)  # (s, K), (K, K)
+
+    def fit(p2p_sub: torch.Tensor, k_x: int, k_y: int) -> torch.Tensor:
+        rhs = Q[:, :k_y].T @ phi_x[p2p_sub, :k_x]  # (k_y, k_x)
+        return torch.linalg.solve_triangular(R[:k_y, :k_y], rhs, upper=True)
+
+    return fit
+
+
+def zoomout(
+    C_xy: torch.Tensor,
+    basis_x: SpectralBasis,
+    basis_y: SpectralBasis,
+    *,
+    k_final: int,
+    step: int = 1,
+    subsample: tuple[torch.Tensor, torch.Tensor] | None = None,
+    adjoint: bool = False,
+    block_size: int | None = None,
+) -> RefinedMap:
+    """ZoomOut (Melzi et al. 2019): refine a small functional map by growing the basis.
+
+    From ``C_xy`` of size ``(k_y, k_x)``, each iteration converts the current map to a point map
+    and back at ``step`` more basis functions on each side (capped at ``k_final``), until both
+    sides reach ``k_final``; the returned point map, on all vertices, is that of the final map.
+
+    With ``subsample``, the iterations run on sampled vertices only (as in the paper): point maps
+    between the samples, functional maps by least squares on the samples. This is what makes
+    ZoomOut fast on large meshes (cost per iteration ``s_x s_y k`` instead of ``n_x n_y k``); the
+    final point map is still computed on all vertices.
+
+    Args:
+        C_xy: ``(k_y, k_x)`` initial functional map x → y, ``k_x, k_y <= k_final``.
+        basis_x, basis_y: bases with at least ``k_final`` eigenvectors each.
+        k_final: size of the refined map.
+        step: basis functions added per iteration.
+        subsample: ``(sub_x (s_x,), sub_y (s_y,))`` vertex indices (e.g. from
+            :func:`farthest_point_sampling` on the vertices; ``s ≥ k_final``, ~1000 is typical),
+            or ``None`` to iterate on all vertices.
+        adjoint: point-map conversion variant, see :func:`fmap_to_p2p`.
+        block_size: see :func:`nearest_neighbour`.
+
+    Returns:
+        :class:`RefinedMap` with the ``(k_final, k_final)`` map and its ``(n_y,)`` point map.
+    """
+    k_y, k_x = _check_fmap(C_xy, basis_x, basis_y)
+    _check_basis_size(basis_x, k_final, "x (ZoomOut's k_final)")
+    _check_basis_size(basis_y, k_final, "y (ZoomOut's k_final)")
+    if max(k_x, k_y) > k_final:
+        raise MapError(f"ZoomOut grows the map: the initial map is {k_y} × {k_x}, larger than "
+                       f"k_final = {k_final}; truncate it (C_xy[:k, :k]) or raise k_final.")
+    basis_x, basis_y = basis_x.truncate(k_final), basis_y.truncate(k_final)
+    if subsample is None:
+        phi_x, phi_y = basis_x.evecs, basis_y.evecs
+        fit = _fit_fmap_full(basis_x, basis_y)
+    else:
+        sub_x, sub_y = (torch.as_tensor(s, dtype=torch.int64, device=basis_x.device) for s in subsample)
+        if sub_y.numel() < k_final:
+            raise MapError(f"ZoomOut subsample of y has {sub_y.numel()} vertices, fewer than k_final = "
+                           f"{k_final}; the least-squares fit needs at least k_final samples.")
+        phi_x, phi_y = basis_x.evecs[sub_x], basis_y.evecs[sub_y]
+        fit = _fit_fmap_sampled(phi_x, phi_y)
+    C_xy = C_xy.to(basis_x.dtype)
+    for k in zoomout_sizes(min(k_x, k_y), k_final, step):
+        p2p = _embedding_p2p(C_xy, phi_x, phi_y, adjoint, block_size)
+        C_xy = fit(p2p, max(k, k_x), max(k, k_y))
+    p2p_yx = fmap_to_p2p(C_xy, basis_x, basis_y, adjoint=adjoint, block_size=block_size)
+    return RefinedMap(C_xy, p2p_yx)
+
+
+def zoomout_from_p2p(
+    p2p_yx: torch.Tensor,
+    basis_x: SpectralBasis,
+    basis_y: SpectralBasis,
+    *,
+    k_init: int,
+    k_final: int,
+    **zoomout_options,
+) -> RefinedMap:
+    """ZoomOut started from a point map: ``zoomout(p2p_to_fmap(p2p_yx, k_init), ...)``.
+
+    Args:
+        p2p_yx: ``(n_y,)`` initial point map y → x.
+        k_init: size of the initial ``(k_init, k_init)`` functional map.
+        k_final, zoomout_options: as in :func:`zoomout` (``step``, ``subsample``, ``adjoint``,
+            ``block_size``).
+
+    Returns:
+        :class:`RefinedMap` at size ``(k_final, k_final)``.
+    """
+    C_xy = p2p_to_fmap(p2p_yx, basis_x, basis_y, k_x=k_init, k_y=k_init)
+    return zoomout(C_xy, basis_x, basis_y, k_final=k_final, **zoomout_options)
