@@ -123,19 +123,32 @@ def test_hole_is_filled_and_its_unreferenced_vertices_lifted():
     holed = remove_patch(mesh, 0.02)
     prepared = prepare_mesh(holed)
     used = torch.unique(holed.faces)
-    assert torch.equal(prepared.kept, used)
-    assert torch.equal(prepared.mesh.verts, mesh.verts[used])
+    n_used = used.numel()
+    added = prepared.mesh.n_verts - n_used
+    assert added > 0  # the lid was refined to the size of its neighbours
+    assert torch.equal(prepared.kept[:n_used], used)  # the input's kept vertices first, in order
+    assert torch.equal(prepared.mesh.verts[:n_used], mesh.verts[used])
+    # a new vertex stands for its nearest kept input vertex (what input_map returns for it)
+    assert is_nearest(torch.searchsorted(used, prepared.kept[n_used:]), prepared.mesh.verts[n_used:], mesh.verts[used])
     lost = torch.from_numpy(np.setdiff1d(np.arange(mesh.n_verts), used.numpy()))
-    assert is_nearest(prepared.lift[lost], mesh.verts[lost], mesh.verts[used])
+    assert is_nearest(prepared.lift[lost], mesh.verts[lost], prepared.mesh.verts)
     counts = prepared.mesh.edges_unique()[1]
     assert counts.min() == 2 and counts.max() == 2  # closed and edge-manifold again
     assert half_edges_unique(prepared.mesh.faces)  # the patch is oriented like its surroundings
-    assert abs(prepared.mesh.area - mesh.area) < 0.5 * (mesh.area - holed.area)
+    assert abs(prepared.mesh.area - mesh.area) < 0.1 * (mesh.area - holed.area)  # measured 0.02
+    # the faired lid follows the surface's bulge: its new vertices lie near the removed surface
+    # (measured 0.12 of an edge at most; the same vertices before fairing, in the flat lid, 0.38)
+    from torch_fmaps.multires import project_to_surface
+
+    edge = float((mesh.verts[mesh.faces[:, 0]] - mesh.verts[mesh.faces[:, 1]]).norm(dim=1).mean())
+    assert float(project_to_surface(prepared.mesh.verts[n_used:], mesh).dist.max()) < 0.2 * edge
     loop = int((holed.edges_unique()[1] == 1).sum())
-    assert prepared.notes == (f"{lost.numel()} unreferenced vertices", f"filled 1 hole ({loop} boundary vertices)",
+    assert prepared.notes == (f"{lost.numel()} unreferenced vertices",
+                              f"filled 1 hole ({loop} boundary vertices; {added} vertices added)",
                               f"{lost.numel()} vertices lifted by nearest vertex")
     kept = prepare_mesh(holed, holes="keep")
     assert torch.equal(kept.mesh.faces, prepared.mesh.faces[: holed.n_faces])
+    assert kept.mesh.n_verts == n_used
 
 
 def test_a_large_boundary_is_not_filled():
@@ -280,3 +293,25 @@ def test_match_does_not_depend_on_the_winding():
         direct = match(x, y, config=cfg, descriptor="wks")
         flipped = match(x, inward, config=cfg, descriptor="wks")
     assert torch.equal(direct.p2p_yx, flipped.p2p_yx)
+
+
+def test_lid_refinement_and_fairing_on_a_planar_and_a_curved_hole():
+    """A flat hole stays flat and is refined to its boundary's edge length; the lid is Delaunay."""
+    from torch_fmaps.holes import fair, refine_patch
+    from torch_fmaps.prepare import _fill_loop
+
+    # a regular 24-gon in the plane z = 0: the lid is refined, and faired it stays in the plane
+    t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ring = np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], 1)
+    loop = np.arange(24)
+    edges = {(i, (i + 1) % 24) if i < (i + 1) % 24 else ((i + 1) % 24, i) for i in range(24)}
+    tris = _fill_loop(ring, loop, set(edges))
+    new, lid = refine_patch(ring, loop, tris, set(edges))
+    assert new.shape[0] > 0 and lid.shape[0] == 22 + 2 * new.shape[0]  # Euler: each split adds 2 faces
+    verts = fair(np.concatenate([ring, new]), lid, np.arange(24, 24 + new.shape[0]))
+    assert np.abs(verts[:, 2]).max() < 1e-12 and np.linalg.norm(verts[24:, :2], axis=1).max() < 1.0
+    lid_edges = np.linalg.norm(verts[lid[:, [0, 1, 2]]] - verts[lid[:, [1, 2, 0]]], axis=2)
+    boundary = 2 * np.sin(np.pi / 24)
+    assert lid_edges.max() < 3.0 * boundary  # a flat lid would have chords up to the diameter, 7.7x
+    area = 0.5 * np.linalg.norm(np.cross(verts[lid[:, 1]] - verts[lid[:, 0]], verts[lid[:, 2]] - verts[lid[:, 0]]), axis=1)
+    assert area.sum() == pytest.approx(24 / 2 * np.sin(2 * np.pi / 24), rel=1e-9)  # the polygon, covered once

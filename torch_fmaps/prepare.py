@@ -12,9 +12,10 @@ gives the counts:
    then, while an edge still has more than two faces, the faces that make it non-manifold with
    the fewest ties to the rest of the surface (most boundary edges: fins, flaps) go;
 4. the largest connected component (by area) is kept;
-5. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed with
-   triangles between their boundary vertices (a 1 % hole in one TOSCA_r cat doubled the WKS
-   error, 7.25 -> 15.2 strict ×100; filled, 7.62);
+5. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed:
+   triangles between their boundary vertices, refined to the size of their neighbours and faired
+   (:mod:`torch_fmaps.holes`; a 1 % hole in one TOSCA_r cat doubled the WKS error, 7.25 -> 15.2
+   strict ×100; closed by a flat lid, 7.62);
 6. the faces are wound consistently (a breadth-first pass over the face adjacency flips the
    faces that disagree with their neighbours) and outward (all faces reversed when the signed
    volume about the centroid is negative): the orientation term of the layer and the safeguard
@@ -40,6 +41,7 @@ import torch
 from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
 from .geometry import face_cross
+from .holes import fair, refine_patch
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
 
@@ -61,9 +63,11 @@ class PreparedMesh:
 
     Attributes:
         mesh: one connected, edge-manifold component (unless ``nonmanifold="keep"``), without
-            duplicate or unreferenced vertices, degenerate faces or small holes; vertex positions
-            are the input's (filled holes add faces, never vertices).
-        kept: ``(n',)`` int64, the input vertex of each prepared vertex (increasing).
+            duplicate or unreferenced vertices, degenerate faces or small holes: the input's kept
+            vertices (in input order, positions unchanged), then the vertices that filled holes
+            added (:mod:`torch_fmaps.holes`).
+        kept: ``(n',)`` int64, the input vertex of each prepared vertex: itself for a kept one
+            (increasing), the nearest kept input vertex for one a filled hole added.
         lift: ``(n,)`` int64, the prepared vertex standing in for each input vertex.
         notes: one human-readable line per repair done (empty: nothing changed).
     """
@@ -233,20 +237,36 @@ def _fill_loop(verts: np.ndarray, loop: np.ndarray, edges: set[tuple[int, int]])
     return np.array(tris, dtype=np.int64)
 
 
-def _fill_holes(verts: np.ndarray, faces: np.ndarray, max_perimeter: float) -> tuple[np.ndarray, list[int]]:
-    """``faces`` plus triangles closing every boundary loop shorter than ``max_perimeter``, and the
-    sizes (boundary vertices) of the loops filled."""
+def _fill_holes(verts: np.ndarray, faces: np.ndarray,
+                max_perimeter: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Close every boundary loop shorter than ``max_perimeter`` (:mod:`torch_fmaps.holes`).
+
+    Returns:
+        The vertices (the input's, then the lids' new ones), the faces (the input's, then the
+        lids'), and the sizes (boundary vertices) of the loops filled.
+    """
     loops = [lp for lp in _boundary_loops(faces, verts.shape[0])
              if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter]
     if not loops:
-        return faces, []
+        return verts, faces, []
     on_loop = np.zeros(verts.shape[0], dtype=bool)
     on_loop[np.concatenate(loops)] = True
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     edges = set(map(tuple, e[on_loop[e].all(1)].tolist()))
-    patches = [(lp.size, _fill_loop(verts, lp, edges)) for lp in loops]
-    filled = [size for size, tris in patches if tris is not None]
-    return np.concatenate([faces] + [tris for _, tris in patches if tris is not None]), filled
+    frozen = set(edges)  # the mesh's own edges among boundary vertices: never flipped or duplicated
+    lids, filled, n_input = [faces], [], verts.shape[0]
+    for loop in loops:
+        tris = _fill_loop(verts, loop, edges)
+        if tris is None:
+            continue
+        new, tris = refine_patch(verts, loop, tris, frozen)
+        verts = np.concatenate([verts, new])
+        lids.append(tris)
+        filled.append(loop.size)
+    faces = np.concatenate(lids)
+    if verts.shape[0] > n_input:
+        verts = fair(verts, faces, np.arange(n_input, verts.shape[0]))
+    return verts, faces, filled
 
 
 def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
@@ -386,19 +406,21 @@ def prepare_mesh(
 
     if holes == "fill":
         area = 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
-        faces, filled = _fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
+        verts, faces, filled = _fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
         if filled:
-            notes.append(f"filled {_plural(len(filled), 'hole')} ({' + '.join(map(str, filled))} boundary vertices)")
+            added = verts.shape[0] - n
+            notes.append(f"filled {_plural(len(filled), 'hole')} ({' + '.join(map(str, filled))} boundary vertices"
+                         + (f"; {_plural(added, 'vertex', 'vertices')} added)" if added else ")"))
 
     if nonmanifold != "keep":
-        faces, n_flipped = _wind_consistently(faces, n)
+        faces, n_flipped = _wind_consistently(faces, verts.shape[0])
         if n_flipped:
             notes.append(f"made the winding consistent ({_plural(n_flipped, 'face')} flipped)")
     if _signed_volume(verts, faces) < 0:
         faces = faces[:, [0, 2, 1]]
         notes.append("faces were wound inward: reversed them")
 
-    used = np.zeros(n, dtype=bool)
+    used = np.zeros(verts.shape[0], dtype=bool)  # the input's vertices, then the lids' new ones
     used[faces.ravel()] = True
     kept = np.flatnonzero(used)
     if kept.size < MIN_VERTS:
@@ -407,17 +429,22 @@ def prepare_mesh(
         ident = torch.arange(n)
         return PreparedMesh(mesh, ident, ident.clone(), ())
 
-    index = -np.ones(n, dtype=np.int64)
+    from scipy.spatial import cKDTree
+
+    index = -np.ones(verts.shape[0], dtype=np.int64)
     index[kept] = np.arange(kept.size)
     lift = index[rep]  # kept vertices and merged duplicates of kept ones
     lost = np.flatnonzero(lift < 0)
-    if lost.size:
-        from scipy.spatial import cKDTree
-
+    if lost.size:  # the nearest prepared vertex, a lid's new one included
         lift[lost] = cKDTree(verts[kept]).query(verts[lost])[1]
         notes.append(f"{_plural(int(lost.size), 'vertex', 'vertices')} lifted by nearest vertex")
+    source = kept.copy()  # the input vertex standing in for each prepared one
+    added = kept >= n
+    if added.any():  # a lid's new vertex: the nearest kept input vertex
+        own = kept[~added]
+        source[added] = own[cKDTree(verts[own]).query(verts[kept[added]])[1]]
     prepared = TriangleMesh(torch.from_numpy(verts[kept]), torch.from_numpy(index[faces]), name=name)
-    return PreparedMesh(prepared, torch.from_numpy(kept), torch.from_numpy(lift), tuple(notes))
+    return PreparedMesh(prepared, torch.from_numpy(source), torch.from_numpy(lift), tuple(notes))
 
 
 def prepare_pair(mesh_x: TriangleMesh, mesh_y: TriangleMesh, *, components: ComponentsPolicy = "largest",
