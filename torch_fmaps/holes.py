@@ -16,6 +16,8 @@ Liepa ("Filling holes in meshes", SGP 2003) the lid is
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
@@ -27,17 +29,22 @@ MAX_REFINE_ROUNDS = 10
 MAX_FLIP_SWEEPS = 20
 
 
-def _opposite_angle(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """The angle at ``p`` of the triangle ``(p, a, b)``."""
-    u, v = a - p, b - p
-    return float(np.arctan2(np.linalg.norm(np.cross(u, v)), np.dot(u, v)))
+def _opposite_angle(p, a, b) -> float:
+    """The angle at ``p`` of the triangle ``(p, a, b)`` (3-sequences of floats; plain Python, as the
+    lids are small and numpy's per-call overhead would dominate)."""
+    u = (a[0] - p[0], a[1] - p[1], a[2] - p[2])
+    v = (b[0] - p[0], b[1] - p[1], b[2] - p[2])
+    cross = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+    return math.atan2(math.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2),
+                      u[0] * v[0] + u[1] * v[1] + u[2] * v[2])
 
 
-def _flip_to_delaunay(points: list[np.ndarray], tris: list[list[int]], frozen: set[tuple[int, int]]) -> None:
+def _flip_to_delaunay(points: dict, tris: list[list[int]], frozen: set[tuple[int, int]]) -> None:
     """Flip the lid's inner edges (in place) until each is locally Delaunay.
 
     ``frozen`` holds the edges that must not appear or change: the hole's boundary and every edge
-    of the mesh among its boundary vertices (a flip creating one would make it non-manifold).
+    of the mesh among its boundary vertices (a flip creating one would make it non-manifold). Each
+    sweep flips every non-Delaunay edge whose two triangles no earlier flip of the sweep touched.
     """
     for _ in range(MAX_FLIP_SWEEPS):
         where: dict[tuple[int, int], list[int]] = {}
@@ -45,26 +52,28 @@ def _flip_to_delaunay(points: list[np.ndarray], tris: list[list[int]], frozen: s
             for i in range(3):
                 a, b = tri[i], tri[(i + 1) % 3]
                 where.setdefault((min(a, b), max(a, b)), []).append(t)
-        flipped = False
+        touched: set[int] = set()
+        created: set[tuple[int, int]] = set()
         for (a, b), ts in where.items():
-            if len(ts) != 2 or (a, b) in frozen:
+            if len(ts) != 2 or (a, b) in frozen or ts[0] in touched or ts[1] in touched:
                 continue
             t1, t2 = ts
             c = next(v for v in tris[t1] if v not in (a, b))
             d = next(v for v in tris[t2] if v not in (a, b))
-            if c == d or (min(c, d), max(c, d)) in where or (min(c, d), max(c, d)) in frozen:
+            cd = (min(c, d), max(c, d))
+            if c == d or cd in where or cd in created or cd in frozen:
                 continue
             if _opposite_angle(points[c], points[a], points[b]) + _opposite_angle(points[d], points[a], points[b]) \
-                    <= np.pi + 1e-12:
+                    <= math.pi + 1e-12:
                 continue
             # keep the orientation: t1 runs a -> b (then c) or b -> a
             i = tris[t1].index(a)
             first, second = (a, b) if tris[t1][(i + 1) % 3] == b else (b, a)
             tris[t1] = [first, d, c]
             tris[t2] = [second, c, d]
-            flipped = True
-            break  # the edge map is stale: rebuild it
-        if not flipped:
+            touched.update(ts)
+            created.add(cd)
+        if not touched:
             return
 
 
@@ -86,7 +95,7 @@ def refine_patch(verts: np.ndarray, loop: np.ndarray, tris: np.ndarray,
     ring = loop.tolist()
     edge = np.linalg.norm(verts[ring] - verts[np.roll(ring, 1)], axis=1)
     sigma = {v: 0.5 * (edge[i] + edge[(i + 1) % len(ring)]) for i, v in enumerate(ring)}
-    points = {v: verts[v] for v in ring}
+    points = {v: tuple(verts[v].tolist()) for v in ring}
     faces = [list(t) for t in tris.tolist()]
     new: list[np.ndarray] = []
     for _ in range(MAX_REFINE_ROUNDS):
@@ -98,7 +107,7 @@ def refine_patch(verts: np.ndarray, loop: np.ndarray, tris: np.ndarray,
             if all(f > s and f > sigma[v] for f, v in zip(far, tri)):
                 w = n + len(new)
                 new.append(centre)
-                points[w], sigma[w] = centre, s
+                points[w], sigma[w] = tuple(centre.tolist()), s
                 a, b, c = tri
                 split.append([[a, b, w], [b, c, w], [c, a, w]])
             else:
@@ -113,20 +122,23 @@ def refine_patch(verts: np.ndarray, loop: np.ndarray, tris: np.ndarray,
 def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray) -> np.ndarray:
     """``verts`` with the ``free`` vertices moved to minimise ``‖L x‖²`` (uniform Laplacian), the rest fixed.
 
+    Only the rows of the free vertices of ``L²`` are formed (``L[free] @ L``: their 2-ring), so
+    the cost is that of the lids, not of the mesh (0.02 s for TOSCA_fullres david0's 74 new vertices
+    at 52.6k, where the whole ``L @ L`` took 1.6 s).
+
     Args:
         verts: ``(n, 3)`` positions; faces: ``(m, 3)`` the whole mesh, lids included.
         free: ``(q,)`` indices of the vertices to place.
     """
     n = verts.shape[0]
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    adj = ((adj + adj.T) > 0).astype(np.float64)
-    degree = np.asarray(adj.sum(axis=1)).ravel()
-    L = sp.diags(degree) - adj
-    L2 = (L @ L).tocsr()
-    fixed = np.setdiff1d(np.arange(n), free)
+    e = np.concatenate([e, e[:, ::-1]])
+    adj = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    adj.data[:] = 1.0  # repeated half-edges summed: one entry per neighbour
+    L = (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
+    rows = (L[free] @ L).tocsc()  # (q, n): the free rows of L² (L is symmetric)
+    held = verts.copy()
+    held[free] = 0.0
     out = verts.copy()
-    A = L2[free][:, free].tocsc()
-    rhs = -(L2[free][:, fixed] @ verts[fixed])
-    out[free] = sla.splu(A).solve(rhs)
+    out[free] = sla.splu(rows[:, free].tocsc()).solve(-(rows @ held))
     return out
