@@ -297,15 +297,14 @@ def test_match_does_not_depend_on_the_winding():
 
 def test_lid_refinement_and_fairing_on_a_planar_and_a_curved_hole():
     """A flat hole stays flat and is refined to its boundary's edge length; the lid is Delaunay."""
-    from torch_fmaps.holes import fair, refine_patch
-    from torch_fmaps.prepare import _fill_loop
+    from torch_fmaps.holes import ear_clip, fair, refine_patch
 
     # a regular 24-gon in the plane z = 0: the lid is refined, and faired it stays in the plane
     t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
     ring = np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], 1)
     loop = np.arange(24)
     edges = {(i, (i + 1) % 24) if i < (i + 1) % 24 else ((i + 1) % 24, i) for i in range(24)}
-    tris = _fill_loop(ring, loop, set(edges))
+    tris = ear_clip(ring, loop, set(edges))
     new, lid = refine_patch(ring, loop, tris, set(edges))
     assert new.shape[0] > 0 and lid.shape[0] == 22 + 2 * new.shape[0]  # Euler: each split adds 2 faces
     verts = fair(np.concatenate([ring, new]), lid, np.arange(24, 24 + new.shape[0]))

@@ -41,8 +41,9 @@ class MatchConfig:
         nonmanifold: edges with more than two faces: ``"repair"`` drops duplicate faces and then
             the fewest faces that cause them; ``"keep"`` keeps them (with ``laplacian="robust"``);
             ``"error"`` refuses them.
-        holes: ``"fill"`` closes small holes (no new vertices; a 1 % hole doubled the WKS error
-            of a TOSCA_r pair), ``"keep"`` leaves them.
+        holes: ``"fill"`` closes small holes with refined, faired lids (:mod:`torch_fmaps.holes`;
+            a 1 % hole in both shapes of 4 TOSCA_r pairs raised the shipped model's error by 11.6 %,
+            30.2 % with flat lids and far more left open), ``"keep"`` leaves them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.adapt.adapt`); 0 = off.
         safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),

@@ -1,7 +1,7 @@
 """Closing a hole like the surface around it: triangulate, refine to the local edge length, fair.
 
-A hole closed by triangles between its boundary vertices alone is a flat lid of a few long
-triangles: on a limb or a curved flank it cuts the geodesics short and shifts the spectrum. After
+A hole closed by triangles between its boundary vertices alone (:func:`ear_clip`, over the loops
+of :func:`boundary_loops`) is a flat lid of a few long triangles: on a limb or a curved flank it cuts the geodesics short and shifts the spectrum. After
 Liepa ("Filling holes in meshes", SGP 2003) the lid is
 
 1. **refined**: a triangle whose centroid lies farther than ``sqrt(2)`` times the local edge
@@ -21,6 +21,8 @@ import math
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+
+from .geometry import unique_edges
 
 #: Split rounds at most (each at least triples the triangles it splits; 10 is far more than a
 #: hole of a few hundred boundary vertices needs).
@@ -131,10 +133,8 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray) -> np.ndarray:
         free: ``(q,)`` indices of the vertices to place.
     """
     n = verts.shape[0]
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.concatenate([e, e[:, ::-1]])
-    adj = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    adj.data[:] = 1.0  # repeated half-edges summed: one entry per neighbour
+    e, _ = unique_edges(faces)
+    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
     L = (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
     rows = (L[free] @ L).tocsc()  # (q, n): the free rows of L² (L is symmetric)
     held = verts.copy()
@@ -142,3 +142,95 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray) -> np.ndarray:
     out = verts.copy()
     out[free] = sla.splu(rows[:, free].tocsc()).solve(-(rows @ held))
     return out
+
+
+def boundary_loops(faces: np.ndarray, n: int) -> list[np.ndarray]:
+    """Boundary loops ``[(L,), ...]``, each ordered along its faces' half-edges.
+
+    Loops through a vertex with two outgoing boundary half-edges (two holes touching) are left out.
+    """
+    half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    boundary = half[counts[inverse.ravel()] == 1]
+    nxt = -np.ones(n, dtype=np.int64)
+    nxt[boundary[:, 0]] = boundary[:, 1]
+    pinched = np.bincount(boundary[:, 0], minlength=n) > 1
+    seen = np.zeros(n, dtype=bool)
+    loops = []
+    for start in boundary[:, 0].tolist():
+        loop, v, ok = [], start, True
+        while v >= 0 and not seen[v]:
+            seen[v] = True
+            ok = ok and not pinched[v]
+            loop.append(v)
+            v = int(nxt[v])
+        if ok and v == start and loop:
+            loops.append(np.array(loop))
+    return loops
+
+
+def ear_clip(verts: np.ndarray, loop: np.ndarray, edges: set[tuple[int, int]]) -> np.ndarray | None:
+    """``(L - 2, 3)`` triangles closing a boundary loop without new vertices, or ``None``.
+
+    Ear clipping: each step cuts the ear whose new edge is shortest, among ears whose new edge is
+    not an edge already (that would be non-manifold) and whose triangle has area; the triangles
+    are oriented against the loop, like the faces around it.
+    """
+    ring = list(loop.tolist())
+    scale = float(np.mean(np.linalg.norm(verts[ring] - verts[np.roll(ring, 1)], axis=1))) ** 2
+    tris = []
+    while len(ring) > 3:
+        p = verts[ring]
+        before, after = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
+        cost = np.linalg.norm(after - before, axis=1)
+        area = np.linalg.norm(np.cross(p - before, after - before), axis=1)
+        cost[area <= 1e-8 * scale] = np.inf
+        while True:
+            i = int(np.argmin(cost))
+            if not np.isfinite(cost[i]):
+                return None
+            a, b = ring[i - 1], ring[(i + 1) % len(ring)]
+            if (min(a, b), max(a, b)) not in edges:
+                break
+            cost[i] = np.inf
+        tris.append((b, ring[i], a))
+        edges.add((min(a, b), max(a, b)))
+        del ring[i]
+    tri = np.array(ring)
+    if np.linalg.norm(np.cross(*(verts[tri[1:]] - verts[tri[0]]))) <= 1e-8 * scale:
+        return None
+    tris.append((ring[2], ring[1], ring[0]))
+    return np.array(tris, dtype=np.int64)
+
+
+def fill_holes(verts: np.ndarray, faces: np.ndarray,
+                max_perimeter: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Close every boundary loop shorter than ``max_perimeter``: ear-clipped, refined and faired lids.
+
+    Returns:
+        The vertices (the input's, then the lids' new ones), the faces (the input's, then the
+        lids'), and the sizes (boundary vertices) of the loops filled.
+    """
+    loops = [lp for lp in boundary_loops(faces, verts.shape[0])
+             if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter]
+    if not loops:
+        return verts, faces, []
+    on_loop = np.zeros(verts.shape[0], dtype=bool)
+    on_loop[np.concatenate(loops)] = True
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    edges = set(map(tuple, e[on_loop[e].all(1)].tolist()))
+    frozen = set(edges)  # the mesh's own edges among boundary vertices: never flipped or duplicated
+    lids, filled, n_input = [faces], [], verts.shape[0]
+    for loop in loops:
+        tris = ear_clip(verts, loop, edges)
+        if tris is None:
+            continue
+        new, tris = refine_patch(verts, loop, tris, frozen)
+        verts = np.concatenate([verts, new])
+        lids.append(tris)
+        filled.append(loop.size)
+    faces = np.concatenate(lids)
+    if verts.shape[0] > n_input:
+        verts = fair(verts, faces, np.arange(n_input, verts.shape[0]))
+    return verts, faces, filled

@@ -41,7 +41,7 @@ import torch
 from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
 from .geometry import face_cross
-from .holes import fair, refine_patch
+from .holes import fill_holes
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
 
@@ -177,98 +177,6 @@ def _component_labels(n: int, faces: np.ndarray) -> np.ndarray:
     return sp.csgraph.connected_components(adj, directed=False)[1]
 
 
-def _boundary_loops(faces: np.ndarray, n: int) -> list[np.ndarray]:
-    """Boundary loops ``[(L,), ...]``, each ordered along its faces' half-edges.
-
-    Loops through a vertex with two outgoing boundary half-edges (two holes touching) are left out.
-    """
-    half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    key = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    boundary = half[counts[inverse.ravel()] == 1]
-    nxt = -np.ones(n, dtype=np.int64)
-    nxt[boundary[:, 0]] = boundary[:, 1]
-    pinched = np.bincount(boundary[:, 0], minlength=n) > 1
-    seen = np.zeros(n, dtype=bool)
-    loops = []
-    for start in boundary[:, 0].tolist():
-        loop, v, ok = [], start, True
-        while v >= 0 and not seen[v]:
-            seen[v] = True
-            ok = ok and not pinched[v]
-            loop.append(v)
-            v = int(nxt[v])
-        if ok and v == start and loop:
-            loops.append(np.array(loop))
-    return loops
-
-
-def _fill_loop(verts: np.ndarray, loop: np.ndarray, edges: set[tuple[int, int]]) -> np.ndarray | None:
-    """``(L - 2, 3)`` triangles closing a boundary loop without new vertices, or ``None``.
-
-    Ear clipping: each step cuts the ear whose new edge is shortest, among ears whose new edge is
-    not an edge already (that would be non-manifold) and whose triangle has area; the triangles
-    are oriented against the loop, like the faces around it.
-    """
-    ring = list(loop.tolist())
-    scale = float(np.mean(np.linalg.norm(verts[ring] - verts[np.roll(ring, 1)], axis=1))) ** 2
-    tris = []
-    while len(ring) > 3:
-        p = verts[ring]
-        before, after = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
-        cost = np.linalg.norm(after - before, axis=1)
-        area = np.linalg.norm(np.cross(p - before, after - before), axis=1)
-        cost[area <= 1e-8 * scale] = np.inf
-        while True:
-            i = int(np.argmin(cost))
-            if not np.isfinite(cost[i]):
-                return None
-            a, b = ring[i - 1], ring[(i + 1) % len(ring)]
-            if (min(a, b), max(a, b)) not in edges:
-                break
-            cost[i] = np.inf
-        tris.append((b, ring[i], a))
-        edges.add((min(a, b), max(a, b)))
-        del ring[i]
-    tri = np.array(ring)
-    if np.linalg.norm(np.cross(*(verts[tri[1:]] - verts[tri[0]]))) <= 1e-8 * scale:
-        return None
-    tris.append((ring[2], ring[1], ring[0]))
-    return np.array(tris, dtype=np.int64)
-
-
-def _fill_holes(verts: np.ndarray, faces: np.ndarray,
-                max_perimeter: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """Close every boundary loop shorter than ``max_perimeter`` (:mod:`torch_fmaps.holes`).
-
-    Returns:
-        The vertices (the input's, then the lids' new ones), the faces (the input's, then the
-        lids'), and the sizes (boundary vertices) of the loops filled.
-    """
-    loops = [lp for lp in _boundary_loops(faces, verts.shape[0])
-             if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter]
-    if not loops:
-        return verts, faces, []
-    on_loop = np.zeros(verts.shape[0], dtype=bool)
-    on_loop[np.concatenate(loops)] = True
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    edges = set(map(tuple, e[on_loop[e].all(1)].tolist()))
-    frozen = set(edges)  # the mesh's own edges among boundary vertices: never flipped or duplicated
-    lids, filled, n_input = [faces], [], verts.shape[0]
-    for loop in loops:
-        tris = _fill_loop(verts, loop, edges)
-        if tris is None:
-            continue
-        new, tris = refine_patch(verts, loop, tris, frozen)
-        verts = np.concatenate([verts, new])
-        lids.append(tris)
-        filled.append(loop.size)
-    faces = np.concatenate(lids)
-    if verts.shape[0] > n_input:
-        verts = fair(verts, faces, np.arange(n_input, verts.shape[0]))
-    return verts, faces, filled
-
-
 def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
     """Faces flipped so that every two faces sharing an edge traverse it in opposite directions.
 
@@ -331,7 +239,8 @@ def prepare_mesh(
             edge with at most two faces; ``"keep"`` keeps such edges (for ``laplacian="robust"``);
             ``"error"`` refuses them.
         holes: ``"fill"`` closes holes whose boundary is shorter than
-            :data:`HOLE_FILL_MAX_PERIMETER` ``· sqrt(area)`` (no new vertices); ``"keep"`` leaves them.
+            :data:`HOLE_FILL_MAX_PERIMETER` ``· sqrt(area)`` (:mod:`torch_fmaps.holes`: refined, faired lids);
+            ``"keep"`` leaves them.
 
     Returns:
         :class:`PreparedMesh`; when nothing needs changing its ``mesh`` is ``mesh`` itself.
@@ -406,7 +315,7 @@ def prepare_mesh(
 
     if holes == "fill":
         area = 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
-        verts, faces, filled = _fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
+        verts, faces, filled = fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
         if filled:
             added = verts.shape[0] - n
             notes.append(f"filled {_plural(len(filled), 'hole')} ({' + '.join(map(str, filled))} boundary vertices"
