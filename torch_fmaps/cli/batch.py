@@ -75,14 +75,14 @@ def _grouped(pairs: list[tuple[str, str]]) -> list[list[tuple[int, tuple[str, st
     return list(groups.values())
 
 
-def _run(args: argparse.Namespace, command: str, work, pairs: list[tuple[str, str]], *,
+def _run(args: argparse.Namespace, command: str, work, pairs: list[tuple[str, str]], config: MatchConfig,
+         descriptor: DescriptorChoice, *,
          dataset_root: str | None = None, extra: dict | None = None) -> tuple[list, int, float]:
     """Run ``work`` on every pair (grouped by source) in every process.
 
     Returns:
         The per-pair results in ``pairs`` order, the number of processes, the wall time.
     """
-    config, descriptor = match_config(args), DescriptorChoice.from_args(args)
     workers = _workers(args)
     if workers > 1 or world()[1] > 1:  # the processes fill the cores; threads inside would fight them
         config = replace(config, concurrent_stages=False)
@@ -122,7 +122,7 @@ def _evaluate_group(group: list[tuple[int, tuple[str, str]]]) -> list:
 def evaluate_dataset(args: argparse.Namespace) -> int:
     """``torch-fmaps eval``: every listed pair of a dataset, its errors, PCK curve and per-pair table."""
     out = check_output_dir(args.out, "--out")
-    match_config(args), DescriptorChoice.from_args(args)  # refuse bad flags before loading anything
+    config, descriptor = match_config(args), DescriptorChoice.from_args(args)  # bad flags: before any work
     import numpy as np
 
     from ..data import ShapeDataset
@@ -136,7 +136,8 @@ def evaluate_dataset(args: argparse.Namespace) -> int:
         raise FlagError(f"{dataset.root}: no test_pairs.txt (or it is empty); list the pairs to evaluate there.")
     if args.max_pairs:
         pairs = pairs[:: max(1, len(pairs) // args.max_pairs)][: args.max_pairs]
-    results, processes, wall = _run(args, "eval", _evaluate_group, pairs, dataset_root=str(dataset.root))
+    results, processes, wall = _run(args, "eval", _evaluate_group, pairs, config, descriptor,
+                                     dataset_root=str(dataset.root))
     if world()[0] != 0:
         return 0
     ev = DatasetEvaluation.merged(results)
@@ -237,6 +238,7 @@ def match_pairs(args: argparse.Namespace) -> int:
                         "give X Y --out instead of --pairs).")
     if args.out_dir is None:
         raise FlagError("--pairs needs --out-dir DIR, the folder for the maps and pairs.tsv.")
+    config, descriptor = match_config(args), DescriptorChoice.from_args(args)  # bad flags: before any work
     pairs = read_pairs_file(args.pairs)
     names: dict[str, tuple[str, str]] = {}
     for pair in pairs:
@@ -246,7 +248,8 @@ def match_pairs(args: argparse.Namespace) -> int:
                             "distinct file names.")
         names[name] = pair
     out = check_output_dir(args.out_dir, "--out-dir")
-    results, processes, wall = _run(args, "match", _match_group, pairs, extra={"out_dir": out})
+    results, processes, wall = _run(args, "match", _match_group, pairs, config, descriptor,
+                                     extra={"out_dir": out})
     if world()[0] != 0:
         return 0
     failed = [(p, r.error) for p, r in zip(pairs, results) if r.error]
