@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import sys
 import tempfile
 import time
@@ -58,9 +57,9 @@ def _shared_cache(cache_dir: str | None, workers: int) -> Iterator[str | None]:
     """The cache folder of a run: the given one (or ``$TORCH_FMAPS_CACHE``), else, with several
     workers, a temporary one for the run, so that a shape's basis, operators and geodesic rows are
     computed once and read by every worker that meets the shape again (removed at the end)."""
-    from ..spectral import CACHE_ENV
+    from ..cache import cache_root
 
-    if cache_dir is not None or os.environ.get(CACHE_ENV) or workers <= 1:
+    if cache_root(cache_dir) is not None or workers <= 1:
         yield cache_dir
         return
     with tempfile.TemporaryDirectory(prefix="torch-fmaps-run-") as tmp:
