@@ -145,9 +145,20 @@ def _infer(model: DescriptorModel, ops: tuple) -> tuple[torch.Tensor, torch.Tens
 
 class _CandidateMap(NamedTuple):
     C_xy_init: torch.Tensor
-    p2p_yx_init: torch.Tensor
+    p2p_yx_init: torch.Tensor | None  # None until asked for (only the kept map's is converted)
     C_xy: torch.Tensor | None  # None until refined
     p2p_yx: torch.Tensor | None
+
+    def with_initial_p2p(self, bases: tuple[SpectralBasis, SpectralBasis], timer: "_Timer") -> "_CandidateMap":
+        """Itself with ``p2p_yx_init``, the point map of ``C_xy_init`` (a full-resolution nearest-
+        neighbour search, 0.2-0.3 s at 5k vertices: done for the kept candidate, not for every one)."""
+        if self.p2p_yx_init is not None:
+            return self
+        t = time.perf_counter()
+        k = self.C_xy_init.shape[-1]
+        p2p = fmap_to_p2p(self.C_xy_init, bases[0].truncate(k), bases[1].truncate(k))
+        timer.lap("solve", t)
+        return self._replace(p2p_yx_init=p2p)
 
 
 def _candidates(descriptor: "DescriptorSpec", cfg: MatchConfig) -> dict[str, DescriptorFn | DescriptorModel]:
@@ -198,9 +209,8 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
                                  w_orient=cfg.w_orient, compute_dtype=solve_dtype)
     with torch.no_grad():
         C_init = layer(feat_x.double(), feat_y.double(), small_x, small_y, mesh_x=mesh_x, mesh_y=mesh_y)
-    p2p_init = fmap_to_p2p(C_init, small_x, small_y)
     timer.lap("solve", t)
-    return _CandidateMap(C_init, p2p_init, None, None)
+    return _CandidateMap(C_init, None, None, None)
 
 
 def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]) -> tuple | None:
@@ -217,17 +227,14 @@ def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]
 def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasis, SpectralBasis],
              subsample: tuple | None, timer: _Timer) -> _CandidateMap:
     """``initial`` with its ZoomOut refinement on ``subsample`` (itself when ``cfg`` asks for none)."""
-    basis_x, basis_y = bases
-    C_init, p2p_init = initial.C_xy_init, initial.p2p_yx_init
+    if not (cfg.zoomout and cfg.k_final > cfg.k):
+        initial = initial.with_initial_p2p(bases, timer)
+        return initial._replace(C_xy=initial.C_xy_init, p2p_yx=initial.p2p_yx_init)
     t = time.perf_counter()
-    if cfg.zoomout and cfg.k_final > cfg.k:
-        refined = zoomout(C_init, basis_x, basis_y, k_final=cfg.k_final, step=cfg.zoomout_step,
-                          subsample=subsample)
-        C_xy, p2p = refined.C_xy, refined.p2p_yx
-    else:
-        C_xy, p2p = C_init, p2p_init
+    refined = zoomout(initial.C_xy_init, bases[0], bases[1], k_final=cfg.k_final, step=cfg.zoomout_step,
+                      subsample=subsample)
     timer.lap("refine", t)
-    return _CandidateMap(C_init, p2p_init, C_xy, p2p)
+    return initial._replace(C_xy=refined.C_xy, p2p_yx=refined.p2p_yx)
 
 
 def match(
@@ -314,7 +321,7 @@ def match(
 
     def run(candidate: DescriptorFn | DescriptorModel) -> _CandidateMap:
         initial = _initial_map(candidate, cfg, meshes, bases, cache_dir, timer)
-        return initial if early else _refined(initial, cfg, bases, subsample, timer)
+        return initial.with_initial_p2p(bases, timer) if early else _refined(initial, cfg, bases, subsample, timer)
 
     # Candidates are independent: on several cores they run in threads (the solves and ZoomOut
     # spend their time in BLAS and the sparse solvers, which release the GIL), as the bases do.
@@ -332,7 +339,7 @@ def match(
     picked = names[pick_best([scores[n] for n in names])] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
-    C_init, p2p_init, C_xy, p2p = maps[picked]
+    C_init, p2p_init, C_xy, p2p = maps[picked].with_initial_p2p(bases, timer)
     t = time.perf_counter()
     if proxy_x is not None or proxy_y is not None:
         p2p = lift_map(C_xy, basis_x.evecs, basis_y.evecs, p2p, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
