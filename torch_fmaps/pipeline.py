@@ -7,7 +7,6 @@ descriptor model is given. Every stage is timed; with ground truth the geodesic 
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -30,6 +29,7 @@ from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best
 from .spectral import SpectralBasis
+from .threads import split_threads, thread_budget
 
 #: A descriptor function: ``(mesh, basis) -> (n, P)`` per-vertex channels.
 DescriptorFn = Callable[[TriangleMesh, SpectralBasis], torch.Tensor]
@@ -102,8 +102,9 @@ class _Timer:
 
 
 def _stage_threads(cfg: MatchConfig) -> bool:
-    """Whether independent stages run in two threads: asked for, and more than one core."""
-    return cfg.concurrent_stages and (os.cpu_count() or 1) > 1
+    """Whether independent stages run side by side in threads: asked for, and this process may use
+    more than one thread (:func:`~torch_fmaps.threads.thread_budget`, which they split)."""
+    return cfg.concurrent_stages and thread_budget() > 1
 
 
 def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis | None, SpectralBasis | None],
@@ -122,7 +123,7 @@ def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis
         return SpectralBasis.from_mesh(meshes[i], k, laplacian=laplacian, cache_dir=cache_dir)
 
     if not any(usable) and threads:
-        with ThreadPoolExecutor(max_workers=2) as pool:
+        with split_threads(2), ThreadPoolExecutor(max_workers=2) as pool:
             return list(pool.map(build, (0, 1)))
     return [build(0), build(1)]
 
@@ -326,7 +327,7 @@ def match(
     # Candidates are independent: on several cores they run in threads (the solves and ZoomOut
     # spend their time in BLAS and the sparse solvers, which release the GIL), as the bases do.
     if len(candidates) > 1 and _stage_threads(cfg):
-        with ThreadPoolExecutor(max_workers=len(candidates)) as pool:
+        with split_threads(len(candidates)), ThreadPoolExecutor(max_workers=len(candidates)) as pool:
             maps = dict(zip(candidates, pool.map(run, candidates.values())))
     else:
         maps = {name: run(candidate) for name, candidate in candidates.items()}

@@ -21,7 +21,8 @@ from ..config import MatchConfig
 from .options import DescriptorChoice, FlagError, match_config
 from .messages import cli_wording, one_line_repair_warnings
 from .outputs import check_output_dir, write_map, write_table
-from .pairs import available_cores, run_groups, sharded, world
+from ..threads import available_cores
+from .pairs import run_groups, sharded, world
 
 #: State of a worker process, set once by :func:`_setup` (the dataset, the loaded models, ...).
 _WORKER: dict = {}
@@ -49,7 +50,15 @@ def _workers(args: argparse.Namespace) -> int:
         raise FlagError(f"--workers must be 0 (one per core) or more, got {args.workers}.")
     if args.workers:
         return args.workers
-    return 1 if world()[1] > 1 else max(1, available_cores() // max(1, args.threads))
+    return 1 if world()[1] > 1 else max(1, available_cores() // max(1, args.threads or 1))
+
+
+def _threads(args: argparse.Namespace, workers: int) -> int:
+    """torch/BLAS threads of each worker process: ``--threads``, else an equal share of the cores
+    among the workers (and the torchrun processes)."""
+    if args.threads is not None:
+        return args.threads
+    return max(1, available_cores() // max(1, workers * world()[1]))
 
 
 @contextlib.contextmanager
@@ -91,7 +100,7 @@ def _run(args: argparse.Namespace, command: str, work, pairs: list[tuple[str, st
         setup_args = (command, config, descriptor, cache_dir, dataset_root, extra or {})
 
         def run_here(mine: list) -> list:
-            return run_groups(work, mine, workers=workers, threads=args.threads, setup=_setup,
+            return run_groups(work, mine, workers=workers, threads=_threads(args, workers), setup=_setup,
                               setup_args=setup_args, sizes=[len(g) for g in mine], progress=rank == 0)
 
         t0 = time.perf_counter()

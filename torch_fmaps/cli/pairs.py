@@ -72,6 +72,7 @@ def limit_threads(threads: int):
 def _init_worker(threads: int, setup: Callable[..., None] | None, setup_args: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
     os.environ["TQDM_DISABLE"] = "1"  # the parent's bar counts the pairs; workers' own bars would interleave
+    os.environ.update({name: str(threads) for name in THREAD_ENV})  # libraries this worker loads later
     limit_threads(threads)
     if setup is not None:
         setup(*setup_args)
@@ -127,14 +128,6 @@ def run_groups(work: Callable[[T], R], groups: Sequence[T], *, workers: int, thr
 def _indexed(job: tuple[Callable[[Any], Any], int, Any]) -> tuple[int, Any]:
     work, i, group = job
     return i, work(group)
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
 
 
 def world() -> tuple[int, int]:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from ..config import MatchConfig
 from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
-from .pairs import available_cores
+from ..threads import available_cores
 
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     d = MatchConfig()
@@ -54,9 +54,10 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help=f"orientation term weight, 0 = off (default {d.w_orient})")
     p.add_argument("--cache", default=None,
                    help="cache directory for eigenbases and geodesics (default $TORCH_FMAPS_CACHE)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch and BLAS threads per process (default 1: on a small or busy machine more "
-                        "threads are slower)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch and BLAS threads per process (default: the cores this process may use, "
+                        "shared by the stages that run side by side; with several worker processes, "
+                        "an equal share of the cores each)")
 
 
 def _add_many_pairs_options(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,62 @@
+"""The thread budget: stages run side by side share it, and running them so changes no result."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from torch_fmaps.pipeline import MatchConfig, match, wks_descriptor
+from torch_fmaps.threads import available_cores, split_threads, thread_budget
+
+from conftest import bumpy_sphere
+
+SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=200)
+
+
+@pytest.fixture
+def two_threads():
+    """torch at 2 intra-op threads for the test (the suite runs at 1), restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_split_threads_shares_the_budget_and_restores_it(two_threads):
+    if available_cores() < 2:
+        pytest.skip("needs a process that may run on 2 cores")
+    assert thread_budget() == 2
+    with split_threads(2) as share:
+        assert share == 1 and torch.get_num_threads() == 1
+    assert torch.get_num_threads() == 2
+    with split_threads(1) as share:  # a stage alone keeps the whole budget
+        assert share == 2 and torch.get_num_threads() == 2
+    with pytest.raises(RuntimeError), split_threads(2):
+        raise RuntimeError("a stage failed")
+    assert torch.get_num_threads() == 2  # restored on the way out of an error too
+
+
+def test_split_threads_never_goes_below_one_thread():
+    before = torch.get_num_threads()
+    with split_threads(8) as share:
+        assert share == 1 and torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+
+
+def test_side_by_side_stages_give_the_same_maps(two_threads):
+    """Bases and safeguard candidates in threads (each with its share) or one after the other:
+    the same maps, the same pick, and the budget back to 2 afterwards."""
+    if available_cores() < 2:
+        pytest.skip("needs a process that may run on 2 cores")
+    mesh_x, mesh_y = bumpy_sphere(3, seed=1), bumpy_sphere(3, seed=2)
+    candidates = {"wks": wks_descriptor(30), "wks16": wks_descriptor(16)}
+    results = [match(mesh_x, mesh_y, config=replace(SMALL, concurrent_stages=c), descriptor=candidates)
+               for c in (True, False)]
+    assert torch.get_num_threads() == 2
+    side_by_side, serial = results
+    assert side_by_side.picked == serial.picked
+    assert torch.equal(side_by_side.p2p_yx, serial.p2p_yx)
+    assert torch.equal(side_by_side.p2p_yx_init, serial.p2p_yx_init)
+    assert torch.allclose(side_by_side.C_xy, serial.C_xy, rtol=0, atol=1e-12)

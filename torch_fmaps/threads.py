@@ -1,0 +1,54 @@
+"""The process's thread budget, shared between stages that run side by side.
+
+:func:`~torch_fmaps.match` runs independent stages (the two eigenbases, the safeguard's candidate
+maps) in Python threads when the process may use several cores. torch's and the BLAS libraries'
+thread counts are process-wide: two stages that each used every core would oversubscribe them
+(on a 2-core machine two 5k-vertex bases took 1.6 s side by side with 2 threads each, 0.6 s with
+1 each). :func:`split_threads` divides the budget among the stages for as long as they run, and a
+stage that runs alone keeps the whole budget (one candidate's solve and ZoomOut: 2.9 s with one
+thread, 1.7 s with two).
+
+Importing this module does not import torch (the CLI's parser uses :func:`available_cores`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Iterator
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def thread_budget() -> int:
+    """Threads this process's stages may use: torch's intra-op count (``torch.set_num_threads``,
+    by default one per core), never more than the cores it may run on."""
+    import torch
+
+    return max(1, min(torch.get_num_threads(), available_cores()))
+
+
+@contextlib.contextmanager
+def split_threads(parts: int) -> Iterator[int]:
+    """Give each of ``parts`` stages run side by side an equal share of :func:`thread_budget`.
+
+    torch's and the BLAS libraries' thread counts are set to ``max(1, budget // parts)`` for the
+    block and restored after it. Yields that share.
+    """
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    share = max(1, thread_budget() // max(1, parts))
+    torch.set_num_threads(share)
+    try:
+        with threadpool_limits(limits=share):
+            yield share
+    finally:
+        torch.set_num_threads(before)
