@@ -53,7 +53,7 @@ def test_entries_round_trip_and_bad_ones_are_refused(tmp_path):
 
 def test_gradient_entry_with_nan_is_recomputed(tmp_path):
     """The gradient cache used to check nothing but that the file opened."""
-    from torch_fmaps.nn.geometry import prepare_operators
+    from torch_fmaps.spectral import prepare_operators
 
     mesh = bumpy_sphere(2)
     ops = prepare_operators(mesh, 20, cache_dir=tmp_path)

@@ -11,8 +11,7 @@ from .errors import CheckpointError
 from .fmap import CommutativeFMapLayer
 from .losses import SUPERVISED_KEYS, UnsupervisedObjective
 from .mesh import TriangleMesh
-from .spectral import SpectralBasis
-from .nn.geometry import DiffusionOperators
+from .spectral import DiffusionOperators, SpectralBasis
 from .nn.model import DescriptorModel
 
 

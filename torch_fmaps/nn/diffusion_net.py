@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .geometry import DiffusionOperators
+from ..spectral import DiffusionOperators
 
 
 class LearnedDiffusion(nn.Module):

@@ -22,9 +22,8 @@ from ..descriptors import wks
 from ..errors import CheckpointError, MeshError
 from ..geometry import random_rotation as draw_rotation
 from ..mesh import TriangleMesh
-from ..spectral import SpectralBasis
+from ..spectral import DiffusionOperators, SpectralBasis, prepare_operators
 from .diffusion_net import DiffusionNet
-from .geometry import DiffusionOperators, prepare_operators
 
 CHECKPOINT_FORMAT = "torch_fmaps.descriptor_model"
 CHECKPOINT_VERSION = 1

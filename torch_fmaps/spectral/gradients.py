@@ -1,4 +1,4 @@
-"""Operators a DiffusionNet needs besides the eigenbasis: tangent frames and vertex gradients.
+"""Diffusion operators beside the eigenbasis: tangent frames and vertex gradients (what a DiffusionNet needs).
 
 Per vertex ``i`` a tangent frame ``(e1_i, e2_i, n_i)`` is built from the area-weighted vertex
 normal; the gradient of a function ``f`` at ``i`` is the least-squares fit of
@@ -20,7 +20,7 @@ import torch
 from ..cache import cache_root, content_key, read_entry, require, write_entry
 from ..geometry import vertex_normals
 from ..mesh import TriangleMesh
-from ..spectral import SpectralBasis
+from .basis import SpectralBasis
 
 #: Bumped whenever the cached gradient operators would change for the same mesh.
 GRADIENT_CACHE_VERSION = 2
