@@ -88,7 +88,7 @@ def write_pictures(out: Path, pairs, n_verts: int, base) -> None:
     """Contact sheet of 16 random shapes (seeds 1000+) and ground-truth colour transfer of 4 pairs,
     as ``synthetic_*.png`` (``<kinds>_*.png`` when the families are not the default ones)."""
     from torch_fmaps.synthetic import PairConfig, make_shapes
-    from torch_fmaps.synthetic.render import contact_sheet, correspondence_figure
+    from torch_fmaps.viz import contact_sheet, correspondence_figure
 
     config = replace(base, n_verts=n_verts)
     prefix = "synthetic" if base.kinds == PairConfig().kinds else "_".join(base.kinds)

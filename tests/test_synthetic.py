@@ -21,7 +21,7 @@ from torch_fmaps.cli.parser import add_synth_parser
 from torch_fmaps.synthetic.export import class_name, export_dataset
 from torch_fmaps.synthetic.groundtruth import closest_points_on_mesh
 from torch_fmaps.synthetic.isosurface import marching_tetrahedra
-from torch_fmaps.synthetic.render import contact_sheet, correspondence_figure
+from torch_fmaps.viz import contact_sheet, correspondence_figure
 
 SMALL = PairConfig(n_verts=2000)
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / "torch_fmaps" / "synthetic"

@@ -13,12 +13,12 @@ with per-vertex body sides and a mirror ground truth.
     True
 """
 
+from ..viz import contact_sheet, correspondence_figure  # the package's pictures (re-exported)
 from .creatures import CREATURE_KINDS, Creature, random_creature
 from .dataset import SyntheticPairDataset, collate_pairs
 from .distortion import GeodesicDistortion, edge_length_change, geodesic_distortion
 from .export import export_dataset
 from .pairs import FAMILIES, PairConfig, PosedShape, SyntheticPair, make_pair, make_shapes
-from .render import contact_sheet, correspondence_figure
 
 __all__ = [
     "CREATURE_KINDS", "Creature", "random_creature",

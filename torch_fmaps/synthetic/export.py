@@ -31,8 +31,8 @@ import torch
 
 from .._io import atomic_write
 from ..mesh import TriangleMesh
+from ..viz import contact_sheet
 from .pairs import PairConfig, ground_truth, make_shapes
-from .render import contact_sheet
 
 
 def class_name(seed: int, kind: str) -> str:
