@@ -1,6 +1,6 @@
 """Damaged TOSCA_r meshes matched by default: extra component, non-manifold edges, a hole.
 
-    python benchmarks/damaged.py                          # 4 test pairs, WKS and the shipped model
+    python benchmarks/damaged.py                          # 4 test pairs: the default (auto), WKS, the shipped model
     python benchmarks/damaged.py --pairs 8 --descriptors wks
     python benchmarks/damaged.py --study nonmanifold      # repair vs keeping the edges (cotan / robust)
 
@@ -62,7 +62,9 @@ def run(mesh_x, mesh_y, pair, config, descriptor) -> tuple[float, float, int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--pairs", type=int, default=4, help="evenly spaced TOSCA_r test pairs (default 4)")
-    parser.add_argument("--descriptors", nargs="+", choices=["wks", "learned"], default=["wks", "learned"])
+    parser.add_argument("--descriptors", nargs="+", choices=["auto", "wks", "learned"],
+                        default=["auto", "wks", "learned"],
+                        help="auto: match's default (the model and WKS, the safeguard keeps one)")
     parser.add_argument("--kinds", nargs="+", choices=DAMAGE_KINDS, default=list(DAMAGE_KINDS))
     parser.add_argument("--study", choices=["default", "nonmanifold"], default="default")
     parser.add_argument("--hole-fraction", type=float, default=0.01,
@@ -72,7 +74,8 @@ def main() -> None:
 
     dataset = ShapeDataset(TOSCA)
     pairs = dataset.pairs[:: max(1, len(dataset.pairs) // args.pairs)][: args.pairs]
-    descriptors = {"wks": wks_descriptor(), "learned": tf.load_default_model()}
+    model = tf.load_default_model()
+    descriptors = {"wks": wks_descriptor(), "learned": model, "auto": {"learned": model, "wks": wks_descriptor()}}
     if args.study == "nonmanifold":
         variants = NONMANIFOLD_VARIANTS
         kinds = [k for k in args.kinds if k in ("duplicate_faces", "fins")]

@@ -12,7 +12,9 @@ TOSCA_r vertex (TOSCA_r is a remeshing in the same coordinates), and full-resolu
 class share their vertices (identity ground truth), so ``full-full`` uses the same rows on both.
 Every run uses the same ``--gt-points`` rows (evenly spaced among the 5000), so the groups compare
 row for row. Errors: strict mean geodesic error ×100 on x (heat method, DESIGN.md §5), the
-geodesic rows cached on disk under ``--cache``.
+geodesic rows cached on disk under ``--cache``. ``full-r`` is measured on full-resolution x, so the
+tables also give each ``r-r`` map measured that way (x moved to its nearest full-resolution vertex):
+the share of the ``full-r`` ratio that is the change of evaluation, not of matching.
 
 Each match runs in a fresh process without a spectral cache (cold), so peak RSS is that of one
 match; the stage times are ``MatchResult.timings`` (wall clock), beside the process CPU time of
@@ -174,6 +176,8 @@ def main() -> None:
             dist = geodesics.distances(mesh_x, gt_x, p2p[gt_y]) / mesh_x.area ** 0.5
             rec.update(error_x100=100.0 * float(dist.mean()), eval_s=time.perf_counter() - t0,
                        n_x=mesh_x.n_verts, n_y=int(p2p.numel()))
+            if group == "r-r":  # the same map measured as full-r is: x moved to full resolution
+                rec["error_at_full_x100"] = 100.0 * float(_error_at_full_x(data, x, gt, p2p[gt_y], geodesics))
         else:
             tqdm.write(f"{desc} {group} {x}-{y}: {out['error']}")
         records.append(rec)
@@ -186,6 +190,22 @@ def main() -> None:
     _report(records, descriptors, list(classes), max_verts, len(gt.rows))
     if args.png:
         _plot(records, descriptors, list(classes), args.png)
+
+
+def _error_at_full_x(data: Path, x: str, gt: GroundTruth, matched_r: torch.Tensor, geodesics) -> torch.Tensor:
+    """``(g,)`` strict errors of TOSCA_r vertices ``matched_r`` of x (one per ground-truth row) after
+    moving each to its nearest full-resolution vertex, on the full-resolution x.
+
+    This is how ``full-r`` is measured (ground truth and geodesics on full-resolution x), so an
+    ``r-r`` map measured this way shows what the change of evaluation alone adds to the ratio.
+    """
+    from scipy.spatial import cKDTree
+
+    from torch_fmaps.mesh import TriangleMesh
+
+    low, full = (TriangleMesh.load(_mesh_path(data, x, res)) for res in ("r", "full"))
+    nearest = cKDTree(full.verts.numpy()).query(low.verts[matched_r].numpy())[1].astype(np.int64)
+    return geodesics.distances(full, gt(x, "full"), torch.from_numpy(nearest)).mean() / full.area ** 0.5
 
 
 def _mean(values: list[float]) -> float:
@@ -202,12 +222,18 @@ def _report(records: list[dict], descriptors: list[str], classes: list[str], max
         for cls in classes + ["overall"]:
             sel = [r for r in ok if r["descriptor"] == desc and (cls == "overall" or r["class"] == cls)]
             base = _mean([r["error_x100"] for r in sel if r["group"] == "r-r"])
-            cells = [cls, len({(r['x'], r['y']) for r in sel}), base]
+            base_full = _mean([r["error_at_full_x100"] for r in sel if "error_at_full_x100" in r])
+            cells = [cls, len({(r['x'], r['y']) for r in sel}), base, base_full]
             for g in GROUPS[1:]:
                 e = _mean([r["error_x100"] for r in sel if r["group"] == g])
                 cells += [e, e / base if base == base and base > 0 else float("nan")]
+                if g == "full-r":
+                    cells.append(e / base_full if base_full == base_full and base_full > 0 else float("nan"))
             rows.append(cells)
-        print_table(["class", "pairs", "r-r", "full-full", "ratio", "full-r", "ratio", "r-full", "ratio"], rows)
+        print_table(["class", "pairs", "r-r", "r-r on full x", "full-full", "ratio", "full-r", "ratio",
+                     "ratio to r-r on full x", "r-full", "ratio"], rows)
+        print("(r-r on full x: the r-r map with x moved to its nearest full-resolution vertex and measured on "
+              "full-resolution x, as full-r is)")
         print(f"\n### {desc}: seconds per match by stage (mean), peak RSS (max)")
         rows = []
         for g in GROUPS:
