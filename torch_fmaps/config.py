@@ -56,10 +56,11 @@ class MatchConfig:
         max_verts: vertex budget of the spectral solve: a mesh with more vertices is simplified to
             this many (a proxy, :mod:`torch_fmaps.multires`) and the map lifted back to every
             original vertex (``C_xy`` is then between the proxies' bases); 0 = always match at full
-            resolution. 8000 keeps TOSCA_r's 4.3k-5k meshes as given; on one TOSCA_fullres pair
-            per class WKS matched full against full resolution at 0.65 of the TOSCA_r error and
-            across resolutions at 1.06 / 0.95 (benchmarks/resolution.py); a 52.6k pair took
-            11.8 s of CPU for the whole CLI process.
+            resolution. 10000 keeps meshes up to 10k vertices as given. On all 3 pairs of each
+            TOSCA_fullres class (benchmarks/resolution.py, the default descriptor), full-resolution
+            x against TOSCA_r y gave 1.13 times the TOSCA_r-pair error at 10000 against 1.20 at
+            8000 and 1.13 at 12000, and the reverse 1.00 / 1.04 / 0.99; a 52.6k pair then took
+            9.8 s cold in the CLI (8.9 s at 8000, 12.8 s at 12000).
         solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
             channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
             TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
@@ -86,5 +87,5 @@ class MatchConfig:
     safeguard_before_refine: bool = False
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
-    max_verts: int = 8000
+    max_verts: int = 10000
     concurrent_stages: bool = True
