@@ -95,6 +95,25 @@ def test_orientation_matches_metric_formula_and_is_antisymmetric(mesh, basis):
     assert torch.allclose(orientation_operators(F, basis, mesh.faces, channel_chunk=1), O, atol=1e-14)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_orientation_vertexwise_path_equals_face_form(mesh, basis, dtype):
+    """Without autograd the operators are built on the vertices (one sparse product and one GEMM);
+    with it, on the faces. Same numbers on a closed mesh and on one with a boundary (faces
+    removed), for every channel chunking and in both dtypes."""
+    keep = torch.arange(mesh.faces.shape[0]) % 7 != 0  # holes everywhere: many boundary edges
+    F = random_features(basis.n, 5, 4).to(dtype)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    for faces in (mesh.faces, mesh.faces[keep]):
+        with torch.no_grad():
+            fast = orientation_operators(F, basis, faces)
+            chunked = orientation_operators(F, basis, faces, channel_chunk=2, reversing=True)
+        face_form = orientation_operators(F.clone().requires_grad_(), basis, faces).detach()
+        scale = float(face_form.abs().max())
+        assert float((fast - face_form).abs().max()) < tol * scale
+        assert float((chunked + face_form).abs().max()) < tol * scale
+        assert fast.dtype == dtype and fast.shape == (5, basis.k, basis.k)
+
+
 def test_orientation_gradcheck():
     mesh = bumpy_sphere(1)
     basis = SpectralBasis.from_mesh(mesh, 5)

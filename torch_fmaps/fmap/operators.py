@@ -186,11 +186,13 @@ def orientation_operators(feat: torch.Tensor, basis: _HasEvecsMass, faces: torch
         basis: its basis (``evecs (n, k)``); padding rows are allowed if no face uses them.
         faces: ``(m, 3)`` consistently oriented triangles (the winding defines the normal ``n``).
         reversing: negate the operators (orientation-*reversing* variant, for the target shape).
-        channel_chunk: channels per block (bounds the ``(m, chunk, k)`` intermediate; default so
-            that it holds about 4M entries).
+        channel_chunk: channels per block (bounds the ``(m, chunk, k)`` intermediate, or the
+            ``(n, chunk, k)`` one without autograd; default so that it holds about 4M entries).
 
     Returns:
         ``(P, k, k)``; antisymmetric on a closed mesh. Differentiable w.r.t. ``feat`` and the basis.
+        When no gradient is needed it is built on the vertices
+        (:func:`_orientation_operators_vertexwise`, about 2x faster), else on the faces.
     """
     if feat.ndim != 2:
         raise ShapeError(f"orientation_operators: features must be (n, P) for one shape, got "
@@ -205,6 +207,10 @@ def orientation_operators(feat: torch.Tensor, basis: _HasEvecsMass, faces: torch
         raise ShapeError(f"orientation_operators: faces must be (m, 3) indices below n = {n}, got "
                          f"shape {tuple(faces.shape)}.")
     m, P = faces.shape[0], feat.shape[1]
+    needs_grad = torch.is_grad_enabled() and (feat.requires_grad or evecs.requires_grad)
+    if not needs_grad:
+        ops = _orientation_operators_vertexwise(feat, evecs, faces, channel_chunk)
+        return -ops if reversing else ops
     chunk = channel_chunk or max(1, (1 << 22) // max(m * k, 1))
     phi_c = evecs[faces]  # (m, 3, k): basis values at the corners
     f_c = feat[faces]  # (m, 3, P)
@@ -220,3 +226,63 @@ def orientation_operators(feat: torch.Tensor, basis: _HasEvecsMass, faces: torch
         blocks.append((face_mean.T @ lam.reshape(m, -1)).unflatten(1, (-1, k)).transpose(0, 1))  # (c, k, k)
     ops = torch.cat(blocks, dim=0)
     return -ops if reversing else ops
+
+
+def _corner_pairs_by_degree(faces: torch.Tensor, n: int
+                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[tuple[int, int]]]:
+    """The vertex pairs ``(u, v)`` that share a triangle (``u = v`` included), grouped by ``u``.
+
+    Rows ``u`` come in the order ``order`` (by increasing number of pairs ``D``, then index), so
+    the rows with ``D`` pairs each form one contiguous run of pairs.
+
+    Returns ``order (n',)`` (the vertices used by a face), ``cols (s,)`` the ``v`` of every pair,
+    ``slot (m, 3, 3)``: corners ``(i, j)`` of triangle ``t`` form pair ``slot[t, i, j]``, and the
+    runs ``[(D, rows with D pairs), ...]``.
+    """
+    used = torch.zeros(n, dtype=torch.bool, device=faces.device)
+    used[faces.reshape(-1)] = True
+    key = faces[:, :, None] * n + faces[:, None, :]  # (m, 3, 3): row corner i, column corner j
+    degree = torch.bincount(torch.unique(key.reshape(-1)) // n, minlength=n)
+    order = torch.nonzero(used).squeeze(1)
+    order = order[torch.sort(degree[order], stable=True).indices]
+    rank = torch.empty(n, dtype=torch.int64, device=faces.device)
+    rank[order] = torch.arange(order.numel(), device=faces.device)
+    ranked = rank[faces][:, :, None] * n + faces[:, None, :]
+    pairs, slot = torch.unique(ranked.reshape(-1), sorted=True, return_inverse=True)
+    D, count = torch.unique_consecutive(degree[order], return_counts=True)
+    return order, pairs % n, slot.view(key.shape), list(zip(D.tolist(), count.tolist()))
+
+
+def _orientation_operators_vertexwise(feat: torch.Tensor, evecs: torch.Tensor, faces: torch.Tensor,
+                                      channel_chunk: int | None) -> torch.Tensor:
+    """:func:`orientation_operators` without autograd, as ``X_p = Φᵀ S_p Φ`` on the vertices.
+
+    ``S_p[u, v] = Σ_{t ∋ u, v} ⅓ d[t, j(v), p]`` is the operator's sparse vertex matrix (the face
+    form's ``Σ_t mean_t(φ_a) Σ_j d[t, j, p] φ_b(v_j)`` regrouped by vertex pairs). ``S_p Φ`` for
+    all channels is one batched product per row length (the ``n_D`` rows with ``D`` pairs give
+    ``(n_D, P, D) @ (n_D, D, k)``), and ``Φᵀ (S Φ)`` one GEMM over ``n`` rows, instead of the face
+    form's ``m ≈ 2n`` rows and its ``(m, P, k)`` intermediate: about 2x faster on 5k-vertex
+    meshes, the same numbers up to round-off (``tests/test_operators.py``).
+    """
+    n, k = evecs.shape
+    P = feat.shape[1]
+    order, cols, slot, runs = _corner_pairs_by_degree(faces, n)
+    f_c = feat[faces]  # (m, 3, P)
+    d = 0.5 * (f_c.roll(-2, dims=1) - f_c.roll(-1, dims=1))  # as in the face form
+    contributions = d[:, None].expand(-1, 3, -1, -1).reshape(-1, P)  # d[t, j] for each pair (i, j)
+    values = feat.new_zeros(cols.numel(), P).index_add_(0, slot.reshape(-1), contributions) / 3.0
+    phi = evecs[cols]  # (s, k): φ(v) of every pair
+    n_used = order.numel()
+    chunk = channel_chunk or max(1, (1 << 22) // max(n_used * k, 1))
+    blocks = []
+    for s0 in range(0, P, chunk):
+        c = min(P, s0 + chunk) - s0
+        SE = evecs.new_empty(n_used, c, k)  # (S_p Φ)[u] for the chunk's channels, rows in ``order``
+        row = pair = 0
+        for D, count in runs:
+            vals = values[pair : pair + count * D, s0 : s0 + c].reshape(count, D, c)
+            torch.matmul(vals.transpose(1, 2), phi[pair : pair + count * D].view(count, D, k),
+                         out=SE[row : row + count])
+            row, pair = row + count, pair + count * D
+        blocks.append((evecs[order].T @ SE.view(n_used, c * k)).view(k, c, k).transpose(0, 1))
+    return torch.cat(blocks, dim=0)
