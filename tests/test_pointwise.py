@@ -208,6 +208,18 @@ def test_zoomout_with_independent_samples_is_close_to_full_zoomout(iso_pair):
     assert err < 0.01
 
 
+def test_zoomout_float32_searches_give_the_float64_result(iso_pair):
+    """Searches in float32, fits in float64: the same point maps, so the same C_xy, in float64."""
+    mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
+    sub = (farthest_point_sampling(mesh_x.verts, 300), farthest_point_sampling(mesh_y.verts, 300))
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
+    for subsample in (None, sub):
+        C64, p2p64 = zoomout(C0, basis_x, basis_y, k_final=K, subsample=subsample)
+        C32, p2p32 = zoomout(C0, basis_x, basis_y, k_final=K, subsample=subsample, search_dtype=torch.float32)
+        assert C32.dtype == torch.float64 and torch.equal(p2p32, p2p64)
+        assert torch.allclose(C32, C64, atol=1e-12)
+
+
 def test_zoomout_from_non_square_map(iso_pair):
     _, _, basis_x, basis_y, perm = iso_pair
     C0 = p2p_to_fmap(perm, basis_x, basis_y, k_x=12, k_y=16)

@@ -34,6 +34,9 @@ class MatchConfig:
         zoomout: refine with ZoomOut.
         zoomout_step: basis functions added per ZoomOut iteration.
         zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
+        zoomout_dtype: dtype of ZoomOut's nearest-neighbour searches (its fits stay float64).
+            ``"float32"``: ZoomOut 0.77 → 0.55 s on TOSCA_r cat0 → cat1 (one thread, the same
+            map), the same error on each of 24 TOSCA_r pairs matched by the shipped model.
         laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
         components: several connected components: ``"largest"`` matches the largest and gives
             the other vertices their nearest vertex's match (:mod:`torch_fmaps.prepare`);
@@ -79,6 +82,7 @@ class MatchConfig:
     zoomout: bool = True
     zoomout_step: int = 1
     zoomout_samples: int = 1000
+    zoomout_dtype: Literal["float32", "float64"] = "float32"
     laplacian: Literal["cotan", "robust"] = "cotan"
     components: ComponentsPolicy = "largest"
     nonmanifold: NonmanifoldPolicy = "repair"
