@@ -17,15 +17,17 @@ the proxy match (a KD-tree), so the cost is ``n_y · n_candidates · k`` instead
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from .errors import MeshError, TorchFmapsError
 from .mesh import TriangleMesh
 from .prepare import prepare_mesh
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: Original vertices of y scored per block in :func:`lift_map` (bounds its memory).
 LIFT_BLOCK = 4096
@@ -33,6 +35,14 @@ LIFT_BLOCK = 4096
 
 class MultiresError(TorchFmapsError):
     """A vertex budget or proxy that cannot be used."""
+
+
+def _kd_tree(points: np.ndarray) -> "cKDTree":
+    """A KD-tree of ``points``; scipy.spatial is imported here (80 ms), as meshes under the
+    budget never need it."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(points)
 
 
 def check_budget(max_verts: int, k_basis: int) -> None:
@@ -126,7 +136,7 @@ def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidate
     centroids = tri.mean(axis=1)
     radius = np.linalg.norm(tri - centroids[:, None], axis=2).max(axis=1)  # (m,) bounding sphere
     m = min(n_candidates, faces.shape[0])
-    centre_dist, cand = cKDTree(centroids).query(pts, k=m)
+    centre_dist, cand = _kd_tree(centroids).query(pts, k=m)
     centre_dist, cand = centre_dist.reshape(n, m), cand.reshape(n, m)
     # exact on the nearest centroid's face, then only on faces whose bounding sphere comes closer
     sq = np.full((n, m), np.inf)
@@ -223,7 +233,7 @@ def lift_nearest(p2p_proxy_yx: torch.Tensor, verts_x: torch.Tensor, proxy_x: Pro
     if proxy_x is None:
         return matched
     used, inverse = torch.unique(matched, return_inverse=True)
-    nearest = _candidates(proxy_x.mesh.verts[used], cKDTree(verts_x.numpy()), 1)[:, 0]
+    nearest = _candidates(proxy_x.mesh.verts[used], _kd_tree(verts_x.numpy()), 1)[:, 0]
     return nearest[inverse]
 
 
@@ -265,7 +275,7 @@ def lift_map(
     centres_x = verts_x if proxy_x is None else proxy_x.mesh.verts
     used, inverse = torch.unique(matched, return_inverse=True)
     m = min(n_candidates, verts_x.shape[0])
-    cand_used = _candidates(centres_x[used], cKDTree(verts_x.numpy()), m)  # (u, m)
+    cand_used = _candidates(centres_x[used], _kd_tree(verts_x.numpy()), m)  # (u, m)
     sq_x = emb_x.square().sum(dim=1)  # ‖e_x‖²: the score is ‖e_x‖² − 2 ⟨e_x, e_y⟩, ranked per row
     out = torch.empty(n_y, dtype=torch.int64)
     for start in range(0, n_y, LIFT_BLOCK):

@@ -233,7 +233,7 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
         return initial._replace(C_xy=initial.C_xy_init, p2p_yx=initial.p2p_yx_init)
     t = time.perf_counter()
     refined = zoomout(initial.C_xy_init, bases[0], bases[1], k_final=cfg.k_final, step=cfg.zoomout_step,
-                      subsample=subsample)
+                      subsample=subsample, search_dtype=getattr(torch, cfg.zoomout_dtype))
     timer.lap("refine", t)
     return initial._replace(C_xy=refined.C_xy, p2p_yx=refined.p2p_yx)
 
@@ -320,17 +320,29 @@ def match(
     subsample = _zoomout_samples(cfg, meshes)
     timer.lap("refine", t)
 
-    def run(candidate: DescriptorFn | DescriptorModel) -> _CandidateMap:
-        initial = _initial_map(candidate, cfg, meshes, bases, cache_dir, timer)
-        return initial.with_initial_p2p(bases, timer) if early else _refined(initial, cfg, bases, subsample, timer)
+    side_by_side = len(candidates) > 1 and _stage_threads(cfg)
+    # A model's initial map (network, 64 channels) takes longer than WKS's initial and refined
+    # maps together, so side by side a model's ZoomOut waits until the others are done and then
+    # has every thread (TOSCA_r cat0 -> cat1 on 2 cores: candidates 2.4 -> 2.2 s).
+    deferred = {name for name, c in candidates.items() if isinstance(c, DescriptorModel)} \
+        if side_by_side and not early and not all(isinstance(c, DescriptorModel) for c in candidates.values()) \
+        else set()
+
+    def run(name: str) -> _CandidateMap:
+        initial = _initial_map(candidates[name], cfg, meshes, bases, cache_dir, timer)
+        if early:
+            return initial.with_initial_p2p(bases, timer)
+        return initial if name in deferred else _refined(initial, cfg, bases, subsample, timer)
 
     # Candidates are independent: on several cores they run in threads (the solves and ZoomOut
     # spend their time in BLAS and the sparse solvers, which release the GIL), as the bases do.
-    if len(candidates) > 1 and _stage_threads(cfg):
+    if side_by_side:
         with split_threads(len(candidates)), ThreadPoolExecutor(max_workers=len(candidates)) as pool:
-            maps = dict(zip(candidates, pool.map(run, candidates.values())))
+            maps = dict(zip(candidates, pool.map(run, candidates)))
     else:
-        maps = {name: run(candidate) for name, candidate in candidates.items()}
+        maps = {name: run(name) for name in candidates}
+    for name in deferred:
+        maps[name] = _refined(maps[name], cfg, bases, subsample, timer)
     scores: dict[str, MapScores] = {}
     if scorer is not None:
         t = time.perf_counter()

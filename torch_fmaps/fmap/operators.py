@@ -187,7 +187,8 @@ def orientation_operators(feat: torch.Tensor, basis: _HasEvecsMass, faces: torch
         faces: ``(m, 3)`` consistently oriented triangles (the winding defines the normal ``n``).
         reversing: negate the operators (orientation-*reversing* variant, for the target shape).
         channel_chunk: channels per block (bounds the ``(m, chunk, k)`` intermediate, or the
-            ``(n, chunk, k)`` one without autograd; default so that it holds about 4M entries).
+            ``(n, chunk, k)`` one without autograd; default so that it holds about 4M entries, 8M
+            without autograd: 16 channels a block at 5k vertices and k = 100, 0.23 -> 0.19 s).
 
     Returns:
         ``(P, k, k)``; antisymmetric on a closed mesh. Differentiable w.r.t. ``feat`` and the basis.
@@ -273,7 +274,7 @@ def _orientation_operators_vertexwise(feat: torch.Tensor, evecs: torch.Tensor, f
     values = feat.new_zeros(cols.numel(), P).index_add_(0, slot.reshape(-1), contributions) / 3.0
     phi = evecs[cols]  # (s, k): φ(v) of every pair
     n_used = order.numel()
-    chunk = channel_chunk or max(1, (1 << 22) // max(n_used * k, 1))
+    chunk = channel_chunk or max(1, (1 << 23) // max(n_used * k, 1))
     blocks = []
     for s0 in range(0, P, chunk):
         c = min(P, s0 + chunk) - s0

@@ -50,9 +50,10 @@ def gradient_matrices(verts: np.ndarray, faces: np.ndarray, frames: np.ndarray,
         gradient of ``f`` at every vertex.
     """
     n = verts.shape[0]
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    e = np.unique(np.concatenate([e, e[:, ::-1]]), axis=0)  # directed one-ring edges
-    i, j = e[:, 0], e[:, 1]
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    # directed one-ring edges, sorted by (i, j): unique int64 keys, ~10x faster than unique(axis=0)
+    key = np.unique(np.concatenate([e[:, 0] * n + e[:, 1], e[:, 1] * n + e[:, 0]]))
+    i, j = key // n, key % n
     d = verts[j] - verts[i]
     local = np.einsum("eab,eb->ea", frames[i, :2], d)  # (E, 2) edge in the frame of i
     S = np.zeros((n, 2, 2))
