@@ -98,12 +98,14 @@ def test_orientation_matches_metric_formula_and_is_antisymmetric(mesh, basis):
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_orientation_vertexwise_path_equals_face_form(mesh, basis, dtype):
     """Without autograd the operators are built on the vertices (one sparse product and one GEMM);
-    with it, on the faces. Same numbers on a closed mesh and on one with a boundary (faces
-    removed), for every channel chunking and in both dtypes."""
+    with it, on the faces. Same numbers on a closed mesh, on one with a boundary (faces removed)
+    and on one with non-manifold edges (faces repeated, some reversed), for every channel
+    chunking and in both dtypes."""
     keep = torch.arange(mesh.faces.shape[0]) % 7 != 0  # holes everywhere: many boundary edges
+    repeated = torch.cat([mesh.faces, mesh.faces[:3], mesh.faces[3:6, [0, 2, 1]]])
     F = random_features(basis.n, 5, 4).to(dtype)
     tol = 1e-12 if dtype == torch.float64 else 1e-5
-    for faces in (mesh.faces, mesh.faces[keep]):
+    for faces in (mesh.faces, mesh.faces[keep], repeated):
         with torch.no_grad():
             fast = orientation_operators(F, basis, faces)
             chunked = orientation_operators(F, basis, faces, channel_chunk=2, reversing=True)
