@@ -157,10 +157,17 @@ def test_pairs_file_errors_name_the_line(tmp_path, pair_files, capsys):
 
 
 # ------------------------------------------------------------------ Ctrl-C
+def _default_sigint() -> None:
+    """In the child before exec: Ctrl-C as a terminal delivers it. A test run started in the
+    background of a non-interactive shell inherits SIGINT ignored, and so would the CLI."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_prints_one_line_and_exits_130(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "torch_fmaps.cli", "demo", "--out", str(tmp_path), "--n-verts",
-                             "3000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                             "3000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_default_sigint)
     first = proc.stdout.readline()  # "making synthetic pair ...": the work has started
     assert first.startswith("making synthetic pair")
     proc.send_signal(signal.SIGINT)
@@ -173,7 +180,7 @@ def test_ctrl_c_prints_one_line_and_exits_130(tmp_path):
 def test_ctrl_c_stops_the_worker_processes(dataset, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "torch_fmaps.cli", "eval", str(dataset), "--workers", "2",
                              "--k", "16", "--k-final", "30", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_default_sigint)
     seen = b""
     while b"pairs:" not in seen:  # the progress bar: the pool is starting its workers
         chunk = os.read(proc.stderr.fileno(), 256)
