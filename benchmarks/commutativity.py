@@ -90,6 +90,7 @@ from torch_fmaps import SpectralBasis, wks  # noqa: E402
 from torch_fmaps.data import ShapeDataset, shape_class  # noqa: E402
 from torch_fmaps.metrics import GeodesicCache, evaluate_map, pck_auc, pck_curve  # noqa: E402
 from torch_fmaps.pipeline import MatchConfig, match  # noqa: E402
+from torch_fmaps.viz import save_png  # noqa: E402
 
 DATA = "/work/shared/data/TOSCA_r"
 N_ENERGIES = 100
@@ -398,7 +399,7 @@ def plot_curves(rows, descs, ours, pyfm, path: Path, title: str) -> None:
         ax.set_title(f"{title}: {'with ZoomOut' if zo else 'layer only'}", fontsize=10)
         ax.legend(fontsize=6.5, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_png(fig, path, 120)  # atomic, like every picture of the package
 
 
 def sweep_configs() -> list[tuple[str, MatchConfig]]:

@@ -15,7 +15,7 @@ from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from train.unsupervised import (Objective, PairModel, learning_rate, load_config, make_layer,  # noqa: E402
+from train.unsupervised import (Objective, plot_history, PairModel, learning_rate, load_config, make_layer,  # noqa: E402
                                 pair_config, pair_step, train, validate, validation_points)
 
 TINY = ROOT / "train" / "configs" / "tiny.yaml"
@@ -234,3 +234,17 @@ def test_fill_only_then_validation_at_start(tmp_path, cfg):
     assert [h["step"] for h in vals] == [0, 1]
     best = DescriptorModel.load(tmp_path / "run" / "model_best.pt").meta["step"]
     assert best == (0 if vals[0]["val_error"] <= vals[1]["val_error"] else 1)
+
+
+def test_training_curves_are_written_as_png(tmp_path):
+    """Loss, validation error and limb-swap panels, written atomically through the package's
+    PNG writer (a non-.png name is refused like every picture's)."""
+    from torch_fmaps.viz import VizError
+
+    history = [{"step": i, "loss": 1.0 / (i + 1)} for i in range(30)]
+    history += [{"step": 10, "val_error": 5.0, "val_swap_human": 3.0}, {"step": 20, "val_error": 4.0, "val_swap_human": 1.0}]
+    plot_history(history, tmp_path / "curves.png")
+    assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["curves.png"]  # no temporary left behind
+    with pytest.raises(VizError, match="PNG"):
+        plot_history(history, tmp_path / "curves.jpg")

@@ -2,7 +2,7 @@
 
 Figures are drawn on matplotlib's Agg canvas directly (``matplotlib.figure.Figure``), so this module
 never touches pyplot's global backend or state and works on a headless machine. Every picture is
-written atomically, as PNG only (:func:`_save_png`).
+written atomically, as PNG only (:func:`save_png`).
 
 What all pictures share:
 
@@ -129,7 +129,12 @@ def _face_colours(verts: np.ndarray, faces: np.ndarray, vertex_rgb: np.ndarray, 
     return normals, np.clip(vertex_rgb[faces].mean(axis=1) * shade[:, None], 0, 1)
 
 
-def _save_png(fig, path: str | os.PathLike, dpi: int) -> Path:
+def save_png(fig, path: str | os.PathLike, dpi: int = 120) -> Path:
+    """Write a matplotlib ``Figure`` (no pyplot needed) to ``path`` as PNG, atomically.
+
+    Raises:
+        VizError: ``path`` does not end in ``.png``.
+    """
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise VizError(f"{path}: pictures are written as PNG; use a .png file name.")
@@ -234,7 +239,7 @@ def plot_correspondence(
     if title:
         fig.suptitle(title)
     fig.subplots_adjust(left=0, right=1, bottom=0, top=0.9, wspace=0)
-    return _save_png(fig, path, dpi)
+    return save_png(fig, path, dpi)
 
 
 def contact_sheet(meshes: Sequence[tuple[np.ndarray, np.ndarray]], path: str | os.PathLike, *,
@@ -262,7 +267,7 @@ def contact_sheet(meshes: Sequence[tuple[np.ndarray, np.ndarray]], path: str | o
         else:
             ax.axis("off")
     fig.tight_layout()
-    return _save_png(fig, path, dpi)
+    return save_png(fig, path, dpi)
 
 
 def correspondence_figure(pairs: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
@@ -292,7 +297,7 @@ def correspondence_figure(pairs: Sequence[tuple[np.ndarray, np.ndarray, np.ndarr
         draw_mesh(axes[i, 0], vx, fx, colors_x, title=f"{caption}x ({len(vx)} vertices)")
         draw_mesh(axes[i, 1], vy, fy, colors_y, title=f"y ({len(vy)} vertices), colours from x")
     fig.tight_layout()
-    return _save_png(fig, path, dpi)
+    return save_png(fig, path, dpi)
 
 
 def plot_pck(
@@ -336,4 +341,4 @@ def plot_pck(
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    return _save_png(fig, path, dpi)
+    return save_png(fig, path, dpi)

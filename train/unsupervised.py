@@ -272,14 +272,14 @@ def fill_caches(cfg: dict[str, Any], progress: bool = True) -> None:
 
 
 def plot_history(history: list[dict], path: Path) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from torch_fmaps.viz import save_png
 
     steps = [h["step"] for h in history if "loss" in h]
     swap_kinds = sorted({k[len("val_swap_"):] for h in history for k in h if k.startswith("val_swap_")})
-    fig, axes = plt.subplots(1, 3 if swap_kinds else 2, figsize=(15 if swap_kinds else 10, 3.6))
+    fig = Figure(figsize=(15 if swap_kinds else 10, 3.6))
+    axes = fig.subplots(1, 3 if swap_kinds else 2)
     axes[0].plot(steps, [h["loss"] for h in history if "loss" in h], lw=0.6, alpha=0.5, label="loss")
     if len(steps) > 20:
         w = max(5, len(steps) // 50)
@@ -308,10 +308,7 @@ def plot_history(history: list[dict], path: Path) -> None:
         axes[2].set_title("validation: limb-swap rate (% of lateral vertices of y)")
         axes[2].legend()
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write(path, lambda fh: fh.write(buf.getvalue()))
+    save_png(fig, path, 110)
 
 
 # ------------------------------------------------------------------ main loop
