@@ -56,6 +56,8 @@ def test_float32_solve_agrees_with_float64(permuted_pair):
     assert (r32.p2p_yx == r64.p2p_yx).float().mean() > 0.99
     with pytest.raises(tf.ShapeError, match="solve_dtype must be"):
         match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float16"), descriptor="wks")
+    with pytest.raises(tf.ShapeError, match="zoomout_dtype must be 'float32' or 'float64'"):
+        match(mesh_x, mesh_y, config=replace(cfg, zoomout_dtype="f32"), descriptor="wks")
 
 
 def _write_pair(tmp_path, permuted_pair):
