@@ -225,6 +225,18 @@ def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]
             farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples))
 
 
+def _deferred_refines(candidates: dict[str, DescriptorFn | DescriptorModel], side_by_side: bool) -> set[str]:
+    """The candidates whose ZoomOut waits until the others are done and then has every thread.
+
+    A model's initial map (network, 64 channels) takes longer than WKS's initial and refined maps
+    together, so when models run side by side with another kind of candidate, their ZoomOut is
+    deferred (TOSCA_r cat0 -> cat1 on 2 cores: candidates 2.4 -> 2.2 s). Nothing is deferred when
+    the candidates run one after the other, or are all models.
+    """
+    models = {name for name, c in candidates.items() if isinstance(c, DescriptorModel)}
+    return models if side_by_side and len(models) < len(candidates) else set()
+
+
 def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasis, SpectralBasis],
              subsample: tuple | None, timer: _Timer) -> _CandidateMap:
     """``initial`` with its ZoomOut refinement on ``subsample`` (itself when ``cfg`` asks for none)."""
@@ -323,12 +335,7 @@ def match(
     timer.lap("refine", t)
 
     side_by_side = len(candidates) > 1 and _stage_threads(cfg)
-    # A model's initial map (network, 64 channels) takes longer than WKS's initial and refined
-    # maps together, so side by side a model's ZoomOut waits until the others are done and then
-    # has every thread (TOSCA_r cat0 -> cat1 on 2 cores: candidates 2.4 -> 2.2 s).
-    deferred = {name for name, c in candidates.items() if isinstance(c, DescriptorModel)} \
-        if side_by_side and not early and not all(isinstance(c, DescriptorModel) for c in candidates.values()) \
-        else set()
+    deferred = _deferred_refines(candidates, side_by_side and not early)
 
     def run(name: str) -> _CandidateMap:
         initial = _initial_map(candidates[name], cfg, meshes, bases, cache_dir, timer)
