@@ -34,21 +34,35 @@ def thread_budget() -> int:
     return max(1, min(torch.get_num_threads(), available_cores()))
 
 
+def limit_threads(threads: int):
+    """Limit this process's torch and BLAS threads (the libraries loaded so far) to ``threads``.
+
+    Returns:
+        threadpoolctl's limits; ``.restore_original_limits()`` undoes the BLAS part.
+    """
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(threads)
+    # unlimited, numpy/scipy's BLAS threads fight the eigen-solver's small GEMMs (a 5k-vertex
+    # basis took 20 s instead of 0.5 s on a busy 2-core machine)
+    return threadpool_limits(limits=threads)
+
+
 @contextlib.contextmanager
 def split_threads(parts: int) -> Iterator[int]:
     """Give each of ``parts`` stages run side by side an equal share of :func:`thread_budget`.
 
     torch's and the BLAS libraries' thread counts are set to ``max(1, budget // parts)`` for the
-    block and restored after it. Yields that share.
+    block (:func:`limit_threads`) and restored after it. Yields that share.
     """
     import torch
-    from threadpoolctl import threadpool_limits
 
     before = torch.get_num_threads()
     share = max(1, thread_budget() // max(1, parts))
-    torch.set_num_threads(share)
+    limits = limit_threads(share)
     try:
-        with threadpool_limits(limits=share):
-            yield share
+        yield share
     finally:
+        limits.restore_original_limits()
         torch.set_num_threads(before)

@@ -37,7 +37,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if getattr(args, "threads", None) is not None:
                 if args.threads < 1:
                     raise TorchFmapsError(f"--threads must be at least 1, got {args.threads}.")
-                from .pairs import limit_threads, thread_env
+                from ..threads import limit_threads
+                from .pairs import thread_env
 
                 stack.enter_context(thread_env(args.threads))  # libraries loaded later, worker processes
                 stack.callback(limit_threads(args.threads).restore_original_limits)  # those loaded now

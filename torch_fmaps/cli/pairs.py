@@ -22,6 +22,8 @@ from collections.abc import Callable, Iterator, Sequence
 from datetime import timedelta
 from typing import Any, TypeVar
 
+from ..threads import limit_threads
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -34,6 +36,10 @@ GATHER_TIMEOUT = timedelta(hours=24)
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+def _set_thread_env(threads: int) -> None:
+    os.environ.update({name: str(threads) for name in THREAD_ENV})
+
+
 @contextlib.contextmanager
 def thread_env(threads: int) -> Iterator[None]:
     """Set :data:`THREAD_ENV` to ``threads`` while the block runs (restored after).
@@ -43,7 +49,7 @@ def thread_env(threads: int) -> Iterator[None]:
     solve. Worker processes spawned inside the block, and libraries loaded in it, start limited.
     """
     saved = {name: os.environ.get(name) for name in THREAD_ENV}
-    os.environ.update({name: str(threads) for name in THREAD_ENV})
+    _set_thread_env(threads)
     try:
         yield
     finally:
@@ -54,26 +60,11 @@ def thread_env(threads: int) -> Iterator[None]:
                 os.environ[name] = value
 
 
-def limit_threads(threads: int):
-    """Limit this process's torch, BLAS and OpenMP threads to ``threads``.
-
-    Returns:
-        threadpoolctl's limits; ``.restore_original_limits()`` undoes the BLAS part.
-    """
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    torch.set_num_threads(threads)
-    # unlimited, numpy/scipy's BLAS threads fight the eigen-solver's small GEMMs (a 5k-vertex
-    # basis took 20 s instead of 0.5 s on a busy 2-core machine)
-    return threadpool_limits(limits=threads)
-
-
 def _init_worker(threads: int, setup: Callable[..., None] | None, setup_args: tuple) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
     os.environ["TQDM_DISABLE"] = "1"  # the parent's bar counts the pairs; workers' own bars would interleave
-    os.environ.update({name: str(threads) for name in THREAD_ENV})  # libraries this worker loads later
-    limit_threads(threads)
+    _set_thread_env(threads)  # libraries this worker loads later
+    limit_threads(threads)  # those loaded already
     if setup is not None:
         setup(*setup_args)
 
