@@ -25,12 +25,26 @@ def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
 
 
+def face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The undirected edges of ``faces`` ``(m, 3)`` and which face side uses which.
+
+    Returns:
+        ``edges (e, 2)`` sorted pairs in increasing order, ``edge_id (m, 3)`` the edge of each
+        face side (side ``i`` is the one opposite corner ``i``: ``(1, 2), (2, 0), (0, 1)``), and
+        ``counts (e,)`` the number of face sides on each edge (1: boundary, > 2: non-manifold).
+    """
+    m = faces.shape[0]
+    sides = np.sort(np.stack([faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]], axis=1), axis=2)
+    n = int(faces.max()) + 1 if faces.size else 1
+    keys = sides[..., 0].astype(np.int64) * n + sides[..., 1]  # 1-D keys sort fast
+    unique, edge_id, counts = np.unique(keys.ravel(), return_inverse=True, return_counts=True)
+    return np.stack([unique // n, unique % n], axis=1), edge_id.reshape(m, 3), counts
+
+
 def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges ``(e, 2)`` (sorted pairs) and the number of faces using each ``(e,)``."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    n = int(faces.max()) + 1 if faces.size else 1
-    keys, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)  # 1-D keys sort fast
-    return np.stack([keys // n, keys % n], axis=1), counts
+    edges, _, counts = face_edges(faces)
+    return edges, counts
 
 
 def random_rotation(rng: np.random.Generator, axis: int | None = None) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Closing a hole like the surface around it: triangulate, refine to the local edge length, fair.
 
 A hole closed by triangles between its boundary vertices alone (:func:`ear_clip`, over the loops
-of :func:`boundary_loops`) is a flat lid of a few long triangles: on a limb or a curved flank it cuts the geodesics short and shifts the spectrum. After
+of :func:`boundary_loops`) is a flat lid of a few long triangles: on a limb or a curved flank it
+cuts the geodesics short and shifts the spectrum. After
 Liepa ("Filling holes in meshes", SGP 2003) the lid is
 
 1. **refined**: a triangle whose centroid lies farther than ``sqrt(2)`` times the local edge
@@ -22,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .geometry import unique_edges
+from .geometry import face_edges, unique_edges
 
 #: Split rounds at most (each at least triples the triangles it splits; 10 is far more than a
 #: hole of a few hundred boundary vertices needs).
@@ -149,10 +150,9 @@ def boundary_loops(faces: np.ndarray, n: int) -> list[np.ndarray]:
 
     Loops through a vertex with two outgoing boundary half-edges (two holes touching) are left out.
     """
-    half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    key = np.minimum(half[:, 0], half[:, 1]) * n + np.maximum(half[:, 0], half[:, 1])
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    boundary = half[counts[inverse.ravel()] == 1]
+    half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # oriented, side-major
+    _, edge_id, counts = face_edges(faces)  # edge_id's columns are the sides (1, 2), (2, 0), (0, 1)
+    boundary = half[counts[edge_id[:, [2, 0, 1]].T.ravel()] == 1]
     nxt = -np.ones(n, dtype=np.int64)
     nxt[boundary[:, 0]] = boundary[:, 1]
     pinched = np.bincount(boundary[:, 0], minlength=n) > 1
@@ -218,7 +218,7 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
         return verts, faces, []
     on_loop = np.zeros(verts.shape[0], dtype=bool)
     on_loop[np.concatenate(loops)] = True
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    e, _ = unique_edges(faces)
     edges = set(map(tuple, e[on_loop[e].all(1)].tolist()))
     frozen = set(edges)  # the mesh's own edges among boundary vertices: never flipped or duplicated
     lids, filled, n_input = [faces], [], verts.shape[0]

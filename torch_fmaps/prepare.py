@@ -40,7 +40,7 @@ import torch
 
 from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
-from .geometry import face_cross
+from .geometry import face_cross, face_edges
 from .holes import fill_holes
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
@@ -123,16 +123,6 @@ def _degenerate_faces(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return repeated | (dbl_area <= DEGENERATE_REL_AREA * max(mean, 1e-300))
 
 
-def _face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(m, 3)`` edge id of each face side, and ``(e,)`` the number of faces using each edge."""
-    m = faces.shape[0]
-    sides = np.sort(np.stack([faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]], axis=1), axis=2)
-    n = int(faces.max()) + 1
-    keys = sides[..., 0].astype(np.int64) * n + sides[..., 1]
-    _, edge_id, counts = np.unique(keys.ravel(), return_inverse=True, return_counts=True)
-    return edge_id.reshape(m, 3), counts
-
-
 def _duplicate_faces(faces: np.ndarray) -> np.ndarray:
     """``(m,)`` bool: faces with the vertex set of an earlier face (any order or orientation)."""
     _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
@@ -152,7 +142,7 @@ def _nonmanifold_faces(faces: np.ndarray) -> np.ndarray:
     drop = np.zeros(faces.shape[0], dtype=bool)
     while True:
         alive = np.flatnonzero(~drop)
-        edge_id, counts = _face_edges(faces[alive])
+        _, edge_id, counts = face_edges(faces[alive])
         bad_edges = np.flatnonzero(counts > 2)
         if bad_edges.size == 0:
             return drop
@@ -278,7 +268,7 @@ def prepare_mesh(
     if faces.shape[0] == 0:
         raise _fail(name, "every face has zero area", "re-export the mesh with its faces")
 
-    _, counts = _face_edges(faces)
+    _, _, counts = face_edges(faces)
     n_bad = int((counts > 2).sum())
     if n_bad and nonmanifold == "error":
         raise _fail(name, f"{_plural(n_bad, 'non-manifold edge')} (shared by more than two faces)",

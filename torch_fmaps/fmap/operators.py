@@ -273,6 +273,7 @@ def _orientation_operators_vertexwise(feat: torch.Tensor, evecs: torch.Tensor, f
     contributions = d[:, None].expand(-1, 3, -1, -1).reshape(-1, P)  # d[t, j] for each pair (i, j)
     values = feat.new_zeros(cols.numel(), P).index_add_(0, slot.reshape(-1), contributions) / 3.0
     phi = evecs[cols]  # (s, k): φ(v) of every pair
+    phi_rows = evecs[order]  # (n', k): φ(u) of every row, in row order
     n_used = order.numel()
     chunk = channel_chunk or max(1, (1 << 23) // max(n_used * k, 1))
     blocks = []
@@ -285,5 +286,5 @@ def _orientation_operators_vertexwise(feat: torch.Tensor, evecs: torch.Tensor, f
             torch.matmul(vals.transpose(1, 2), phi[pair : pair + count * D].view(count, D, k),
                          out=SE[row : row + count])
             row, pair = row + count, pair + count * D
-        blocks.append((evecs[order].T @ SE.view(n_used, c * k)).view(k, c, k).transpose(0, 1))
+        blocks.append((phi_rows.T @ SE.view(n_used, c * k)).view(k, c, k).transpose(0, 1))
     return torch.cat(blocks, dim=0)

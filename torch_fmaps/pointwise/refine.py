@@ -217,6 +217,7 @@ def zoomout(
                            f"{k_final}; the least-squares fit needs at least k_final samples.")
         phi_x, phi_y = basis_x.evecs[sub_x], basis_y.evecs[sub_y]
         fit = _fit_fmap_sampled(phi_x, phi_y)
+
     def searched(rows: torch.Tensor) -> torch.Tensor:
         return rows if search_dtype is None else rows.to(search_dtype)
 
@@ -225,7 +226,9 @@ def zoomout(
     for k in zoomout_sizes(min(k_x, k_y), k_final, step):
         p2p = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size)
         C_xy = fit(p2p, max(k, k_x), max(k, k_y))
-    p2p_yx = _embedding_p2p(C_xy, searched(basis_x.evecs), searched(basis_y.evecs), adjoint, block_size)
+    if subsample is not None:  # the last point map is on every vertex
+        search_x, search_y = searched(basis_x.evecs), searched(basis_y.evecs)
+    p2p_yx = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size)
     return RefinedMap(C_xy, p2p_yx)
 
 
