@@ -34,6 +34,7 @@ import time
 from collections import defaultdict
 from itertools import combinations
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -71,27 +72,41 @@ def _worker(argv: list[str]) -> None:
 
 
 class GroundTruth:
-    """The ``rows`` of the TOSCA_r ground truth, as vertex indices of either resolution."""
+    """The ``rows`` of the TOSCA_r ground truth, as vertex indices of either resolution; the meshes
+    (read once each) and the move of TOSCA_r vertices to their nearest full-resolution vertex."""
 
     def __init__(self, data: Path, n_points: int) -> None:
         self.data = data
         self.rows = np.unique(np.linspace(0, 4999, n_points).round().astype(np.int64))
         self._cache: dict[tuple[str, str], torch.Tensor] = {}
+        self._meshes: dict[tuple[str, str], Any] = {}
+        self._trees: dict[str, Any] = {}
+
+    def mesh(self, name: str, res: str):
+        """The ``TriangleMesh`` of shape ``name`` at resolution ``res`` (``"r"`` or ``"full"``)."""
+        if (name, res) not in self._meshes:
+            from torch_fmaps.mesh import TriangleMesh
+
+            self._meshes[name, res] = TriangleMesh.load(_mesh_path(self.data, name, res))
+        return self._meshes[name, res]
+
+    def to_full(self, name: str, vertices_r: torch.Tensor) -> torch.Tensor:
+        """The full-resolution vertex nearest to each TOSCA_r vertex ``vertices_r`` of ``name``."""
+        if name not in self._trees:
+            from scipy.spatial import cKDTree
+
+            self._trees[name] = cKDTree(self.mesh(name, "full").verts.numpy())
+        low = self.mesh(name, "r").verts[vertices_r].numpy()
+        return torch.from_numpy(self._trees[name].query(low)[1].astype(np.int64))
 
     def __call__(self, name: str, res: str) -> torch.Tensor:
         key = (name, res)
         if key not in self._cache:
-            from scipy.spatial import cKDTree
-
             from torch_fmaps.data import read_vts
-            from torch_fmaps.mesh import TriangleMesh
 
-            low = TriangleMesh.load(_mesh_path(self.data, name, "r"))
+            low = self.mesh(name, "r")
             gt = read_vts(self.data / "TOSCA_r" / "corres" / f"{name}.vts", low.n_verts)[self.rows]
-            if res == "full":
-                full = TriangleMesh.load(_mesh_path(self.data, name, "full"))
-                gt = torch.from_numpy(cKDTree(full.verts.numpy()).query(low.verts[gt].numpy())[1].astype(np.int64))
-            self._cache[key] = gt
+            self._cache[key] = self.to_full(name, gt) if res == "full" else gt
         return self._cache[key]
 
 
@@ -134,7 +149,6 @@ def main() -> None:
     from tqdm.auto import tqdm
 
     from torch_fmaps.data import shape_class
-    from torch_fmaps.mesh import TriangleMesh
     from torch_fmaps.metrics import GeodesicCache
     from torch_fmaps.pipeline import MatchConfig
 
@@ -168,7 +182,7 @@ def main() -> None:
         rec = {"descriptor": desc, "class": cls, "x": x, "y": y, "group": group, "max_verts": max_verts,
                "gt_rows": len(gt.rows), **out}
         if "error" not in out:
-            mesh_x = TriangleMesh.load(_mesh_path(data, x, res_x))
+            mesh_x = gt.mesh(x, res_x)
             p2p = torch.from_numpy(np.load(map_path))
             gt_x = gt(x, res_x)
             gt_y = gt_x if group == "full-full" else gt(y, res_y)  # identity within a class at full resolution
@@ -177,7 +191,7 @@ def main() -> None:
             rec.update(error_x100=100.0 * float(dist.mean()), eval_s=time.perf_counter() - t0,
                        n_x=mesh_x.n_verts, n_y=int(p2p.numel()))
             if group == "r-r":  # the same map measured as full-r is: x moved to full resolution
-                rec["error_at_full_x100"] = 100.0 * float(_error_at_full_x(data, x, gt, p2p[gt_y], geodesics))
+                rec["error_at_full_x100"] = 100.0 * float(_error_at_full_x(x, gt, p2p[gt_y], geodesics))
         else:
             tqdm.write(f"{desc} {group} {x}-{y}: {out['error']}")
         records.append(rec)
@@ -192,20 +206,15 @@ def main() -> None:
         _plot(records, descriptors, list(classes), args.png)
 
 
-def _error_at_full_x(data: Path, x: str, gt: GroundTruth, matched_r: torch.Tensor, geodesics) -> torch.Tensor:
-    """``(g,)`` strict errors of TOSCA_r vertices ``matched_r`` of x (one per ground-truth row) after
+def _error_at_full_x(x: str, gt: GroundTruth, matched_r: torch.Tensor, geodesics) -> torch.Tensor:
+    """Mean strict error of TOSCA_r vertices ``matched_r`` of x (one per ground-truth row) after
     moving each to its nearest full-resolution vertex, on the full-resolution x.
 
     This is how ``full-r`` is measured (ground truth and geodesics on full-resolution x), so an
     ``r-r`` map measured this way shows what the change of evaluation alone adds to the ratio.
     """
-    from scipy.spatial import cKDTree
-
-    from torch_fmaps.mesh import TriangleMesh
-
-    low, full = (TriangleMesh.load(_mesh_path(data, x, res)) for res in ("r", "full"))
-    nearest = cKDTree(full.verts.numpy()).query(low.verts[matched_r].numpy())[1].astype(np.int64)
-    return geodesics.distances(full, gt(x, "full"), torch.from_numpy(nearest)).mean() / full.area ** 0.5
+    full = gt.mesh(x, "full")
+    return geodesics.distances(full, gt(x, "full"), gt.to_full(x, matched_r)).mean() / full.area ** 0.5
 
 
 def _mean(values: list[float]) -> float:
