@@ -208,14 +208,27 @@ def test_zoomout_with_independent_samples_is_close_to_full_zoomout(iso_pair):
     assert err < 0.01
 
 
-def test_zoomout_float32_searches_give_the_float64_result(iso_pair):
-    """Searches in float32, fits in float64: the same point maps, so the same C_xy, in float64."""
+def test_zoomout_float32_searches_give_the_float64_result(iso_pair, monkeypatch):
+    """Searches in float32 (every one of them, the last on all vertices included), fits in float64:
+    the same point maps, so the same C_xy, in float64."""
+    import torch_fmaps.pointwise.refine as refine
+
     mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
     sub = (farthest_point_sampling(mesh_x.verts, 300), farthest_point_sampling(mesh_y.verts, 300))
     C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
+    searched = []
+
+    def recording(C, phi_x, phi_y, adjoint, block_size):
+        searched.append((phi_x.dtype, phi_x.shape[0]))
+        return embedding_p2p(C, phi_x, phi_y, adjoint, block_size)
+
+    embedding_p2p = refine._embedding_p2p
+    monkeypatch.setattr(refine, "_embedding_p2p", recording)
     for subsample in (None, sub):
         C64, p2p64 = zoomout(C0, basis_x, basis_y, k_final=K, subsample=subsample)
+        searched.clear()
         C32, p2p32 = zoomout(C0, basis_x, basis_y, k_final=K, subsample=subsample, search_dtype=torch.float32)
+        assert {dtype for dtype, _ in searched} == {torch.float32} and searched[-1][1] == basis_x.n
         assert C32.dtype == torch.float64 and torch.equal(p2p32, p2p64)
         assert torch.allclose(C32, C64, atol=1e-12)
 
