@@ -60,3 +60,27 @@ def test_side_by_side_stages_give_the_same_maps(two_threads):
     assert torch.equal(side_by_side.p2p_yx, serial.p2p_yx)
     assert torch.equal(side_by_side.p2p_yx_init, serial.p2p_yx_init)
     assert torch.allclose(side_by_side.C_xy, serial.C_xy, rtol=0, atol=1e-12)
+
+
+def test_a_models_deferred_zoomout_gives_the_same_maps(two_threads):
+    """Beside WKS, a model's ZoomOut runs after the side-by-side stage with every thread; its map,
+    the pick and the scores are those of the candidates run one after the other."""
+    if available_cores() < 2:
+        pytest.skip("needs a process that may run on 2 cores")
+    from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+    from torch_fmaps.pipeline import _deferred_refines
+
+    torch.manual_seed(0)
+    model = DescriptorModel(ModelConfig(n_wks=8, k_diffusion=20, out_channels=6, width=8, n_blocks=1))
+    candidates = {"learned": model, "wks": wks_descriptor(30)}
+    assert _deferred_refines(candidates, side_by_side=True) == {"learned"}
+    assert _deferred_refines(candidates, side_by_side=False) == set()
+    assert _deferred_refines({"a": model, "b": model}, side_by_side=True) == set()
+    mesh_x, mesh_y = bumpy_sphere(3, seed=1), bumpy_sphere(3, seed=2)
+    side_by_side, serial = (match(mesh_x, mesh_y, config=replace(SMALL, concurrent_stages=c), descriptor=candidates)
+                            for c in (True, False))
+    assert side_by_side.picked == serial.picked
+    for name, scores in serial.candidates.items():
+        assert side_by_side.candidates[name].score == pytest.approx(scores.score, rel=1e-9)
+    assert torch.equal(side_by_side.p2p_yx, serial.p2p_yx)
+    assert torch.equal(side_by_side.p2p_yx_init, serial.p2p_yx_init)
