@@ -36,7 +36,9 @@ class MatchConfig:
         zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
         zoomout_dtype: dtype of ZoomOut's nearest-neighbour searches (its fits stay float64).
             ``"float32"``: ZoomOut 0.77 → 0.55 s on TOSCA_r cat0 → cat1 (one thread, the same
-            map), the same error on each of 24 TOSCA_r pairs matched by the shipped model.
+            map), the same error on each of 24 TOSCA_r pairs matched by the shipped model; with
+            it the 12 held-out Anny pairs of benchmarks/learned.py and the 24 TOSCA_fullres
+            pairs of benchmarks/resolution.py gave their earlier errors (1.14; 2.10 / 2.37 / 2.10).
         laplacian: Laplacian of the eigenbases, ``"cotan"`` or ``"robust"``.
         components: several connected components: ``"largest"`` matches the largest and gives
             the other vertices their nearest vertex's match (:mod:`torch_fmaps.prepare`);
