@@ -206,8 +206,9 @@ def pyfm_match(mesh_x, mesh_y, cfg: MatchConfig, n_descr: int) -> tuple[np.ndarr
     model.compute_spectral_descriptors(n_descr=n_descr, descr_type="WKS", k_descr=cfg.k)
     t2 = time.perf_counter()
     stages["descriptors"] = t2 - t1
-    model.fit(K=(cfg.k, cfg.k), w_descr=cfg.w_desc, w_lap=cfg.w_lap, w_dcomm=cfg.w_comm,
-              w_orient=cfg.w_orient, use_resolvent_laplacian=False, normalize_weights=True)
+    e = cfg.energy
+    model.fit(K=(cfg.k, cfg.k), w_descr=e.w_desc, w_lap=e.w_lap, w_dcomm=e.w_comm,
+              w_orient=e.w_orient, use_resolvent_laplacian=False, normalize_weights=True)
     t3 = time.perf_counter()
     stages["solve"] = t3 - t2
     if cfg.zoomout and cfg.k_final > cfg.k:
@@ -255,8 +256,8 @@ def run_paper(args, dataset, pairs, evaluate: Evaluator) -> dict:
                                                       Path(args.cache))
 
     base_cfg = replace(default, k=args.k, k_final=args.k_final, n_descriptors=N_ENERGIES,
-                       w_comm=0.0, w_orient=0.0)
-    variants = {"value pres.": base_cfg, "+ commutativity": replace(base_cfg, w_comm=1.0)}
+                       energy=replace(default.energy, w_comm=0.0, w_orient=0.0))
+    variants = {"value pres.": base_cfg, "+ commutativity": with_energy(base_cfg, w_comm=1.0)}
     rows: dict[tuple, Row] = {}
     for P in descs:
         for v in variants:
@@ -402,6 +403,11 @@ def plot_curves(rows, descs, ours, pyfm, path: Path, title: str) -> None:
     save_png(fig, path, 120)  # atomic, like every picture of the package
 
 
+def with_energy(cfg: MatchConfig, **weights: float) -> MatchConfig:
+    """``cfg`` with some of its energy's weights changed."""
+    return replace(cfg, energy=replace(cfg.energy, **weights))
+
+
 def sweep_configs() -> list[tuple[str, MatchConfig]]:
     d = MatchConfig()
     out = [("default", d)]
@@ -410,13 +416,13 @@ def sweep_configs() -> list[tuple[str, MatchConfig]]:
     for kf in (100, 200):
         out.append((f"k_final={kf}", replace(d, k_final=kf)))
     for wo in (0.0, 0.1, 10.0):
-        out.append((f"w_orient={wo:g}", replace(d, w_orient=wo)))
+        out.append((f"w_orient={wo:g}", with_energy(d, w_orient=wo)))
     for wc in (0.0, 0.1, 10.0):
-        out.append((f"w_comm={wc:g}", replace(d, w_comm=wc)))
+        out.append((f"w_comm={wc:g}", with_energy(d, w_comm=wc)))
     for wd in (0.01, 1.0):
-        out.append((f"w_desc={wd:g}", replace(d, w_desc=wd)))
+        out.append((f"w_desc={wd:g}", with_energy(d, w_desc=wd)))
     for wl in (0.0, 1e-2):
-        out.append((f"w_lap={wl:g}", replace(d, w_lap=wl)))
+        out.append((f"w_lap={wl:g}", with_energy(d, w_lap=wl)))
     for s in (1000, 0):
         out.append((f"zoomout_samples={s}", replace(d, zoomout_samples=s)))
     for st in (2, 5):

@@ -53,23 +53,24 @@ def load_inputs(shape_x: str, shape_y: str, P: int, cache: str):
 def ours_worker(a: argparse.Namespace) -> dict:
     import torch
 
-    from torch_fmaps.fmap import CommutativeFMapLayer
+    from torch_fmaps.fmap import CommutativeFMapLayer, EnergyConfig, SolverConfig
 
     torch.set_num_threads(a.threads)
     (_, bx, fx), (_, by, fy) = load_inputs(a.shape_x, a.shape_y, a.P, a.cache)
     dtype = getattr(torch, a.dtype)
     bx, by, fx, fy = bx.to(dtype=dtype), by.to(dtype=dtype), fx.to(dtype), fy.to(dtype)
-    layer = CommutativeFMapLayer(w_desc=0.1, w_lap=1e-3, w_comm=1.0, laplacian="resolvent",
-                                 fix_constant=True, k_x=a.k, k_y=a.k, solver=a.solver, tol=a.tol)
+    layer = CommutativeFMapLayer(EnergyConfig(w_desc=0.1, w_lap=1e-3, w_comm=1.0, laplacian_term="resolvent",
+                                              fix_constant=True), SolverConfig(solver=a.solver, tol=a.tol),
+                                 k_x=a.k, k_y=a.k)
     base = peak_rss_mb()
     with torch.no_grad():
-        t_fwd, C = best_time(lambda: layer(fx, fy, bx, by), a.repeats)
+        t_fwd, (C, _, info) = best_time(lambda: layer(fx, fy, bx, by), a.repeats)
     peak_fwd = peak_rss_mb() - base
-    info = dict(layer.last_info[0])
+    info = dict(info["xy"])
 
     def fwd_bwd():
         gx, gy = fx.clone().requires_grad_(), fy.clone().requires_grad_()
-        layer(gx, gy, bx, by).square().sum().backward()
+        layer(gx, gy, bx, by).C_xy.square().sum().backward()
         return gx.grad
 
     t_bwd, _ = best_time(fwd_bwd, a.repeats) if not a.no_backward else (float("nan"), None)

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 import trimesh
 
-from torch_fmaps import CommutativeFMapLayer, SpectralBasis, TriangleMesh, wks
+from torch_fmaps import CommutativeFMapLayer, EnergyConfig, SpectralBasis, TriangleMesh, wks
 from torch_fmaps.losses import BijectivityLoss, OrthogonalityLoss
 
 torch.manual_seed(0)
@@ -31,18 +31,18 @@ wks_x, wks_y = wks(basis_x, 32).float(), wks(basis_y, 32).float()
 basis_x, basis_y = basis_x.to(dtype=torch.float32), basis_y.to(dtype=torch.float32)
 
 net = torch.nn.Sequential(torch.nn.Linear(32, 64), torch.nn.ReLU(), torch.nn.Linear(64, 32))
-layer = CommutativeFMapLayer(w_desc=0.1, w_lap=1e-3, w_comm=1.0, bidirectional=True)
+layer = CommutativeFMapLayer(EnergyConfig(w_desc=0.1, w_lap=1e-3, w_comm=1.0), bidirectional=True)
 orthogonality, bijectivity = OrthogonalityLoss(), BijectivityLoss()
 optimiser = torch.optim.Adam(net.parameters(), lr=3e-4)
 
 for step in range(31):
-    C_xy, C_yx = layer(net(wks_x), net(wks_y), basis_x, basis_y)  # (30, 30) each
+    C_xy, C_yx, info = layer(net(wks_x), net(wks_y), basis_x, basis_y)  # (30, 30) each
     loss = orthogonality(C_xy) + orthogonality(C_yx) + bijectivity(C_xy, C_yx)
     optimiser.zero_grad()
     loss.backward()  # implicit gradient through the solver
     optimiser.step()
     if step % 10 == 0:
-        print(f"step {step:3d}  loss {loss.item():.2e}  solver {layer.last_info[0]['solver']}")
+        print(f"step {step:3d}  loss {loss.item():.2e}  solver {info['xy']['solver']}")
 # ---------------------------------------------------------------------------------------------
 
 C_gt = basis_y.pinv @ basis_x.evecs[perm]  # ground truth, only to show the result

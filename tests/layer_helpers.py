@@ -55,3 +55,18 @@ def rel(a: torch.Tensor, b: torch.Tensor) -> float:
 def random_features(n: int, P: int, seed: int, dtype=torch.float64) -> torch.Tensor:
     g = np.random.default_rng(seed)
     return torch.tensor(g.standard_normal((n, P)), dtype=dtype)
+
+
+def fmap_layer(**options):
+    """A :class:`CommutativeFMapLayer` from flat options: :class:`EnergyConfig` and
+    :class:`SolverConfig` fields by name, the rest (``k_x``, ``k_y``, ``bidirectional``,
+    ``learn_weights``) as the layer's own arguments."""
+    from dataclasses import fields
+
+    from torch_fmaps.fmap import CommutativeFMapLayer, EnergyConfig, SolverConfig
+
+    def take(cls):
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: options.pop(k) for k in list(options) if k in names})
+
+    return CommutativeFMapLayer(take(EnergyConfig), take(SolverConfig), **options)

@@ -38,7 +38,7 @@ def test_pipeline_recovers_exact_permutation(permuted_pair):
 
 def test_pipeline_without_zoomout_and_orientation(permuted_pair):
     mesh_x, mesh_y, perm = permuted_pair
-    cfg = replace(SMALL, zoomout=False, w_orient=0.0)
+    cfg = replace(SMALL, zoomout=False, energy=replace(SMALL.energy, w_orient=0.0))
     result = match(mesh_x, mesh_y, config=cfg, descriptor="wks")
     assert result.C_xy.shape == (20, 20)
     assert (result.p2p_yx == perm).float().mean() > 0.95

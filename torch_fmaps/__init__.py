@@ -19,7 +19,8 @@ _EXPORTS = {
     "hks": ".descriptors", "wks": ".descriptors", "l2_normalise": ".descriptors",
     "multiplicative_operators": ".fmap.operators", "orientation_operators": ".fmap.operators",
     "CommutativeFMapLayer": ".fmap", "BasisBatch": ".fmap", "pad_features": ".fmap",
-    "ConvergenceWarning": ".fmap",
+    "ConvergenceWarning": ".fmap", "commutative_fmap": ".fmap", "FMapSolution": ".fmap",
+    "EnergyConfig": ".fmap.config", "SolverConfig": ".fmap.config", "MATCHING_ENERGY": ".fmap.config",
     "fmap_to_p2p": ".pointwise", "p2p_to_fmap": ".pointwise", "icp_refine": ".pointwise",
     "zoomout": ".pointwise",
     "match": ".pipeline", "MatchResult": ".pipeline", "MatchConfig": ".config",
@@ -48,7 +49,8 @@ if TYPE_CHECKING:  # static type checkers and IDEs see the real names
     from .config import MatchConfig
     from .descriptors import hks, l2_normalise, wks
     from .errors import BasisError, CheckpointError, MeshError, ShapeError, TorchFmapsError
-    from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, pad_features
+    from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, FMapSolution, commutative_fmap, pad_features
+    from .fmap.config import MATCHING_ENERGY, EnergyConfig, SolverConfig
     from .mesh import TriangleMesh
     from .nn.model import DescriptorModel, load_default_model
     from .fmap.operators import multiplicative_operators, orientation_operators

@@ -12,34 +12,30 @@ from .fmap import CommutativeFMapLayer
 from .losses import SUPERVISED_KEYS, UnsupervisedObjective
 from .mesh import TriangleMesh
 from .spectral import DiffusionOperators, SpectralBasis
-from .nn.model import DescriptorModel
+from .nn.model import DescriptorModel, TrainedWith
 
 
-def _trained_with(model: DescriptorModel, section: str) -> dict:
-    """The ``section`` (``"layer"``, ``"loss"``) of the training config in the model's metadata."""
-    return dict(getattr(model, "meta", {}).get("config", {}).get(section, {}) or {})
+def trained_with(model: DescriptorModel) -> TrainedWith:
+    """What ``model`` was trained with (its checkpoint's record), or the training defaults if unknown."""
+    return getattr(model, "trained_with", None) or TrainedWith()
 
 
 def training_layer(model: DescriptorModel) -> tuple[CommutativeFMapLayer, int]:
-    """The bidirectional layer (and its ``k``) the model was trained with, from its metadata."""
-    lc = dict(k=30, w_desc=0.1, w_lap=1e-3, w_comm=1.0, w_orient=1.0, solver="auto")
-    lc.update(_trained_with(model, "layer"))
-    layer = CommutativeFMapLayer(w_desc=lc["w_desc"], w_lap=lc["w_lap"], w_comm=lc["w_comm"],
-                                 w_orient=lc.get("w_orient", 0.0), bidirectional=True, solver=lc["solver"])
-    return layer, int(lc["k"])
+    """The bidirectional layer (and its ``k``) the model was trained with: its energy and solver, as recorded."""
+    setup = trained_with(model)
+    return CommutativeFMapLayer(setup.energy, setup.solver, bidirectional=True), setup.k
 
 
 def training_objective(model: DescriptorModel) -> UnsupervisedObjective:
     """The objective the model was trained with, less its ground-truth terms (adaptation has none).
 
-    Read from the ``loss`` section of the training config in the model's metadata: every
-    unsupervised weight, the orientation loss included, as trained; the defaults for a model
-    saved without one.
+    Every unsupervised weight as recorded in the checkpoint, the orientation loss included; the
+    defaults for a model without a record.
 
     Raises:
-        CheckpointError: the section names a loss term this version does not know.
+        CheckpointError: the record names a loss term this version does not know.
     """
-    settings = {k: v for k, v in _trained_with(model, "loss").items() if k not in SUPERVISED_KEYS}
+    settings = {k: v for k, v in trained_with(model).objective.items() if k not in SUPERVISED_KEYS}
     known = inspect.signature(UnsupervisedObjective).parameters
     unknown = sorted(set(settings) - set(known))
     if unknown:
@@ -82,7 +78,7 @@ def adapt(model: DescriptorModel, mesh_x: TriangleMesh, mesh_y: TriangleMesh, ba
     bar = tqdm(range(steps), desc="adapting", unit="step", disable=None if progress is None else not progress)
     for _ in bar:
         feat_x, feat_y = tuned(ops_x), tuned(ops_y)
-        C_xy, C_yx = layer(feat_x, feat_y, bx, by, mesh_x=mesh_x, mesh_y=mesh_y)
+        C_xy, C_yx, _ = layer(feat_x, feat_y, bx, by, mesh_x=mesh_x, mesh_y=mesh_y)
         loss, _ = objective(C_xy, C_yx, feat_x, feat_y, bx, by, mesh_x.faces, mesh_y.faces)
         opt.zero_grad(set_to_none=True)
         loss.backward()

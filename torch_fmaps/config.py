@@ -10,6 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from .errors import ShapeError
+from .fmap.config import MATCHING_ENERGY, EnergyConfig, SolverConfig
+
 #: Several connected components: match the largest (the others get their nearest vertex's match) or refuse.
 ComponentsPolicy = Literal["largest", "error"]
 #: Edges with more than two faces: repair, refuse, or keep them (for the robust Laplacian).
@@ -30,7 +33,11 @@ class MatchConfig:
         k: basis size of the commutativity solve.
         k_final: basis size after ZoomOut (``zoomout=False`` keeps ``k``).
         n_descriptors: WKS energies (the paper's 100).
-        w_desc, w_lap, w_comm, w_orient: layer weights (normalised: only ratios matter).
+        energy: the layer's energy (:class:`~torch_fmaps.fmap.config.EnergyConfig`; weights
+            normalised: only ratios matter), :data:`~torch_fmaps.fmap.config.MATCHING_ENERGY`:
+            the paper's terms and orientation operators at weight 1.
+        solver: how the layer solves it (:class:`~torch_fmaps.fmap.config.SolverConfig`); its
+            ``dtype`` is left ``None``: ``solve_dtype`` picks it per descriptor.
         zoomout: refine with ZoomOut.
         zoomout_step: basis functions added per ZoomOut iteration.
         zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
@@ -78,10 +85,8 @@ class MatchConfig:
     k: int = 100
     k_final: int = 150
     n_descriptors: int = 100
-    w_desc: float = 0.1
-    w_lap: float = 1e-3
-    w_comm: float = 1.0
-    w_orient: float = 1.0
+    energy: EnergyConfig = MATCHING_ENERGY
+    solver: SolverConfig = SolverConfig()
     zoomout: bool = True
     zoomout_step: int = 1
     zoomout_samples: int = 1000
@@ -96,3 +101,12 @@ class MatchConfig:
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 10000
     concurrent_stages: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.energy, EnergyConfig) or not isinstance(self.solver, SolverConfig):
+            raise ShapeError(f"MatchConfig.energy and .solver must be an EnergyConfig and a SolverConfig "
+                             f"(torch_fmaps.fmap.config), got {type(self.energy).__name__} and "
+                             f"{type(self.solver).__name__}.")
+        if self.solver.dtype is not None:
+            raise ShapeError(f"MatchConfig.solver.dtype is chosen per descriptor by solve_dtype; set "
+                             f"solve_dtype={self.solver.dtype!r} instead.")

@@ -17,7 +17,7 @@ import torch
 
 from .descriptors import wks
 from .errors import ShapeError
-from .fmap import CommutativeFMapLayer
+from .fmap.functional import commutative_fmap
 from .mesh import TriangleMesh
 from .adapt import adapt
 from .nn.model import DescriptorModel, load_default_model
@@ -204,12 +204,11 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
     t = timer.lap("descriptors", t)
 
     learned = isinstance(descriptor, DescriptorModel)
-    solve_dtype = torch.float32 if cfg.solve_dtype == "float32" or (cfg.solve_dtype == "auto" and learned) \
+    dtype = torch.float32 if cfg.solve_dtype == "float32" or (cfg.solve_dtype == "auto" and learned) \
         else torch.float64
-    layer = CommutativeFMapLayer(w_desc=cfg.w_desc, w_lap=cfg.w_lap, w_comm=cfg.w_comm,
-                                 w_orient=cfg.w_orient, compute_dtype=solve_dtype)
-    with torch.no_grad():
-        C_init = layer(feat_x.double(), feat_y.double(), small_x, small_y, mesh_x=mesh_x, mesh_y=mesh_y)
+    with torch.no_grad():  # the system is built in the features' dtype, so they are cast to the solve's
+        C_init = commutative_fmap(feat_x.to(dtype), feat_y.to(dtype), small_x, small_y, energy=cfg.energy,
+                                  solver=cfg.solver, mesh_x=mesh_x, mesh_y=mesh_y).C_xy.to(torch.float64)
     timer.lap("solve", t)
     return _CandidateMap(C_init, None, None, None)
 

@@ -43,7 +43,7 @@ from torch_fmaps.errors import CheckpointError
 from torch_fmaps.fmap import CommutativeFMapLayer
 from torch_fmaps.losses import SUPERVISED_KEYS, SupervisedObjective, UnsupervisedObjective
 from torch_fmaps.metrics import geodesic_errors, side_swap_rate
-from torch_fmaps.nn.model import DescriptorModel, ModelConfig
+from torch_fmaps.nn.model import DescriptorModel, ModelConfig, TrainedWith
 from torch_fmaps.pointwise import fmap_to_p2p
 from torch_fmaps.synthetic import PairConfig
 from torch_fmaps.synthetic.dataset import SyntheticPairDataset
@@ -119,10 +119,10 @@ def Objective(cfg: dict[str, Any]) -> UnsupervisedObjective | SupervisedObjectiv
 
 
 def make_layer(cfg: dict[str, Any]) -> CommutativeFMapLayer:
-    lc = cfg["layer"]
-    return CommutativeFMapLayer(w_desc=lc["w_desc"], w_lap=lc["w_lap"], w_comm=lc["w_comm"],
-                                w_orient=lc.get("w_orient", 0.0), bidirectional=True,
-                                solver=lc.get("solver", "auto"))
+    """The bidirectional layer of the config's ``layer`` section (``k``, ``solver`` and EnergyConfig
+    fields; the missing ones are the matching pipeline's, torch_fmaps.fmap.MATCHING_ENERGY)."""
+    setup = TrainedWith.from_training_config(cfg)
+    return CommutativeFMapLayer(setup.energy, setup.solver, bidirectional=True)
 
 
 # ------------------------------------------------------------------ state
@@ -168,7 +168,7 @@ def pair_step(item: dict[str, Any], pair_model: torch.nn.Module, layer: Commutat
     feat_x, feat_y = pair_model(ops_x, ops_y)
     bx = item["basis_x"].truncate(k_fmap).to(dtype=feat_x.dtype)
     by = item["basis_y"].truncate(k_fmap).to(dtype=feat_x.dtype)
-    C_xy, C_yx = layer(feat_x, feat_y, bx, by, mesh_x=item["x"], mesh_y=item["y"])
+    C_xy, C_yx, _ = layer(feat_x, feat_y, bx, by, mesh_x=item["x"], mesh_y=item["y"])
     supervised = {"p2p_yx": item["p2p_yx"]} if isinstance(objective, SupervisedObjective) else {}
     loss, terms = objective(C_xy, C_yx, feat_x, feat_y, bx, by, item["x"].faces, item["y"].faces, **supervised)
     return loss, terms, C_xy.detach()
@@ -197,7 +197,7 @@ def validation_map(item: dict[str, Any], model: DescriptorModel, layer: Commutat
     ops_y = model.operators(item["y"], item["basis_y"], cache_dir)
     feat_x, feat_y = model(ops_x), model(ops_y)
     bx, by = item["basis_x"].truncate(k_fmap), item["basis_y"].truncate(k_fmap)
-    C_xy, _ = layer(feat_x.double(), feat_y.double(), bx, by, mesh_x=item["x"], mesh_y=item["y"])
+    C_xy = layer(feat_x.double(), feat_y.double(), bx, by, mesh_x=item["x"], mesh_y=item["y"]).C_xy
     return fmap_to_p2p(C_xy, bx, by)
 
 
@@ -337,6 +337,7 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
     val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
 
     model = DescriptorModel(ModelConfig(**cfg["model"]))
+    model.trained_with = TrainedWith.from_training_config(cfg)  # saved with every checkpoint, read by adapt
     optimiser = torch.optim.Adam(model.parameters(), lr=float(tc["lr"]))
     history: list[dict] = []
     start = 0

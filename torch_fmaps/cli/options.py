@@ -48,7 +48,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
         raise FlagError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {k_final}{default}; "
                         f"give --k-final {args.k} or more, or --no-zoomout.")
     return replace(d, k=args.k, k_final=args.k if args.no_zoomout else k_final, zoomout=not args.no_zoomout,
-                   w_orient=args.w_orient, adapt_steps=args.adapt,
+                   energy=replace(d.energy, w_orient=args.w_orient), adapt_steps=args.adapt,
                    zoomout_samples=d.zoomout_samples if args.zoomout_samples is None else args.zoomout_samples,
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, components=args.components,

@@ -50,8 +50,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-relative-scale", action="store_true",
                    help="scale both shapes by X's factor instead of each to unit area (for shapes known "
                         "to share units)")
-    p.add_argument("--w-orient", type=float, default=d.w_orient,
-                   help=f"orientation term weight, 0 = off (default {d.w_orient})")
+    p.add_argument("--w-orient", type=float, default=d.energy.w_orient,
+                   help=f"orientation term weight, 0 = off (default {d.energy.w_orient})")
     p.add_argument("--cache", default=None,
                    help="cache directory for eigenbases and geodesics (default $TORCH_FMAPS_CACHE)")
     p.add_argument("--threads", type=int, default=None,

@@ -6,7 +6,7 @@ For ``C_xy`` ``(k_y, k_x)`` (functions on x to functions on y)::
            + ε ‖C‖²
 
 ``A_x = Φ_x⁺ F`` ``(k_x, P)`` and ``B_y = Φ_y⁺ G`` ``(k_y, P)`` are the projected descriptors.
-The Laplacian mask ``M`` is ``(μ_i − λ_j)²`` for ``laplacian="squared"`` (so the term is
+The Laplacian mask ``M`` is ``(μ_i − λ_j)²`` for ``laplacian_term="squared"`` (so the term is
 ``‖Δ_y C − C Δ_x‖²``, the paper's) or ``|r(μ_i) − r(λ_j)|²`` with the resolvent
 ``r(λ) = (λ^γ − i)⁻¹`` of the eigenvalues divided by the larger of the two largest
 (``"resolvent"``, Ren et al. 2019: bounded, so the term does not grow with ``k``). An operator
@@ -41,14 +41,16 @@ effective weights (it puts ½ before every term).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import Sequence, Union
 
 import torch
 
 from ..errors import ShapeError
+from .config import LaplacianTerm
 from .system import QuadraticSystem
 
-LaplacianKind = Literal["squared", "resolvent"]
+#: A raw weight: a float, or a 0-dim tensor that receives gradients (learnable weights).
+Weight = Union[float, torch.Tensor]
 
 
 @dataclass(frozen=True)
@@ -58,14 +60,14 @@ class OperatorFamily:
     Attributes:
         ops_x: ``(B, P, k_x, k_x)`` operators on the source shape.
         ops_y: ``(B, P, k_y, k_y)`` the corresponding operators on the target.
-        weight: the family's weight ``w`` (before normalisation).
+        weight: the family's weight ``w`` (before normalisation; a float or a 0-dim tensor).
         symmetric: every ``X_p``, ``Y_p`` is symmetric (halves the cross-term cost).
         name: label used in messages and energy breakdowns.
     """
 
     ops_x: torch.Tensor
     ops_y: torch.Tensor
-    weight: float
+    weight: Weight
     symmetric: bool
     name: str = "ops"
 
@@ -89,10 +91,10 @@ class EnergyTerms:
         desc_y: ``(B, k_y, P)`` projected target descriptors ``B``.
         evals_x: ``(B, k_x)`` source eigenvalues.
         evals_y: ``(B, k_y)`` target eigenvalues.
-        w_desc: descriptor-preservation weight.
+        w_desc: descriptor-preservation weight (a float or a 0-dim tensor, as every weight).
         w_lap: Laplacian-commutativity weight.
         families: operator families (multiplicative, orientation, ...).
-        laplacian: ``"squared"`` or ``"resolvent"``.
+        laplacian_term: ``"squared"`` or ``"resolvent"``.
         gamma: resolvent exponent ``γ`` in ``(0, 1]``.
     """
 
@@ -100,10 +102,10 @@ class EnergyTerms:
     desc_y: torch.Tensor
     evals_x: torch.Tensor
     evals_y: torch.Tensor
-    w_desc: float
-    w_lap: float
+    w_desc: Weight
+    w_lap: Weight
     families: Sequence[OperatorFamily] = field(default_factory=tuple)
-    laplacian: LaplacianKind = "squared"
+    laplacian_term: LaplacianTerm = "squared"
     gamma: float = 0.5
 
     def __post_init__(self) -> None:
@@ -118,13 +120,13 @@ class EnergyTerms:
                 raise ShapeError(f"operator family {fam.name!r} is for (B, k_x, k_y) = "
                                  f"({fam.ops_x.shape[0]}, {fam.ops_x.shape[-1]}, "
                                  f"{fam.ops_y.shape[-1]}) but the descriptors for ({B}, {kx}, {ky}).")
-        if self.laplacian not in ("squared", "resolvent"):
-            raise ShapeError(f"laplacian must be 'squared' or 'resolvent', got {self.laplacian!r}.")
+        if self.laplacian_term not in ("squared", "resolvent"):
+            raise ShapeError(f"laplacian_term must be 'squared' or 'resolvent', got {self.laplacian_term!r}.")
 
     def swapped(self) -> "EnergyTerms":
         """The terms of the opposite direction (``C_yx``)."""
         return EnergyTerms(self.desc_y, self.desc_x, self.evals_y, self.evals_x, self.w_desc,
-                           self.w_lap, tuple(f.swapped() for f in self.families), self.laplacian,
+                           self.w_lap, tuple(f.swapped() for f in self.families), self.laplacian_term,
                            self.gamma)
 
 
@@ -138,7 +140,7 @@ class Weights:
 
 
 # ---------------------------------------------------------------- Laplacian masks
-def laplacian_mask_parts(evals_x: torch.Tensor, evals_y: torch.Tensor, kind: LaplacianKind,
+def laplacian_mask_parts(evals_x: torch.Tensor, evals_y: torch.Tensor, kind: LaplacianTerm,
                          gamma: float = 0.5) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Split the mask ``M`` ``(B, k_y, k_x)`` as ``M = a_i + b_j + rest_ij``.
 
@@ -156,7 +158,7 @@ def laplacian_mask_parts(evals_x: torch.Tensor, evals_y: torch.Tensor, kind: Lap
         re_y, im_y = _resolvent(evals_y.abs() / scale, gamma)
         rest = -2.0 * (re_y[:, :, None] * re_x[:, None, :] + im_y[:, :, None] * im_x[:, None, :])
         return re_y.square() + im_y.square(), re_x.square() + im_x.square(), rest
-    raise ShapeError(f"laplacian must be 'squared' or 'resolvent', got {kind!r}.")
+    raise ShapeError(f"laplacian_term must be 'squared' or 'resolvent', got {kind!r}.")
 
 
 def _resolvent(lam: torch.Tensor, gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -166,7 +168,7 @@ def _resolvent(lam: torch.Tensor, gamma: float) -> tuple[torch.Tensor, torch.Ten
     return lg / den, 1.0 / den
 
 
-def laplacian_mask(evals_x: torch.Tensor, evals_y: torch.Tensor, kind: LaplacianKind,
+def laplacian_mask(evals_x: torch.Tensor, evals_y: torch.Tensor, kind: LaplacianTerm,
                    gamma: float = 0.5) -> torch.Tensor:
     """The full mask ``M`` ``(B, k_y, k_x)`` of the Laplacian term ``Σ M_ij C_ij²``."""
     a, b, rest = laplacian_mask_parts(evals_x, evals_y, kind, gamma)
@@ -197,7 +199,7 @@ def term_scales(terms: EnergyTerms) -> tuple[torch.Tensor, torch.Tensor, tuple[t
     m = min(kx, ky)
     p_eff = (0.5 * (effective_channels(A) + effective_channels(Bd))).clamp_min(1e-12)
     tau_desc = _guard(m * A[:, 1:].square().sum((1, 2)) / kx / p_eff)
-    mask = laplacian_mask(terms.evals_x, terms.evals_y, terms.laplacian, terms.gamma)
+    mask = laplacian_mask(terms.evals_x, terms.evals_y, terms.laplacian_term, terms.gamma)
     tau_lap = _guard(m * mask.sum((1, 2)) / (kx * ky))
     taus = []
     for fam in terms.families:
@@ -216,17 +218,22 @@ def normalised_weights(terms: EnergyTerms, normalise: bool = True) -> Weights:
     ref = terms.desc_x
     B = ref.shape[0]
     raw = [terms.w_desc, terms.w_lap] + [f.weight for f in terms.families]
-    if any(w < 0 for w in raw):
-        raise ShapeError(f"energy weights must be non-negative, got {raw}.")
+    if any(weight_value(w) < 0 for w in raw):
+        raise ShapeError(f"energy weights must be non-negative, got {[weight_value(w) for w in raw]}.")
     if not normalise:
-        full = [ref.new_full((B,), float(w)) for w in raw]
+        full = [w.to(ref).expand(B) if torch.is_tensor(w) else ref.new_full((B,), float(w)) for w in raw]
         return Weights(full[0], full[1], tuple(full[2:]))
     total = sum(raw)
-    if total <= 0:
+    if weight_value(total) <= 0:
         raise ShapeError("at least one energy weight must be positive.")
     tau_desc, tau_lap, tau_fam = term_scales(terms)
     return Weights(terms.w_desc / total / tau_desc, terms.w_lap / total / tau_lap,
                    tuple(f.weight / total / t for f, t in zip(terms.families, tau_fam)))
+
+
+def weight_value(w: Weight) -> float:
+    """A raw weight's value as a float (a tensor's detached)."""
+    return float(w.detach()) if torch.is_tensor(w) else float(w)
 
 
 # ---------------------------------------------------------------- energy and system
@@ -241,7 +248,7 @@ def energy(C: torch.Tensor, terms: EnergyTerms, weights: Weights, ridge: torch.T
         ridge: ``ε`` ``(B,)`` or scalar.
     """
     e = weights.desc * (C @ terms.desc_x - terms.desc_y).square().sum((1, 2))
-    mask = laplacian_mask(terms.evals_x, terms.evals_y, terms.laplacian, terms.gamma)
+    mask = laplacian_mask(terms.evals_x, terms.evals_y, terms.laplacian_term, terms.gamma)
     e = e + weights.lap * (mask * C.square()).sum((1, 2))
     for fam, w in zip(terms.families, weights.families):
         diff = C[:, None] @ fam.ops_x - fam.ops_y @ C[:, None]
@@ -272,7 +279,7 @@ def build_system(terms: EnergyTerms, weights: Weights, eps: float | None = None
     A, Bd = terms.desc_x, terms.desc_y
     kx, ky = A.shape[1], Bd.shape[1]
     wd = weights.desc[:, None, None]
-    a, b, rest = laplacian_mask_parts(terms.evals_x, terms.evals_y, terms.laplacian, terms.gamma)
+    a, b, rest = laplacian_mask_parts(terms.evals_x, terms.evals_y, terms.laplacian_term, terms.gamma)
     wl = weights.lap[:, None]
     S_x = wd * (A @ A.transpose(1, 2)) + torch.diag_embed(wl * b)
     S_y = torch.diag_embed(wl * a)

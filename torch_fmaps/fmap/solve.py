@@ -8,10 +8,9 @@ import torch
 
 from ..errors import TorchFmapsError
 from .cg import CGSolve
+from .config import SolverKind
 from .dense import DenseSolve
 from .system import QuadraticSystem
-
-SolverKind = Literal["auto", "dense", "cg"]
 
 #: ``auto`` uses the dense solver up to this many unknowns ``k_y k_x`` (see :func:`choose_solver`).
 DENSE_MAX_UNKNOWNS = 900

@@ -1,15 +1,18 @@
 """A learned descriptor model: WKS (or xyz) in, DiffusionNet, descriptors out; saved with its settings.
 
 :class:`DescriptorModel` is what training produces and what ``torch-fmaps match`` loads. A
-checkpoint is a dict ``{"format", "version", "config", "state_dict", "meta"}``; loading checks all
-of them and raises :class:`~torch_fmaps.errors.CheckpointError` naming the problem.
+checkpoint is a dict ``{"format", "version", "config", "state_dict", "trained_with", "meta"}``;
+loading checks all of them and raises :class:`~torch_fmaps.errors.CheckpointError` naming the
+problem. Version 2 added ``trained_with`` (:class:`TrainedWith`: the layer's energy, basis size and
+solver, and the objective, as typed fields); version 1 files are read, with ``trained_with``
+recovered from their untyped training configuration in ``meta``.
 """
 
 from __future__ import annotations
 
 import io
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,14 +22,17 @@ from torch import nn
 
 from .._io import atomic_write
 from ..descriptors import wks
-from ..errors import CheckpointError, MeshError
+from ..errors import CheckpointError, MeshError, ShapeError
+from ..fmap.config import MATCHING_ENERGY, EnergyConfig, SolverConfig
 from ..geometry import random_rotation as draw_rotation
 from ..mesh import TriangleMesh
 from ..spectral import DiffusionOperators, SpectralBasis, prepare_operators
 from .diffusion_net import DiffusionNet
 
 CHECKPOINT_FORMAT = "torch_fmaps.descriptor_model"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
+#: Versions :meth:`DescriptorModel.from_checkpoint` reads.
+READABLE_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -67,6 +73,46 @@ class ModelConfig:
         return self.n_wks if self.inputs == "wks" else 3
 
 
+@dataclass(frozen=True)
+class TrainedWith:
+    """What a model was trained with, as test-time adaptation needs it (stored in its checkpoint).
+
+    Attributes:
+        energy: the functional-map layer's energy in the training graph.
+        k: the layer's basis size in training.
+        solver: the layer's solver settings.
+        objective: the loss weights (:class:`~torch_fmaps.losses.UnsupervisedObjective`'s and,
+            for supervised training, the ground-truth terms' keyword arguments).
+    """
+
+    energy: EnergyConfig = MATCHING_ENERGY
+    k: int = 30
+    solver: SolverConfig = SolverConfig()
+    objective: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"energy": self.energy.as_dict(), "k": self.k, "solver": asdict(self.solver),
+                "objective": dict(self.objective)}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "TrainedWith":
+        """The inverse of :meth:`as_dict` (raises ``ShapeError``/``TypeError``/``KeyError`` on bad fields)."""
+        objective = {str(k): float(v) for k, v in dict(values["objective"]).items()}
+        return cls(EnergyConfig.from_dict(dict(values["energy"])), int(values["k"]),
+                   SolverConfig(**dict(values["solver"])), objective)
+
+    @classmethod
+    def from_training_config(cls, config: dict[str, Any]) -> "TrainedWith":
+        """From a train/ configuration's ``layer`` and ``loss`` sections (missing keys: defaults).
+
+        The ``layer`` section holds ``k``, ``solver`` and :class:`EnergyConfig` fields.
+        """
+        layer = dict(config.get("layer") or {})
+        k, solver = int(layer.pop("k", 30)), SolverConfig(solver=layer.pop("solver", "auto"))
+        energy = EnergyConfig.from_dict({**MATCHING_ENERGY.as_dict(), **layer}, "the training config's layer section")
+        return cls(energy, k, solver, {str(n): float(v) for n, v in dict(config.get("loss") or {}).items()})
+
+
 INPUTS = ("wks", "xyz")
 AUGMENTATIONS = ("so3", "x", "y", "z", "none")
 
@@ -90,6 +136,9 @@ class DescriptorModel(nn.Module):
     def __init__(self, config: ModelConfig = ModelConfig()):
         super().__init__()
         self.config = config
+        #: What the model was trained with (written by train/, read by adaptation); None: unknown.
+        self.trained_with: TrainedWith | None = None
+        self.meta: dict[str, Any] = {}
         self.net = DiffusionNet(config.in_channels, config.out_channels, width=config.width,
                                 n_blocks=config.n_blocks, dropout=config.dropout)
 
@@ -128,8 +177,9 @@ class DescriptorModel(nn.Module):
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self, meta: dict[str, Any] | None = None) -> dict[str, Any]:
-        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                "config": asdict(self.config), "state_dict": self.state_dict(), "meta": dict(meta or {})}
+        trained = None if self.trained_with is None else self.trained_with.as_dict()
+        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": asdict(self.config),
+                "state_dict": self.state_dict(), "trained_with": trained, "meta": dict(meta or {})}
 
     def save(self, path: str | os.PathLike, meta: dict[str, Any] | None = None) -> Path:
         """Write the model atomically (a crash leaves the previous file intact)."""
@@ -149,9 +199,10 @@ class DescriptorModel(nn.Module):
             raise CheckpointError(f"{source}: not a torch_fmaps descriptor model (format "
                                   f"{payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r}); "
                                   "save models with DescriptorModel.save.")
-        if payload.get("version") != CHECKPOINT_VERSION:
-            raise CheckpointError(f"{source}: checkpoint version {payload.get('version')} but this "
-                                  f"torch_fmaps reads version {CHECKPOINT_VERSION}; retrain or use the "
+        version = payload.get("version")
+        if version not in READABLE_VERSIONS:
+            raise CheckpointError(f"{source}: checkpoint version {version} but this torch_fmaps reads "
+                                  f"versions {', '.join(map(str, READABLE_VERSIONS))}; retrain or use the "
                                   "torch_fmaps release that wrote it.")
         try:
             model = cls(ModelConfig(**payload["config"]))
@@ -161,6 +212,16 @@ class DescriptorModel(nn.Module):
                                   f"({type(exc).__name__}: {str(exc)[:200]}); the file is corrupt or "
                                   "from another model.") from None
         model.meta = payload.get("meta", {})
+        try:
+            if version == 1:  # the untyped training configuration, if the file has one
+                config = model.meta.get("config") if isinstance(model.meta, dict) else None
+                model.trained_with = TrainedWith.from_training_config(config) if isinstance(config, dict) else None
+            elif payload.get("trained_with") is not None:
+                model.trained_with = TrainedWith.from_dict(payload["trained_with"])
+        except (ShapeError, TypeError, KeyError, ValueError, AttributeError) as exc:
+            raise CheckpointError(f"{source}: the checkpoint's record of its training layer and objective "
+                                  f"does not fit this torch_fmaps ({type(exc).__name__}: {str(exc)[:200]}); "
+                                  "update torch_fmaps, or adapt with an explicit objective.") from None
         return model
 
     @classmethod

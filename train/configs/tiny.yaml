@@ -16,6 +16,7 @@ layer:
   w_desc: 0.1
   w_lap: 0.001
   w_comm: 1.0
+  w_orient: 0.0            # a missing weight is MATCHING_ENERGY's (w_orient 1); off here for speed
   solver: dense
 loss:
   orthogonality: 1.0
