@@ -245,3 +245,22 @@ def test_fast_off_reader_matches_trimesh(tmp_path):
     with pytest.raises(MeshError, match="truncated OFF file: header declares 2 faces, file has 1"):
         _read_ascii_off(short)  # refused before trimesh, which would read one face
     assert TriangleMesh.load(quad).n_faces == 2  # trimesh triangulates the quad
+
+
+def test_face_geometry_is_cached_until_the_tensors_change():
+    import copy
+    import pickle
+
+    mesh = TriangleMesh(torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]),
+                        torch.tensor([[0, 1, 2], [0, 3, 1]]))
+    first = mesh.face_areas()
+    assert mesh._cross_and_norm()[0] is mesh._cross_and_norm()[0]  # computed once
+    assert mesh.area == pytest.approx(1.0)
+    mesh.verts.mul_(2.0)  # in place: the cache is stale and must not be used
+    assert mesh.area == pytest.approx(4.0) and torch.allclose(mesh.face_areas(), 4 * first)
+    stale = TriangleMesh(mesh.verts.clone(), mesh.faces)
+    stale.face_areas()
+    stale.verts.mul_(0.5)
+    for copied in (copy.deepcopy(stale), pickle.loads(pickle.dumps(stale))):
+        assert copied.area == pytest.approx(1.0)  # recomputed from the copy's own vertices
+    assert torch.allclose(mesh.face_normals()[0], torch.tensor([0.0, 0, 1], dtype=torch.float64))

@@ -172,11 +172,16 @@ class TriangleMesh:
         verts: ``(n, 3)`` float64 vertex positions.
         faces: ``(m, 3)`` int64 vertex indices, 0-based.
         name: optional label (the file stem when loaded), used in error messages.
+
+    The face geometry (areas, normals) is computed once per mesh and kept while neither tensor
+    is modified in place (the cache is keyed by their version counters): a match asks for the
+    areas five times.
     """
 
     verts: torch.Tensor
     faces: torch.Tensor
     name: str = field(default="mesh", compare=False)
+    _face_cross: tuple = field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         verts = torch.as_tensor(self.verts, dtype=torch.float64)
@@ -264,19 +269,27 @@ class TriangleMesh:
     def n_faces(self) -> int:
         return int(self.faces.shape[0])
 
+    def __getstate__(self) -> dict:
+        # the cache is keyed by version counters, which restart in a copy: copies recompute it
+        return {**self.__dict__, "_face_cross": ()}
+
+    def _cross_and_norm(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(m, 3)`` edge cross products and ``(m,)`` their norms (twice the areas), cached."""
+        key = (self.verts._version, self.faces._version)
+        if not self._face_cross or self._face_cross[0] != key:
+            v, f = self.verts, self.faces
+            cross = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
+            object.__setattr__(self, "_face_cross", (key, cross, torch.linalg.norm(cross, dim=1)))
+        return self._face_cross[1], self._face_cross[2]
+
     def face_areas(self) -> torch.Tensor:
         """``(m,)`` triangle areas."""
-        v = self.verts
-        f = self.faces
-        cross = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
-        return 0.5 * torch.linalg.norm(cross, dim=1)
+        return 0.5 * self._cross_and_norm()[1]
 
     def face_normals(self) -> torch.Tensor:
         """``(m, 3)`` unit face normals (orientation from the face winding)."""
-        v = self.verts
-        f = self.faces
-        cross = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
-        return cross / torch.linalg.norm(cross, dim=1, keepdim=True).clamp_min(1e-300)
+        cross, norm = self._cross_and_norm()
+        return cross / norm[:, None].clamp_min(1e-300)
 
     @property
     def area(self) -> float:
