@@ -264,3 +264,16 @@ def test_face_geometry_is_cached_until_the_tensors_change():
     for copied in (copy.deepcopy(stale), pickle.loads(pickle.dumps(stale))):
         assert copied.area == pytest.approx(1.0)  # recomputed from the copy's own vertices
     assert torch.allclose(mesh.face_normals()[0], torch.tensor([0.0, 0, 1], dtype=torch.float64))
+
+
+def test_vertex_normals_point_out_of_a_sphere_and_agree_with_the_numpy_ones():
+    from torch_fmaps.geometry import vertex_normals
+
+    sphere = icosphere(2)
+    normals = sphere.vertex_normals()
+    radial = sphere.verts / sphere.verts.norm(dim=1, keepdim=True)
+    assert float((normals * radial).sum(1).min()) > 0.99  # outward, unit length
+    assert torch.allclose(normals.norm(dim=1), torch.ones(sphere.n_verts, dtype=torch.float64))
+    raw = sphere.vertex_normals(unit=False)  # each face's cross product (twice its area) at its 3 corners
+    assert float(raw.norm(dim=1).sum()) == pytest.approx(6 * sphere.area, rel=0.02)  # nearly parallel
+    assert np.allclose(vertex_normals(sphere.verts.numpy(), sphere.faces.numpy()), normals.numpy(), atol=1e-12)

@@ -42,17 +42,6 @@ DEFAULT_K_LAPLACIAN = 30
 DEFAULT_W_ISOMETRY = 2.0
 
 
-def _vertex_normals(mesh: TriangleMesh) -> torch.Tensor:
-    """``(n, 3)`` area-weighted vertex normals (not normalised; the winding sets the side)."""
-    f = mesh.faces
-    v = mesh.verts
-    cross = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
-    normals = torch.zeros_like(v)
-    for c in range(3):
-        normals.index_add_(0, f[:, c], cross)
-    return normals
-
-
 @dataclass(frozen=True)
 class MapScores:
     """Ground-truth-free scores of one map ``y → x``.
@@ -104,7 +93,7 @@ class MapScorer:
         self._phi_pinv = (self._phi * basis_y.mass.double()[:, None]).T  # (k_smooth, n_y)
         scale = mesh_x.area ** -0.5  # positions in units of sqrt(area): scale-free cross products
         self._verts_x = (mesh_x.verts - mesh_x.verts.mean(0)) * scale
-        self._normals_x = _vertex_normals(mesh_x)
+        self._normals_x = mesh_x.vertex_normals(unit=False)  # area-weighted; the winding sets the side
         self._area_x = torch.zeros(mesh_x.n_verts, dtype=torch.float64)
         fa_x = mesh_x.face_areas()
         for c in range(3):
