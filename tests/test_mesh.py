@@ -266,14 +266,15 @@ def test_face_geometry_is_cached_until_the_tensors_change():
     assert torch.allclose(mesh.face_normals()[0], torch.tensor([0.0, 0, 1], dtype=torch.float64))
 
 
-def test_vertex_normals_point_out_of_a_sphere_and_agree_with_the_numpy_ones():
+def test_vertex_normals_point_out_of_a_sphere():
     from torch_fmaps.geometry import vertex_normals
 
     sphere = icosphere(2)
-    normals = sphere.vertex_normals()
-    radial = sphere.verts / sphere.verts.norm(dim=1, keepdim=True)
+    verts, faces = sphere.verts.numpy(), sphere.faces.numpy()
+    normals = vertex_normals(verts, faces)
+    radial = verts / np.linalg.norm(verts, axis=1, keepdims=True)
     assert float((normals * radial).sum(1).min()) > 0.99  # outward, unit length
-    assert torch.allclose(normals.norm(dim=1), torch.ones(sphere.n_verts, dtype=torch.float64))
-    raw = sphere.vertex_normals(unit=False)  # each face's cross product (twice its area) at its 3 corners
-    assert float(raw.norm(dim=1).sum()) == pytest.approx(6 * sphere.area, rel=0.02)  # nearly parallel
-    assert np.allclose(vertex_normals(sphere.verts.numpy(), sphere.faces.numpy()), normals.numpy(), atol=1e-12)
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1.0)
+    raw = vertex_normals(verts, faces, unit=False)  # each face's cross product (twice its area) at its 3 corners
+    assert float(np.linalg.norm(raw, axis=1).sum()) == pytest.approx(6 * sphere.area, rel=0.02)  # nearly parallel
+    assert np.allclose(raw / np.linalg.norm(raw, axis=1, keepdims=True), normals, atol=1e-12)

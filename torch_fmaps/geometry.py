@@ -16,13 +16,14 @@ def surface_area(verts: np.ndarray, faces: np.ndarray) -> float:
     return 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
 
 
-def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """``(n, 3)`` area-weighted unit vertex normals."""
+def vertex_normals(verts: np.ndarray, faces: np.ndarray, unit: bool = True) -> np.ndarray:
+    """``(n, 3)`` area-weighted vertex normals (each face's cross product summed at its corners),
+    unit length unless ``unit=False``; the face winding sets the side."""
     face_n = face_cross(verts, faces)
     normals = np.zeros_like(verts)
     for c in range(3):
         np.add.at(normals, faces[:, c], face_n)
-    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30) if unit else normals
 
 
 def face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

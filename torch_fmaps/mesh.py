@@ -291,15 +291,6 @@ class TriangleMesh:
         cross, norm = self._cross_and_norm()
         return cross / norm[:, None].clamp_min(1e-300)
 
-    def vertex_normals(self, unit: bool = True) -> torch.Tensor:
-        """``(n, 3)`` area-weighted vertex normals (sums of the adjacent faces' cross products),
-        unit length unless ``unit=False``; the face winding sets the side."""
-        cross = self._cross_and_norm()[0]
-        normals = torch.zeros_like(self.verts)
-        for c in range(3):
-            normals.index_add_(0, self.faces[:, c], cross)
-        return normals / normals.norm(dim=1, keepdim=True).clamp_min(1e-30) if unit else normals
-
     @property
     def area(self) -> float:
         """Total surface area."""

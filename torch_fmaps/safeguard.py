@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import torch
 
 from .errors import ShapeError
+from .geometry import vertex_normals
 from .mesh import TriangleMesh
 from .pointwise import p2p_to_fmap
 from .spectral import SpectralBasis
@@ -93,7 +94,8 @@ class MapScorer:
         self._phi_pinv = (self._phi * basis_y.mass.double()[:, None]).T  # (k_smooth, n_y)
         scale = mesh_x.area ** -0.5  # positions in units of sqrt(area): scale-free cross products
         self._verts_x = (mesh_x.verts - mesh_x.verts.mean(0)) * scale
-        self._normals_x = mesh_x.vertex_normals(unit=False)  # area-weighted; the winding sets the side
+        # area-weighted and not unit length, as the scores were measured (their length enters the smoothing)
+        self._normals_x = torch.from_numpy(vertex_normals(mesh_x.verts.numpy(), mesh_x.faces.numpy(), unit=False))
         self._area_x = torch.zeros(mesh_x.n_verts, dtype=torch.float64)
         fa_x = mesh_x.face_areas()
         for c in range(3):
