@@ -264,6 +264,11 @@ def test_face_geometry_is_cached_until_the_tensors_change():
     for copied in (copy.deepcopy(stale), pickle.loads(pickle.dumps(stale))):
         assert copied.area == pytest.approx(1.0)  # recomputed from the copy's own vertices
     assert torch.allclose(mesh.face_normals()[0], torch.tensor([0.0, 0, 1], dtype=torch.float64))
+    # vertices being optimised: each call differentiates afresh (a cached graph dies at backward)
+    moving = TriangleMesh(mesh.verts.clone().requires_grad_(), mesh.faces)
+    for _ in range(2):
+        (grad,) = torch.autograd.grad(moving.face_areas().sum(), moving.verts)
+        assert bool(torch.isfinite(grad).all()) and float(grad.abs().max()) > 0
 
 
 def test_vertex_normals_point_out_of_a_sphere():

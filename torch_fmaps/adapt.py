@@ -17,7 +17,7 @@ from .nn.model import DescriptorModel, TrainedWith
 
 def trained_with(model: DescriptorModel) -> TrainedWith:
     """What ``model`` was trained with (its checkpoint's record), or the training defaults if unknown."""
-    return getattr(model, "trained_with", None) or TrainedWith()
+    return model.trained_with or TrainedWith()
 
 
 def training_layer(model: DescriptorModel) -> tuple[CommutativeFMapLayer, int]:

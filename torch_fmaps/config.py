@@ -107,6 +107,10 @@ class MatchConfig:
             raise ShapeError(f"MatchConfig.energy and .solver must be an EnergyConfig and a SolverConfig "
                              f"(torch_fmaps.fmap.config), got {type(self.energy).__name__} and "
                              f"{type(self.solver).__name__}.")
+        if self.solve_dtype not in ("auto", "float64", "float32"):
+            raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {self.solve_dtype!r}.")
+        if self.zoomout_dtype not in ("float32", "float64"):
+            raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
         if self.solver.dtype is not None:
             raise ShapeError(f"MatchConfig.solver.dtype is chosen per descriptor by solve_dtype; set "
                              f"solve_dtype={self.solver.dtype!r} instead.")

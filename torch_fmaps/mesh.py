@@ -276,11 +276,14 @@ class TriangleMesh:
     def _cross_and_norm(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(m, 3)`` edge cross products and ``(m,)`` their norms (twice the areas), cached."""
         key = (self.verts._version, self.faces._version)
-        if not self._face_cross or self._face_cross[0] != key:
-            v, f = self.verts, self.faces
-            cross = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
-            object.__setattr__(self, "_face_cross", (key, cross, torch.linalg.norm(cross, dim=1)))
-        return self._face_cross[1], self._face_cross[2]
+        if self._face_cross and self._face_cross[0] == key:
+            return self._face_cross[1], self._face_cross[2]
+        v, f = self.verts, self.faces
+        cross = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]], dim=1)
+        norm = torch.linalg.norm(cross, dim=1)
+        if not v.requires_grad:  # a cached graph would be freed by the first backward pass
+            object.__setattr__(self, "_face_cross", (key, cross, norm))
+        return cross, norm
 
     def face_areas(self) -> torch.Tensor:
         """``(m,)`` triangle areas."""

@@ -289,10 +289,6 @@ def match(
     k_basis = max(cfg.k, cfg.k_final if cfg.zoomout else cfg.k)
     # settings checked before any work
     check_budget(cfg.max_verts, k_basis)
-    if cfg.solve_dtype not in ("auto", "float64", "float32"):
-        raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {cfg.solve_dtype!r}.")
-    if cfg.zoomout_dtype not in ("float32", "float64"):
-        raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {cfg.zoomout_dtype!r}.")
     candidates = _candidates(descriptor, cfg)
     # Repair what the spectral solve cannot take (extra components, non-manifold edges, duplicate
     # vertices, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.

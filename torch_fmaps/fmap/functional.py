@@ -172,8 +172,6 @@ def energy_terms(feat_x: torch.Tensor, feat_y: torch.Tensor, basis_x: BasisLike,
     """
     dtype = None if solver.dtype is None else getattr(torch, solver.dtype)
     w_desc, w_lap, w_comm, w_orient = _raw_weights(energy, weights, dtype or feat_x.dtype, feat_x.device)
-    if min(weight_value(w) for w in (w_desc, w_lap, w_comm, w_orient)) < 0:
-        raise ShapeError("energy weights must be non-negative.")
     orient = weight_value(w_orient) > 0
     sx = _side(feat_x, basis_x, mesh_x, k_x, "x", energy, dtype, orient)
     sy = _side(feat_y, basis_y, mesh_y, k_y, "y", energy, dtype, orient)
