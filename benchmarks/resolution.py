@@ -14,7 +14,10 @@ Every run uses the same ``--gt-points`` rows (evenly spaced among the 5000), so 
 row for row. Errors: strict mean geodesic error ×100 on x (heat method, DESIGN.md §5), the
 geodesic rows cached on disk under ``--cache``. ``full-r`` is measured on full-resolution x, so the
 tables also give each ``r-r`` map measured that way (x moved to its nearest full-resolution vertex):
-the share of the ``full-r`` ratio that is the change of evaluation, not of matching.
+the share of the ``full-r`` ratio that is the change of evaluation, not of matching. A second
+table measures every group against the full-resolution identity instead (:func:`_identity_error`:
+the point of x a vertex of y stands for is the same index as its nearest full-resolution vertex of
+y), on full-resolution x, free of the TOSCA_r ground truth's own quantisation.
 
 Each match runs in a fresh process without a spectral cache (cold), so peak RSS is that of one
 match; the stage times are ``MatchResult.timings`` (wall clock), beside the process CPU time of
@@ -192,6 +195,7 @@ def main() -> None:
                        n_x=mesh_x.n_verts, n_y=int(p2p.numel()))
             if group == "r-r":  # the same map measured as full-r is: x moved to full resolution
                 rec["error_at_full_x100"] = 100.0 * float(_error_at_full_x(x, gt, p2p[gt_y], geodesics))
+            rec["error_identity_x100"] = 100.0 * float(_identity_error(x, res_x, y, res_y, gt, p2p, geodesics))
         else:
             tqdm.write(f"{desc} {group} {x}-{y}: {out['error']}")
         records.append(rec)
@@ -215,6 +219,26 @@ def _error_at_full_x(x: str, gt: GroundTruth, matched_r: torch.Tensor, geodesics
     """
     full = gt.mesh(x, "full")
     return geodesics.distances(full, gt(x, "full"), gt.to_full(x, matched_r)).mean() / full.area ** 0.5
+
+
+def _identity_error(x: str, res_x: str, y: str, res_y: str, gt: GroundTruth, p2p: torch.Tensor,
+                    geodesics) -> torch.Tensor:
+    """Mean strict error of ``p2p`` against the full-resolution identity, on full-resolution x.
+
+    The TOSCA_r ground truth puts row i at the TOSCA_r vertex of each shape nearest to one point,
+    so two shapes' rows are apart by up to an edge of 5k quantisation on each side (0.3-0.9 x100
+    on full-resolution x for the pairs here). Full-resolution shapes of a class share their
+    vertices, so the point of x that a vertex of y stands for is known more precisely: its nearest
+    full-resolution vertex of y, the same index on x. Every group is measured this way on the same
+    surface (full-resolution x; a TOSCA_r x's match moved to its nearest full-resolution vertex),
+    so only the matching differs between them.
+    """
+    rows_y = gt(y, res_y)  # the rows' vertices of y at its resolution
+    true_x = gt(y, "full")  # their nearest full-resolution vertices of y = vertices of full x
+    matched = p2p[rows_y]
+    matched_full = gt.to_full(x, matched) if res_x == "r" else matched
+    full = gt.mesh(x, "full")
+    return geodesics.distances(full, true_x, matched_full).mean() / full.area ** 0.5
 
 
 def _mean(values: list[float]) -> float:
@@ -243,6 +267,19 @@ def _report(records: list[dict], descriptors: list[str], classes: list[str], max
                      "ratio to r-r on full x", "r-full", "ratio"], rows)
         print("(r-r on full x: the r-r map with x moved to its nearest full-resolution vertex and measured on "
               "full-resolution x, as full-r is)")
+        rows = []
+        for cls in classes + ["overall"]:
+            sel = [r for r in ok if r["descriptor"] == desc and (cls == "overall" or r["class"] == cls)
+                   and "error_identity_x100" in r]
+            base = _mean([r["error_identity_x100"] for r in sel if r["group"] == "r-r"])
+            cells = [cls, len({(r['x'], r['y']) for r in sel}), base]
+            for g in GROUPS[1:]:
+                e = _mean([r["error_identity_x100"] for r in sel if r["group"] == g])
+                cells += [e, e / base if base == base and base > 0 else float("nan")]
+            rows.append(cells)
+        if any("error_identity_x100" in r for r in ok if r["descriptor"] == desc):  # older --json files lack it
+            print(f"\n### {desc}: error x100 against the full-resolution identity, every group on full-resolution x")
+            print_table(["class", "pairs", "r-r", "full-full", "ratio", "full-r", "ratio", "r-full", "ratio"], rows)
         print(f"\n### {desc}: seconds per match by stage (mean), peak RSS (max)")
         rows = []
         for g in GROUPS:

@@ -208,6 +208,19 @@ def test_zoomout_with_independent_samples_is_close_to_full_zoomout(iso_pair):
     assert err < 0.01
 
 
+def test_zoomout_with_samples_of_y_matched_to_every_vertex_of_x_recovers_permutation(iso_pair):
+    """Samples of y searched among every vertex of x (``sub_x=None``) find their exact twins, so
+    the fits see exact correspondences and the permutation comes back, where independent samples
+    of x (the test above) only come close."""
+    mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
+    sub_y = farthest_point_sampling(mesh_y.verts, 300)
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
+    _, p2p = zoomout(C0, basis_x, basis_y, k_final=K, step=1, subsample=(None, sub_y))
+    assert torch.equal(p2p, perm)
+    sub = (farthest_point_sampling(mesh_x.verts, 300), sub_y)
+    assert not torch.equal(zoomout(C0, basis_x, basis_y, k_final=K, step=1, subsample=sub).p2p_yx, perm)
+
+
 def test_zoomout_float32_searches_give_the_float64_result(iso_pair, monkeypatch):
     """Searches in float32 (every one of them, the last on all vertices included), fits in float64:
     the same point maps, so the same C_xy, in float64."""
@@ -224,7 +237,7 @@ def test_zoomout_float32_searches_give_the_float64_result(iso_pair, monkeypatch)
 
     embedding_p2p = refine._embedding_p2p
     monkeypatch.setattr(refine, "_embedding_p2p", recording)
-    for subsample in (None, sub):
+    for subsample in (None, sub, (None, sub[1])):
         C64, p2p64 = zoomout(C0, basis_x, basis_y, k_final=K, subsample=subsample)
         searched.clear()
         C32, p2p32 = zoomout(C0, basis_x, basis_y, k_final=K, subsample=subsample, search_dtype=torch.float32)

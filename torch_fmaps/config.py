@@ -39,8 +39,21 @@ class MatchConfig:
         solver: how the layer solves it (:class:`~torch_fmaps.fmap.config.SolverConfig`); its
             ``dtype`` is left ``None``: ``solve_dtype`` picks it per descriptor.
         zoomout: refine with ZoomOut.
-        zoomout_step: basis functions added per ZoomOut iteration.
-        zoomout_samples: vertices sampled per shape for the ZoomOut iterations (0 = all).
+        zoomout_step: basis functions added per ZoomOut iteration. With the samples of y
+            matched to every vertex of x (``zoomout_targets``), 40 evenly spaced TOSCA_r pairs
+            (``torch-fmaps eval --max-pairs 40``, the default descriptor) gave 2.06 at step 1
+            (the paper's), 2.03 at 5 and 2.07 at 10, against 2.16 with samples matched to
+            samples at step 1, the earlier default; 5 is also about as fast as that was.
+        zoomout_samples: vertices of y sampled for the ZoomOut iterations (farthest points;
+            0 = all vertices of both shapes).
+        zoomout_targets: the samples of y are matched to every vertex of x when x has at most
+            this many (the default is the budget ``max_verts``, so always, unless that is 0),
+            else to this many farthest-point samples of x; 0 = every vertex always. Matching
+            samples to samples quantises each correspondence to the sample spacing (about 3
+            edges of a 5k mesh): on 5 TOSCA_fullres pairs (the shipped model alone, ground truth
+            from the full-resolution identity), step 5, the TOSCA_r pairs went 1.83 -> 1.72 and
+            full-resolution x against TOSCA_r y 2.15 -> 1.85 (the old draw at step 1 against the
+            new at step 5; ZoomOut 0.47 -> 0.58 s).
         zoomout_dtype: dtype of ZoomOut's nearest-neighbour searches (its fits stay float64).
             ``"float32"``: ZoomOut 0.77 → 0.55 s on TOSCA_r cat0 → cat1 (one thread, the same
             map), the same error on each of 24 TOSCA_r pairs matched by the shipped model; with
@@ -88,8 +101,9 @@ class MatchConfig:
     energy: EnergyConfig = MATCHING_ENERGY
     solver: SolverConfig = SolverConfig()
     zoomout: bool = True
-    zoomout_step: int = 1
+    zoomout_step: int = 5
     zoomout_samples: int = 1000
+    zoomout_targets: int = 10000
     zoomout_dtype: Literal["float32", "float64"] = "float32"
     laplacian: Literal["cotan", "robust"] = "cotan"
     components: ComponentsPolicy = "largest"
@@ -111,6 +125,10 @@ class MatchConfig:
             raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {self.solve_dtype!r}.")
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
+        for name in ("zoomout_samples", "zoomout_targets"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ShapeError(f"{name} must be a non-negative integer (0 = every vertex), got {value!r}.")
         if self.solver.dtype is not None:
             raise ShapeError(f"MatchConfig.solver.dtype is chosen per descriptor by solve_dtype; set "
                              f"solve_dtype={self.solver.dtype!r} instead.")

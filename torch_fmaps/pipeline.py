@@ -214,14 +214,21 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
 
 
 def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]) -> tuple | None:
-    """The vertices ZoomOut iterates on, ``((s,), (s,))``, or ``None`` for all; one draw per pair
-    (the candidates of the safeguard share it)."""
+    """The vertices ZoomOut iterates on, ``(sub_x (s_x,) or None = every vertex, sub_y (s_y,))``,
+    or ``None`` for all of both; one draw per pair (the candidates of the safeguard share it).
+
+    ``cfg.zoomout_samples`` farthest-point samples of y are matched to every vertex of x, or to
+    ``cfg.zoomout_targets`` farthest-point samples of x when it has more.
+    """
     mesh_x, mesh_y = meshes
-    if not (cfg.zoomout and cfg.k_final > cfg.k and cfg.zoomout_samples
-            and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.zoomout_samples):
+    if not (cfg.zoomout and cfg.k_final > cfg.k and cfg.zoomout_samples):
         return None
-    return (farthest_point_sampling(mesh_x.verts, cfg.zoomout_samples),
-            farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples))
+    sample_y = mesh_y.n_verts > cfg.zoomout_samples
+    sample_x = cfg.zoomout_targets != 0 and mesh_x.n_verts > cfg.zoomout_targets
+    if not (sample_x or sample_y):
+        return None
+    return (farthest_point_sampling(mesh_x.verts, cfg.zoomout_targets) if sample_x else None,
+            farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples) if sample_y else torch.arange(mesh_y.n_verts))
 
 
 def _deferred_refines(candidates: dict[str, DescriptorFn | DescriptorModel], side_by_side: bool) -> set[str]:

@@ -36,13 +36,17 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
     d = MatchConfig()
     if args.no_zoomout:
         given = [flag for flag, value in (("--k-final", args.k_final), ("--zoomout-step", args.zoomout_step),
-                                          ("--zoomout-samples", args.zoomout_samples)) if value is not None]
+                                          ("--zoomout-samples", args.zoomout_samples),
+                                          ("--zoomout-targets", args.zoomout_targets)) if value is not None]
         if given:
             raise FlagError(f"{' and '.join(given)} only apply to ZoomOut, which --no-zoomout turns off; "
                             "drop one or the other.")
     k_final = d.k_final if args.k_final is None else args.k_final
     if args.k < 2:
         raise FlagError(f"--k must be at least 2, got --k {args.k}.")
+    for flag, value in (("--zoomout-samples", args.zoomout_samples), ("--zoomout-targets", args.zoomout_targets)):
+        if value is not None and value < 0:
+            raise FlagError(f"{flag} must be 0 (every vertex) or a vertex count, got {flag} {value}.")
     if not args.no_zoomout and k_final < args.k:
         default = " (its default)" if args.k_final is None else ""
         raise FlagError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {k_final}{default}; "
@@ -50,6 +54,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
     return replace(d, k=args.k, k_final=args.k if args.no_zoomout else k_final, zoomout=not args.no_zoomout,
                    energy=replace(d.energy, w_orient=args.w_orient), adapt_steps=args.adapt,
                    zoomout_samples=d.zoomout_samples if args.zoomout_samples is None else args.zoomout_samples,
+                   zoomout_targets=d.zoomout_targets if args.zoomout_targets is None else args.zoomout_targets,
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian)

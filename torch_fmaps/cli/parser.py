@@ -21,10 +21,14 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help=f"basis size after ZoomOut (default {d.k_final}; not with --no-zoomout)")
     p.add_argument("--no-zoomout", action="store_true", help="skip ZoomOut refinement")
     p.add_argument("--zoomout-step", type=int, default=None,
-                   help=f"basis functions added per ZoomOut iteration (default {d.zoomout_step}; 2 is "
-                        "~40 %% faster, 0.15 worse on TOSCA_r)")
+                   help=f"basis functions added per ZoomOut iteration (default {d.zoomout_step}; 1, the "
+                        "paper's, was no better on 40 TOSCA_r pairs, 2.06 against 2.03, and slower)")
     p.add_argument("--zoomout-samples", type=int, default=None,
-                   help=f"vertices sampled per shape for ZoomOut iterations, 0 = all (default {d.zoomout_samples})")
+                   help=f"vertices of y sampled for the ZoomOut iterations, 0 = all vertices of both shapes "
+                        f"(default {d.zoomout_samples})")
+    p.add_argument("--zoomout-targets", type=int, default=None,
+                   help="the samples of y are matched to every vertex of x up to this many, else to this many "
+                        f"samples of x; 0 = every vertex always (default {d.zoomout_targets})")
     p.add_argument("--max-verts", type=int, default=d.max_verts,
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")

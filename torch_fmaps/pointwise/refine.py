@@ -166,7 +166,7 @@ def zoomout(
     *,
     k_final: int,
     step: int = 1,
-    subsample: tuple[torch.Tensor, torch.Tensor] | None = None,
+    subsample: tuple[torch.Tensor | None, torch.Tensor] | None = None,
     adjoint: bool = False,
     block_size: int | None = None,
     search_dtype: torch.dtype | None = None,
@@ -178,9 +178,12 @@ def zoomout(
     sides reach ``k_final``; the returned point map, on all vertices, is that of the final map.
 
     With ``subsample``, the iterations run on sampled vertices only (as in the paper): point maps
-    between the samples, functional maps by least squares on the samples. This is what makes
-    ZoomOut fast on large meshes (cost per iteration ``s_x s_y k`` instead of ``n_x n_y k``); the
-    final point map is still computed on all vertices.
+    from the samples of y to those of x, functional maps by least squares on the samples of y.
+    This is what makes ZoomOut fast on large meshes (cost per iteration ``s_x s_y k`` instead of
+    ``n_x n_y k``); the final point map is still computed on all vertices. The samples of x can be
+    every vertex (``sub_x = None``): then each sample of y is matched to its nearest point of x,
+    not to the nearest of a second sample set, whose spacing (about 3 edges of a 5k mesh for
+    1000 samples) otherwise quantises every correspondence the fits see.
 
     Args:
         C_xy: ``(k_y, k_x)`` initial functional map x → y, ``k_x, k_y <= k_final``.
@@ -188,8 +191,8 @@ def zoomout(
         k_final: size of the refined map.
         step: basis functions added per iteration.
         subsample: ``(sub_x (s_x,), sub_y (s_y,))`` vertex indices (e.g. from
-            :func:`farthest_point_sampling` on the vertices; ``s ≥ k_final``, ~1000 is typical),
-            or ``None`` to iterate on all vertices.
+            :func:`farthest_point_sampling` on the vertices; ``s_y ≥ k_final``, ~1000 is typical;
+            ``sub_x`` may be ``None``: every vertex of x), or ``None`` to iterate on all vertices.
         adjoint: point-map conversion variant, see :func:`fmap_to_p2p`.
         block_size: see :func:`nearest_neighbour`.
         search_dtype: dtype of the nearest-neighbour searches (default: the bases'); the fits
@@ -211,11 +214,13 @@ def zoomout(
         phi_x, phi_y = basis_x.evecs, basis_y.evecs
         fit = _fit_fmap_full(basis_x, basis_y)
     else:
-        sub_x, sub_y = (torch.as_tensor(s, dtype=torch.int64, device=basis_x.device) for s in subsample)
+        sub_x, sub_y = (None if s is None else torch.as_tensor(s, dtype=torch.int64, device=basis_x.device)
+                        for s in subsample)
         if sub_y.numel() < k_final:
             raise MapError(f"ZoomOut subsample of y has {sub_y.numel()} vertices, fewer than k_final = "
                            f"{k_final}; the least-squares fit needs at least k_final samples.")
-        phi_x, phi_y = basis_x.evecs[sub_x], basis_y.evecs[sub_y]
+        phi_x = basis_x.evecs if sub_x is None else basis_x.evecs[sub_x]
+        phi_y = basis_y.evecs[sub_y]
         fit = _fit_fmap_sampled(phi_x, phi_y)
 
     def searched(rows: torch.Tensor) -> torch.Tensor:
