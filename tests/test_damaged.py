@@ -100,8 +100,8 @@ def test_cli_info_says_what_match_would_repair(tmp_path, capsys):
 
 
 # ------------------------------------------------------------ TOSCA_r
-#: A pair the pipeline matches well (clean errors 1.9-2.6 strict x100): a flip on either side would
-#: swamp the effect of the damage being measured.
+#: A pair the pipeline matches well (clean errors 1.3-1.5 strict x100 for WKS, the model and the
+#: default): a flip on either side would swamp the effect of the damage being measured.
 PAIR = ("michael14", "michael2")
 
 
