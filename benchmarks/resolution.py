@@ -217,8 +217,15 @@ def _error_at_full_x(x: str, gt: GroundTruth, matched_r: torch.Tensor, geodesics
     This is how ``full-r`` is measured (ground truth and geodesics on full-resolution x), so an
     ``r-r`` map measured this way shows what the change of evaluation alone adds to the ratio.
     """
+    return _mean_error_on_full_x(x, gt, gt(x, "full"), gt.to_full(x, matched_r), geodesics)
+
+
+def _mean_error_on_full_x(x: str, gt: GroundTruth, true_full: torch.Tensor, matched_full: torch.Tensor,
+                          geodesics) -> torch.Tensor:
+    """Mean geodesic distance on full-resolution x between ``true_full`` and ``matched_full``
+    (full-resolution vertices, one per row), over sqrt(area)."""
     full = gt.mesh(x, "full")
-    return geodesics.distances(full, gt(x, "full"), gt.to_full(x, matched_r)).mean() / full.area ** 0.5
+    return geodesics.distances(full, true_full, matched_full).mean() / full.area ** 0.5
 
 
 def _identity_error(x: str, res_x: str, y: str, res_y: str, gt: GroundTruth, p2p: torch.Tensor,
@@ -237,8 +244,7 @@ def _identity_error(x: str, res_x: str, y: str, res_y: str, gt: GroundTruth, p2p
     true_x = gt(y, "full")  # their nearest full-resolution vertices of y = vertices of full x
     matched = p2p[rows_y]
     matched_full = gt.to_full(x, matched) if res_x == "r" else matched
-    full = gt.mesh(x, "full")
-    return geodesics.distances(full, true_x, matched_full).mean() / full.area ** 0.5
+    return _mean_error_on_full_x(x, gt, true_x, matched_full, geodesics)
 
 
 def _mean(values: list[float]) -> float:

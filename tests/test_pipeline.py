@@ -59,6 +59,8 @@ def test_zoomout_samples_of_y_are_matched_to_every_vertex_of_x_up_to_the_target_
     assert sub_x.shape == (n - 1,)
     assert _zoomout_samples(replace(cfg, zoomout_targets=0), (mesh_x, mesh_y))[0] is None
     assert _zoomout_samples(replace(cfg, zoomout_samples=n), (mesh_x, mesh_y)) is None
+    sub_x, sub_y = _zoomout_samples(replace(cfg, zoomout_samples=n, zoomout_targets=n - 1), (mesh_x, mesh_y))
+    assert sub_x.shape == (n - 1,) and sub_y is None  # every vertex of y, samples of x
     assert torch.equal(match(mesh_x, mesh_y, config=cfg, descriptor="wks").p2p_yx, perm)
     for bad in ({"zoomout_targets": -1}, {"zoomout_samples": 1.5}):
         with pytest.raises(tf.ShapeError, match="must be a non-negative integer"):

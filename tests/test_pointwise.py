@@ -219,6 +219,10 @@ def test_zoomout_with_samples_of_y_matched_to_every_vertex_of_x_recovers_permuta
     assert torch.equal(p2p, perm)
     sub = (farthest_point_sampling(mesh_x.verts, 300), sub_y)
     assert not torch.equal(zoomout(C0, basis_x, basis_y, k_final=K, step=1, subsample=sub).p2p_yx, perm)
+    # every vertex of y (None) with every vertex of x given as indices is plain ZoomOut, fit for fit
+    full = zoomout(C0, basis_x, basis_y, k_final=K, step=1)
+    same = zoomout(C0, basis_x, basis_y, k_final=K, step=1, subsample=(torch.arange(basis_x.n), None))
+    assert torch.equal(same.p2p_yx, full.p2p_yx) and torch.allclose(same.C_xy, full.C_xy, atol=1e-12)
 
 
 def test_zoomout_float32_searches_give_the_float64_result(iso_pair, monkeypatch):

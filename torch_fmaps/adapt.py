@@ -23,7 +23,7 @@ def trained_with(model: DescriptorModel) -> TrainedWith:
 def training_layer(model: DescriptorModel) -> tuple[CommutativeFMapLayer, int]:
     """The bidirectional layer (and its ``k``) the model was trained with: its energy and solver, as recorded."""
     setup = trained_with(model)
-    return CommutativeFMapLayer(setup.energy, setup.solver, bidirectional=True), setup.k
+    return setup.layer(), setup.k
 
 
 def training_objective(model: DescriptorModel) -> UnsupervisedObjective:

@@ -47,8 +47,9 @@ class MatchConfig:
         zoomout_samples: vertices of y sampled for the ZoomOut iterations (farthest points;
             0 = all vertices of both shapes).
         zoomout_targets: the samples of y are matched to every vertex of x when x has at most
-            this many (the default is the budget ``max_verts``, so always, unless that is 0),
-            else to this many farthest-point samples of x; 0 = every vertex always. Matching
+            this many, else to this many farthest-point samples of x; 0 = every vertex always.
+            10000 is also the default budget ``max_verts``, so with both defaults every vertex of
+            x (or of its proxy) is searched; the two are separate settings. Matching
             samples to samples quantises each correspondence to the sample spacing (about 3
             edges of a 5k mesh): on 5 TOSCA_fullres pairs (the shipped model alone, ground truth
             from the full-resolution identity), step 5, the TOSCA_r pairs went 1.83 -> 1.72 and

@@ -214,8 +214,8 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
 
 
 def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]) -> tuple | None:
-    """The vertices ZoomOut iterates on, ``(sub_x (s_x,) or None = every vertex, sub_y (s_y,))``,
-    or ``None`` for all of both; one draw per pair (the candidates of the safeguard share it).
+    """The vertices ZoomOut iterates on, ``(sub_x (s_x,), sub_y (s_y,))`` (``None``: every vertex
+    of that shape), or ``None`` for all of both; one draw per pair (the candidates of the safeguard share it).
 
     ``cfg.zoomout_samples`` farthest-point samples of y are matched to every vertex of x, or to
     ``cfg.zoomout_targets`` farthest-point samples of x when it has more.
@@ -228,7 +228,7 @@ def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]
     if not (sample_x or sample_y):
         return None
     return (farthest_point_sampling(mesh_x.verts, cfg.zoomout_targets) if sample_x else None,
-            farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples) if sample_y else torch.arange(mesh_y.n_verts))
+            farthest_point_sampling(mesh_y.verts, cfg.zoomout_samples) if sample_y else None)
 
 
 def _deferred_refines(candidates: dict[str, DescriptorFn | DescriptorModel], side_by_side: bool) -> set[str]:

@@ -121,8 +121,7 @@ def Objective(cfg: dict[str, Any]) -> UnsupervisedObjective | SupervisedObjectiv
 def make_layer(cfg: dict[str, Any]) -> CommutativeFMapLayer:
     """The bidirectional layer of the config's ``layer`` section (``k``, ``solver`` and EnergyConfig
     fields; the missing ones are the matching pipeline's, torch_fmaps.fmap.MATCHING_ENERGY)."""
-    setup = TrainedWith.from_training_config(cfg)
-    return CommutativeFMapLayer(setup.energy, setup.solver, bidirectional=True)
+    return TrainedWith.from_training_config(cfg).layer()
 
 
 # ------------------------------------------------------------------ state
@@ -360,9 +359,9 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
     pair_model: torch.nn.Module = PairModel(model)
     if distributed:
         pair_model = torch.nn.parallel.DistributedDataParallel(pair_model)
-    layer = make_layer(cfg)
+    layer = model.trained_with.layer()  # the record's layer: what adapt rebuilds from the checkpoint
     objective = Objective(cfg)
-    k_fmap = int(cfg["layer"]["k"])
+    k_fmap = model.trained_with.k
     steps = int(tc["steps"])
     t_start = time.perf_counter()
     from tqdm.auto import tqdm

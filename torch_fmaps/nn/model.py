@@ -14,7 +14,7 @@ import io
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -28,6 +28,9 @@ from ..geometry import random_rotation as draw_rotation
 from ..mesh import TriangleMesh
 from ..spectral import DiffusionOperators, SpectralBasis, prepare_operators
 from .diffusion_net import DiffusionNet
+
+if TYPE_CHECKING:
+    from ..fmap.layer import CommutativeFMapLayer
 
 CHECKPOINT_FORMAT = "torch_fmaps.descriptor_model"
 CHECKPOINT_VERSION = 2
@@ -89,6 +92,12 @@ class TrainedWith:
     k: int = 30
     solver: SolverConfig = SolverConfig()
     objective: dict[str, float] = field(default_factory=dict)
+
+    def layer(self) -> "CommutativeFMapLayer":
+        """The bidirectional layer of training: this energy and solver (``k`` is :attr:`k`)."""
+        from ..fmap.layer import CommutativeFMapLayer
+
+        return CommutativeFMapLayer(self.energy, self.solver, bidirectional=True)
 
     def as_dict(self) -> dict[str, Any]:
         return {"energy": self.energy.as_dict(), "k": self.k, "solver": asdict(self.solver),

@@ -134,12 +134,13 @@ def farthest_point_sampling(points: torch.Tensor, n_samples: int, *, start: int 
     return torch.from_numpy(chosen).to(points.device)
 
 
-def _fit_fmap_full(basis_x: SpectralBasis, basis_y: SpectralBasis):
-    """``p2p_yx, k_x, k_y ↦ Φ_y⁺ Π_yx Φ_x`` on all vertices, with ``Φ_y⁺`` formed once."""
+def _fit_fmap_full(phi_x: torch.Tensor, basis_y: SpectralBasis):
+    """``p2p_yx, k_x, k_y ↦ Φ_y⁺ Π_yx Φ_x`` on every vertex of y (``p2p_yx`` indexes the rows
+    ``phi_x`` of x: all vertices, or samples), with ``Φ_y⁺`` formed once."""
     pinv_y = basis_y.pinv  # (K, n_y)
 
     def fit(p2p_yx: torch.Tensor, k_x: int, k_y: int) -> torch.Tensor:
-        return pinv_y[:k_y] @ basis_x.evecs[p2p_yx, :k_x]
+        return pinv_y[:k_y] @ phi_x[p2p_yx, :k_x]
 
     return fit
 
@@ -166,7 +167,7 @@ def zoomout(
     *,
     k_final: int,
     step: int = 1,
-    subsample: tuple[torch.Tensor | None, torch.Tensor] | None = None,
+    subsample: tuple[torch.Tensor | None, torch.Tensor | None] | None = None,
     adjoint: bool = False,
     block_size: int | None = None,
     search_dtype: torch.dtype | None = None,
@@ -192,7 +193,8 @@ def zoomout(
         step: basis functions added per iteration.
         subsample: ``(sub_x (s_x,), sub_y (s_y,))`` vertex indices (e.g. from
             :func:`farthest_point_sampling` on the vertices; ``s_y ≥ k_final``, ~1000 is typical;
-            ``sub_x`` may be ``None``: every vertex of x), or ``None`` to iterate on all vertices.
+            either may be ``None``: every vertex of that shape), or ``None`` to iterate on all
+            vertices of both.
         adjoint: point-map conversion variant, see :func:`fmap_to_p2p`.
         block_size: see :func:`nearest_neighbour`.
         search_dtype: dtype of the nearest-neighbour searches (default: the bases'); the fits
@@ -210,18 +212,15 @@ def zoomout(
         raise MapError(f"ZoomOut grows the map: the initial map is {k_y} × {k_x}, larger than "
                        f"k_final = {k_final}; truncate it (C_xy[:k, :k]) or raise k_final.")
     basis_x, basis_y = basis_x.truncate(k_final), basis_y.truncate(k_final)
-    if subsample is None:
-        phi_x, phi_y = basis_x.evecs, basis_y.evecs
-        fit = _fit_fmap_full(basis_x, basis_y)
-    else:
-        sub_x, sub_y = (None if s is None else torch.as_tensor(s, dtype=torch.int64, device=basis_x.device)
-                        for s in subsample)
-        if sub_y.numel() < k_final:
-            raise MapError(f"ZoomOut subsample of y has {sub_y.numel()} vertices, fewer than k_final = "
-                           f"{k_final}; the least-squares fit needs at least k_final samples.")
-        phi_x = basis_x.evecs if sub_x is None else basis_x.evecs[sub_x]
-        phi_y = basis_y.evecs[sub_y]
-        fit = _fit_fmap_sampled(phi_x, phi_y)
+    sub_x, sub_y = (None if s is None else torch.as_tensor(s, dtype=torch.int64, device=basis_x.device)
+                    for s in (subsample or (None, None)))
+    if sub_y is not None and sub_y.numel() < k_final:
+        raise MapError(f"ZoomOut subsample of y has {sub_y.numel()} vertices, fewer than k_final = "
+                       f"{k_final}; the least-squares fit needs at least k_final samples.")
+    phi_x = basis_x.evecs if sub_x is None else basis_x.evecs[sub_x]
+    phi_y = basis_y.evecs if sub_y is None else basis_y.evecs[sub_y]
+    # on every vertex of y the fit is the mass-weighted projection, on samples a least-squares fit
+    fit = _fit_fmap_full(phi_x, basis_y) if sub_y is None else _fit_fmap_sampled(phi_x, phi_y)
 
     def searched(rows: torch.Tensor) -> torch.Tensor:
         return rows if search_dtype is None else rows.to(search_dtype)
@@ -231,8 +230,9 @@ def zoomout(
     for k in zoomout_sizes(min(k_x, k_y), k_final, step):
         p2p = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size)
         C_xy = fit(p2p, max(k, k_x), max(k, k_y))
-    if subsample is not None:  # the last point map is on every vertex
-        search_x, search_y = searched(basis_x.evecs), searched(basis_y.evecs)
+    # the last point map is on every vertex of both shapes
+    search_x = search_x if sub_x is None else searched(basis_x.evecs)
+    search_y = search_y if sub_y is None else searched(basis_y.evecs)
     p2p_yx = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size)
     return RefinedMap(C_xy, p2p_yx)
 
