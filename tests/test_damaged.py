@@ -130,15 +130,9 @@ def errors_clean_and_damaged(pair, kind: str, name: str) -> tuple[float, float, 
     return _CLEAN[name], damaged.errors.strict_x100, notes
 
 
-#: WKS alone on this pair with holes: 1.34 -> 1.75 (+31 %) since ZoomOut matches samples of y to
-#: every vertex of x (it was 1.72 -> 1.45 before); over 8 pairs (benchmarks/damaged.py --kinds
-#: hole) WKS alone is +42 % and the default +71 %, one pair flipping: holes are not yet within 10 %.
-WKS_HOLES = pytest.mark.xfail(reason="WKS alone is not within 10 % with holes on this pair (+31 %)", strict=False)
-
-
 @pytest.mark.parametrize("descriptor, kind", [
     ("auto", "hole"),
-    pytest.param("wks", "hole", marks=[pytest.mark.slow, WKS_HOLES]),
+    pytest.param("wks", "hole", marks=pytest.mark.slow),
     pytest.param("learned", "hole", marks=pytest.mark.slow),
     *[pytest.param(d, k, marks=pytest.mark.slow) for d in ("wks", "learned")
       for k in ("component", "duplicate_faces", "fins")],

@@ -295,22 +295,52 @@ def test_match_does_not_depend_on_the_winding():
     assert torch.equal(direct.p2p_yx, flipped.p2p_yx)
 
 
-def test_lid_refinement_and_fairing_on_a_planar_and_a_curved_hole():
-    """A flat hole stays flat and is refined to its boundary's edge length; the lid is Delaunay."""
-    from torch_fmaps.holes import ear_clip, fair, refine_patch
+def _area(verts: np.ndarray, faces: np.ndarray) -> float:
+    return 0.5 * float(np.linalg.norm(np.cross(verts[faces[:, 1]] - verts[faces[:, 0]],
+                                               verts[faces[:, 2]] - verts[faces[:, 0]]), axis=1).sum())
 
-    # a regular 24-gon in the plane z = 0: the lid is refined, and faired it stays in the plane
-    t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-    ring = np.stack([np.cos(t), np.sin(t), np.zeros_like(t)], 1)
-    loop = np.arange(24)
-    edges = {(i, (i + 1) % 24) if i < (i + 1) % 24 else ((i + 1) % 24, i) for i in range(24)}
-    tris = ear_clip(ring, loop, set(edges))
-    new, lid = refine_patch(ring, loop, tris, set(edges))
-    assert new.shape[0] > 0 and lid.shape[0] == 22 + 2 * new.shape[0]  # Euler: each split adds 2 faces
-    verts = fair(np.concatenate([ring, new]), lid, np.arange(24, 24 + new.shape[0]))
-    assert np.abs(verts[:, 2]).max() < 1e-12 and np.linalg.norm(verts[24:, :2], axis=1).max() < 1.0
-    lid_edges = np.linalg.norm(verts[lid[:, [0, 1, 2]]] - verts[lid[:, [1, 2, 0]]], axis=2)
-    boundary = 2 * np.sin(np.pi / 24)
-    assert lid_edges.max() < 3.0 * boundary  # a flat lid would have chords up to the diameter, 7.7x
-    area = 0.5 * np.linalg.norm(np.cross(verts[lid[:, 1]] - verts[lid[:, 0]], verts[lid[:, 2]] - verts[lid[:, 0]]), axis=1)
-    assert area.sum() == pytest.approx(24 / 2 * np.sin(2 * np.pi / 24), rel=1e-9)  # the polygon, covered once
+
+def test_a_flat_hole_gets_a_flat_lid_of_its_area_and_edge_length():
+    """A hole in a plane is covered once, in the plane, by triangles of the size around it."""
+    from torch_fmaps.holes import fill_holes
+
+    n = 21
+    xy = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing="ij"), -1).reshape(-1, 2) / (n - 1)
+    verts = np.c_[xy, np.zeros(n * n)]
+    i = np.arange(n * n).reshape(n, n)[:-1, :-1].ravel()
+    faces = np.concatenate([np.stack([i, i + n, i + n + 1], 1), np.stack([i, i + n + 1, i + 1], 1)])
+    hole = np.linalg.norm(xy - 0.5, axis=1) < 0.3
+    kept = faces[~hole[faces].any(1)]
+    filled_verts, filled_faces, loops = fill_holes(verts, kept, max_perimeter=3.0)  # the square's edge is 4
+    assert len(loops) == 1
+    new = filled_verts.shape[0] - n * n
+    lid = filled_faces[kept.shape[0]:]
+    assert lid.shape[0] == loops[0] - 2 + 2 * new  # a disc: Euler
+    assert np.abs(filled_verts[:, 2]).max() < 1e-12
+    assert _area(filled_verts, filled_faces) == pytest.approx(1.0, rel=1e-9)  # the square, covered once
+    edges = np.linalg.norm(filled_verts[lid] - filled_verts[lid[:, [1, 2, 0]]], axis=2)
+    assert edges.max() < 2.5 / (n - 1)  # a flat lid over the boundary alone has chords up to 12 edges
+    assert 0.7 < new / hole.sum() < 1.5  # about as many vertices as were cut out
+
+
+def test_a_curved_hole_is_refilled_like_the_surface_around_it():
+    """A 40-degree cap cut from a sphere: faired between refinements, the lid bulges like the cap.
+
+    Refining the flat lid first and fairing once (Liepa's order) gave 208 vertices for the 301
+    removed and 95 % of the cap's area, the new vertices down to radius 0.91.
+    """
+    import trimesh
+
+    from torch_fmaps.holes import fill_holes
+
+    sphere = trimesh.creation.icosphere(4)
+    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    cap = verts[:, 2] >= np.cos(np.radians(40.0))
+    kept = faces[~cap[faces].any(1)]
+    filled_verts, filled_faces, loops = fill_holes(verts, kept, max_perimeter=10.0)
+    assert len(loops) == 1
+    lid = filled_faces[kept.shape[0]:]
+    assert _area(filled_verts, lid) == pytest.approx(_area(verts, faces[cap[faces].any(1)]), rel=0.02)
+    radius = np.linalg.norm(filled_verts[verts.shape[0]:], axis=1)
+    assert radius.min() > 0.97 and radius.max() < 1.02
+    assert 0.8 < radius.size / cap.sum() < 1.3

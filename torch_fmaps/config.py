@@ -68,9 +68,9 @@ class MatchConfig:
             the fewest faces that cause them; ``"keep"`` keeps them (with ``laplacian="robust"``);
             ``"error"`` refuses them.
         holes: ``"fill"`` closes small holes with refined, faired lids (:mod:`torch_fmaps.holes`;
-            a 1 % hole in both shapes of 8 TOSCA_r pairs: the default's mean error 2.51 -> 4.56,
-            median pair +12 %, two pairs flipped, one by a hole across a thin leg; on that pair
-            the model alone gave 15.6 filled, 27.8 left open), ``"keep"`` leaves them.
+            a 1 % hole in both shapes of 8 TOSCA_r pairs, benchmarks/damaged.py: the default's
+            mean error 2.28 -> 3.31, 6 pairs within +13 %, one pair flipped by the model as soon
+            as its y has the hole), ``"keep"`` leaves them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.adapt.adapt`); 0 = off.
         safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),

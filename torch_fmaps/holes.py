@@ -1,18 +1,21 @@
-"""Closing a hole like the surface around it: triangulate, refine to the local edge length, fair.
+"""Closing a hole like the surface around it: a lid refined to the local edge length and faired.
 
-A hole closed by triangles between its boundary vertices alone (:func:`ear_clip`, over the loops
-of :func:`boundary_loops`) is a flat lid of a few long triangles: on a limb or a curved flank it
-cuts the geodesics short and shifts the spectrum. After
-Liepa ("Filling holes in meshes", SGP 2003) the lid is
+A hole closed by triangles between its boundary vertices alone is a flat lid of a few long
+triangles: on a limb or a curved flank it cuts the geodesics short and shifts the spectrum. After
+Liepa ("Filling holes in meshes", SGP 2003), a lid (:func:`fill_holes`) is
 
-1. **refined**: a triangle whose centroid lies farther than ``sqrt(2)`` times the local edge
-   length ``σ`` from its corners is split at the centroid (``σ`` is the mean boundary edge
-   length at a boundary vertex, the mean of the corners' at a new one), and the lid's inner edges
-   are flipped to be Delaunay, until no triangle splits: the new triangles have the size of their
+1. **refined** (:func:`split_round`): a triangle whose centroid lies farther than ``sqrt(2)``
+   times the local edge length ``σ`` from its corners is split at the centroid (``σ`` is the mean
+   boundary edge length at a boundary vertex, the mean of the corners' at a new one), and the
+   lid's inner edges are flipped to be Delaunay: the new triangles get the size of their
    neighbours;
-2. **faired**: the new vertices minimise the squared uniform (umbrella) Laplacian ``‖L x‖²`` with
-   every old vertex fixed, i.e. solve ``(L²)_{new,new} x_new = −(L²)_{new,old} x_old``: a thin-plate
-   surface that continues the curvature of the ring around the hole.
+2. **faired** (:func:`fair`): the new vertices minimise the squared uniform (umbrella) Laplacian
+   ``‖L x‖²`` with every old vertex fixed, i.e. solve ``(L²)_{new,new} x_new = −(L²)_{new,old}
+   x_old``: a thin-plate surface that continues the curvature of the ring around the hole.
+
+Unlike Liepa, who refines once and fairs once, the two alternate from a fan around one new
+vertex, each refinement measuring the faired lid, so a lid over a curved hole grows to the area it
+bulges into (see :func:`fill_holes`).
 """
 
 from __future__ import annotations
@@ -80,46 +83,33 @@ def _flip_to_delaunay(points: dict, tris: list[list[int]], frozen: set[tuple[int
             return
 
 
-def refine_patch(verts: np.ndarray, loop: np.ndarray, tris: np.ndarray,
-                 frozen: set[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
-    """Split and flip a hole's lid until its triangles have the size of the mesh around it.
+def split_round(verts: np.ndarray, sigma: np.ndarray, faces: list[list[int]],
+                frozen: set[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """One round of Liepa's refinement of a lid (``faces``, in place): flip to Delaunay, split at centroids.
+
+    A triangle is split at its centroid when the centroid lies farther than ``sqrt(2)`` times the
+    local edge length ``σ`` from each of its corners (``σ`` of the corner, and the corners' mean).
 
     Args:
-        verts: ``(n, 3)`` vertex positions of the mesh.
-        loop: ``(L,)`` the hole's boundary vertices, in order.
-        tris: ``(L - 2, 3)`` the lid over them (boundary vertices only).
+        verts: ``(n, 3)`` positions; sigma: ``(n,)`` local edge lengths (read at the lid's vertices).
+        faces: the lid's triangles, replaced by the refined ones; the new vertices are numbered
+            from ``n`` on.
         frozen: edges that must not appear or be flipped (see :func:`_flip_to_delaunay`).
 
     Returns:
-        ``(q, 3)`` the new vertices (at centroids; :func:`fair` moves them), indexed ``n ..
-        n + q - 1``, and the lid's triangles over old and new vertices.
+        ``(q, 3)`` the new vertices (centroids) and ``(q,)`` their ``σ``.
     """
-    n = verts.shape[0]
-    ring = loop.tolist()
-    edge = np.linalg.norm(verts[ring] - verts[np.roll(ring, 1)], axis=1)
-    sigma = {v: 0.5 * (edge[i] + edge[(i + 1) % len(ring)]) for i, v in enumerate(ring)}
-    points = {v: tuple(verts[v].tolist()) for v in ring}
-    faces = [list(t) for t in tris.tolist()]
-    new: list[np.ndarray] = []
-    for _ in range(MAX_REFINE_ROUNDS):
-        split = []
-        for tri in faces:
-            centre = np.mean([points[v] for v in tri], axis=0)
-            s = float(np.mean([sigma[v] for v in tri]))
-            far = [np.sqrt(2.0) * np.linalg.norm(centre - points[v]) for v in tri]
-            if all(f > s and f > sigma[v] for f, v in zip(far, tri)):
-                w = n + len(new)
-                new.append(centre)
-                points[w], sigma[w] = tuple(centre.tolist()), s
-                a, b, c = tri
-                split.append([[a, b, w], [b, c, w], [c, a, w]])
-            else:
-                split.append([tri])
-        if len(split) == sum(len(s) for s in split):
-            break
-        faces = [t for group in split for t in group]
-        _flip_to_delaunay(points, faces, frozen)
-    return np.array(new, dtype=np.float64).reshape(-1, 3), np.array(faces, dtype=np.int64)
+    _flip_to_delaunay({v: tuple(verts[v].tolist()) for tri in faces for v in tri}, faces, frozen)
+    tri = np.array(faces, dtype=np.int64)
+    centre = verts[tri].mean(axis=1)
+    s = sigma[tri].mean(axis=1)
+    far = np.sqrt(2.0) * np.linalg.norm(centre[:, None] - verts[tri], axis=2)
+    split = ((far > s[:, None]) & (far > sigma[tri])).all(axis=1)
+    w = verts.shape[0] + np.arange(split.sum())
+    a, b, c = tri[split].T
+    faces[:] = np.concatenate([tri[~split], np.stack([a, b, w], 1), np.stack([b, c, w], 1),
+                               np.stack([c, a, w], 1)]).tolist()
+    return centre[split], s[split]
 
 
 def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -170,67 +160,66 @@ def boundary_loops(faces: np.ndarray, n: int) -> list[np.ndarray]:
     return loops
 
 
-def ear_clip(verts: np.ndarray, loop: np.ndarray, edges: set[tuple[int, int]]) -> np.ndarray | None:
-    """``(L - 2, 3)`` triangles closing a boundary loop without new vertices, or ``None``.
+def _collinear(points: np.ndarray) -> bool:
+    """Whether the ``(L, 3)`` points lie on a line (the slit a dropped zero-area face leaves: no lid has area)."""
+    spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return bool(spread[1] <= 1e-6 * spread[0])
 
-    Ear clipping: each step cuts the ear whose new edge is shortest, among ears whose new edge is
-    not an edge already (that would be non-manifold) and whose triangle has area; the triangles
-    are oriented against the loop, like the faces around it.
-    """
-    ring = list(loop.tolist())
-    scale = float(np.mean(np.linalg.norm(verts[ring] - verts[np.roll(ring, 1)], axis=1))) ** 2
-    tris = []
-    while len(ring) > 3:
-        p = verts[ring]
-        before, after = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
-        cost = np.linalg.norm(after - before, axis=1)
-        area = np.linalg.norm(np.cross(p - before, after - before), axis=1)
-        cost[area <= 1e-8 * scale] = np.inf
-        while True:
-            i = int(np.argmin(cost))
-            if not np.isfinite(cost[i]):
-                return None
-            a, b = ring[i - 1], ring[(i + 1) % len(ring)]
-            if (min(a, b), max(a, b)) not in edges:
-                break
-            cost[i] = np.inf
-        tris.append((b, ring[i], a))
-        edges.add((min(a, b), max(a, b)))
-        del ring[i]
-    tri = np.array(ring)
-    if np.linalg.norm(np.cross(*(verts[tri[1:]] - verts[tri[0]]))) <= 1e-8 * scale:
-        return None
-    tris.append((ring[2], ring[1], ring[0]))
-    return np.array(tris, dtype=np.int64)
+
+def fan(loop: np.ndarray, centre: int) -> np.ndarray:
+    """``(L, 3)`` triangles closing a boundary loop around one new vertex ``centre``, oriented
+    against the loop like the faces around it (each boundary edge is used once each way)."""
+    return np.stack([np.roll(loop, -1), loop, np.full_like(loop, centre)], axis=1)
 
 
 def fill_holes(verts: np.ndarray, faces: np.ndarray,
-                max_perimeter: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """Close every boundary loop shorter than ``max_perimeter``: ear-clipped, refined and faired lids.
+               max_perimeter: float) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Close every boundary loop shorter than ``max_perimeter``: refined, faired lids.
+
+    A loop of three vertices gets its triangle. A longer one starts as a :func:`fan` around a new
+    vertex, and rounds of faring (:func:`fair`, every new vertex of every lid) and refining
+    (:func:`split_round`, at the faired positions) alternate until no triangle splits. Refining
+    a flat lid once, as Liepa does, is not enough where the hole is curved: a hole on a leg or a
+    flank has a saddle-shaped boundary, its flat lid is a strip of slivers that never split (a
+    1 % hole on TOSCA_r cat0 got no new vertex and 40 % of the area it had lost); faired, the lid
+    bulges like the surface around it, its triangles grow and split in turn.
 
     Returns:
         The vertices (the input's, then the lids' new ones), the faces (the input's, then the
         lids'), and the sizes (boundary vertices) of the loops filled.
     """
     loops = [lp for lp in boundary_loops(faces, verts.shape[0])
-             if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter]
+             if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter
+             and not _collinear(verts[lp])]
     if not loops:
         return verts, faces, []
     on_loop = np.zeros(verts.shape[0], dtype=bool)
     on_loop[np.concatenate(loops)] = True
     e, _ = unique_edges(faces)
-    edges = set(map(tuple, e[on_loop[e].all(1)].tolist()))
-    frozen = set(edges)  # the mesh's own edges among boundary vertices: never flipped or duplicated
-    lids, filled, n_input = [faces], [], verts.shape[0]
+    frozen = set(map(tuple, e[on_loop[e].all(1)].tolist()))  # mesh edges among boundary vertices
+    n_input = verts.shape[0]
+    sigma = np.full(n_input, np.nan)
+    lids = []
     for loop in loops:
-        tris = ear_clip(verts, loop, edges)
-        if tris is None:
-            continue
-        new, tris = refine_patch(verts, loop, tris, frozen)
-        verts = np.concatenate([verts, new])
-        lids.append(tris)
-        filled.append(loop.size)
-    faces = np.concatenate(lids)
+        edge = np.linalg.norm(verts[loop] - verts[np.roll(loop, 1)], axis=1)
+        sigma[loop] = 0.5 * (edge + np.roll(edge, -1))
+        if loop.size == 3:
+            lids.append([loop[::-1].tolist()])
+        else:
+            lids.append(fan(loop, verts.shape[0]).tolist())
+            verts = np.concatenate([verts, verts[loop].mean(axis=0, keepdims=True)])
+            sigma = np.append(sigma, edge.mean())
+    for _ in range(MAX_REFINE_ROUNDS):
+        all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
+        if verts.shape[0] > n_input:
+            verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]))
+        grown = verts.shape[0]
+        for lid in lids:
+            new, new_sigma = split_round(verts, sigma, lid, frozen)
+            verts, sigma = np.concatenate([verts, new]), np.concatenate([sigma, new_sigma])
+        if verts.shape[0] == grown:
+            break
+    all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
     if verts.shape[0] > n_input:
-        verts = fair(verts, faces, np.arange(n_input, verts.shape[0]))
-    return verts, faces, filled
+        verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]))
+    return verts, all_faces, [lp.size for lp in loops]

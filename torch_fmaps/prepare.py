@@ -13,7 +13,7 @@ gives the counts:
    the fewest ties to the rest of the surface (most boundary edges: fins, flaps) go;
 4. the largest connected component (by area) is kept;
 5. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed:
-   triangles between their boundary vertices, refined to the size of their neighbours and faired
+   a fan around a new vertex, faired and refined in turn to the size of their neighbours
    (:mod:`torch_fmaps.holes`; a 1 % hole in one TOSCA_r cat doubled the WKS error, 7.25 -> 15.2
    strict ×100; closed by a flat lid, 7.62);
 6. the faces are wound consistently (a breadth-first pass over the face adjacency flips the
