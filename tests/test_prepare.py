@@ -12,7 +12,7 @@ from torch_fmaps import MeshError, TriangleMesh
 from torch_fmaps.prepare import MeshRepairWarning, input_map, prepare_mesh, prepare_pair
 from torch_fmaps.synthetic.damage import add_detached_sphere, add_fins, duplicate_faces, remove_patch, split_vertices
 
-from conftest import bumpy_sphere, icosphere
+from conftest import DATA_DIR, bumpy_sphere, icosphere
 
 
 def with_small_sphere(mesh: TriangleMesh) -> TriangleMesh:
@@ -344,3 +344,28 @@ def test_a_curved_hole_is_refilled_like_the_surface_around_it():
     radius = np.linalg.norm(filled_verts[verts.shape[0]:], axis=1)
     assert radius.min() > 0.97 and radius.max() < 1.02
     assert 0.8 < radius.size / cap.sum() < 1.3
+
+
+def test_real_openings_get_lids_that_stay_in_them():
+    """TOSCA_fullres david0's mouth and eyes: every new vertex stays within its opening's radius.
+
+    Faired with the uniform Laplacian between refinements, these lids ballooned (1588 new
+    vertices, up to 340 units away, where the shape is 180 tall): the umbrella's thin plate grows
+    with its vertex count, the cotangent one does not.
+    """
+    from torch_fmaps.holes import boundary_loops, fill_holes
+
+    path = DATA_DIR / "TOSCA_fullres" / "off" / "david0.off"
+    if not path.is_file():
+        pytest.skip("benchmark data ../shared/data/TOSCA_fullres not present")
+    mesh = TriangleMesh.load(path, validate=False)
+    verts, faces = mesh.verts.numpy().astype(np.float64), mesh.faces.numpy()
+    loops = boundary_loops(faces, verts.shape[0])
+    filled_verts, _, sizes = fill_holes(verts, faces, max_perimeter=np.inf)
+    assert sorted(sizes) == [32, 34, 34]
+    new = filled_verts[verts.shape[0]:]
+    centres = np.array([verts[lp].mean(axis=0) for lp in loops])
+    radii = np.array([np.linalg.norm(verts[lp] - verts[lp].mean(axis=0), axis=1).max() for lp in loops])
+    nearest = (np.linalg.norm(new[:, None] - centres[None], axis=2) / radii).min(axis=1)
+    assert nearest.max() < 1.2
+    assert 60 < new.shape[0] < 200  # the three openings' ~100 boundary vertices, refined

@@ -9,9 +9,10 @@ Liepa ("Filling holes in meshes", SGP 2003), a lid (:func:`fill_holes`) is
    boundary edge length at a boundary vertex, the mean of the corners' at a new one), and the
    lid's inner edges are flipped to be Delaunay: the new triangles get the size of their
    neighbours;
-2. **faired** (:func:`fair`): the new vertices minimise the squared uniform (umbrella) Laplacian
-   ``‖L x‖²`` with every old vertex fixed, i.e. solve ``(L²)_{new,new} x_new = −(L²)_{new,old}
-   x_old``: a thin-plate surface that continues the curvature of the ring around the hole.
+2. **faired** (:func:`fair`): the new vertices minimise the squared Laplacian ``‖L x‖²`` (uniform,
+   or cotangent with the lumped mass) with every old vertex fixed, i.e. solve
+   ``(L²)_{new,new} x_new = −(L²)_{new,old} x_old``: a thin-plate surface that continues the
+   curvature of the ring around the hole.
 
 Unlike Liepa, who refines once and fairs once, the two alternate from a fan around one new
 vertex, each refinement measuring the faired lid, so a lid over a curved hole grows to the area it
@@ -27,6 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from .geometry import face_edges, unique_edges
+from .spectral.laplacian import cotangent_laplacian
 
 #: Split rounds at most (each at least triples the triangles it splits; 10 is far more than a
 #: hole of a few hundred boundary vertices needs).
@@ -112,22 +114,33 @@ def split_round(verts: np.ndarray, sigma: np.ndarray, faces: list[list[int]],
     return centre[split], s[split]
 
 
-def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """``verts`` with the ``free`` vertices moved to minimise ``‖L x‖²`` (uniform Laplacian), the rest fixed.
+def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool = False) -> np.ndarray:
+    """``verts`` with the ``free`` vertices moved to minimise ``‖L x‖²``, the rest fixed.
 
-    Only the rows of the free vertices of ``L²`` are formed (``L[free] @ L``: their 2-ring), so
-    the cost is that of the lids, not of the mesh (0.02 s for TOSCA_fullres david0's 74 new vertices
-    at 52.6k, where the whole ``L @ L`` took 1.6 s).
+    ``L`` is the uniform (umbrella) Laplacian, or with ``cotan`` the cotangent Laplacian of the
+    current positions with the lumped mass (``‖L x‖² = xᵀ W M⁻¹ W x``, the discrete thin-plate
+    energy, which does not depend on how finely the lid is meshed). Only the rows of the free
+    vertices are formed (``L[free] @ L``: their 2-ring), so the cost is that of the lids, not of
+    the mesh (0.02 s for TOSCA_fullres david0's 74 new vertices at 52.6k, where the whole
+    ``L @ L`` took 1.6 s).
 
     Args:
         verts: ``(n, 3)`` positions; faces: ``(m, 3)`` the whole mesh, lids included.
         free: ``(q,)`` indices of the vertices to place.
     """
     n = verts.shape[0]
-    e, _ = unique_edges(faces)
-    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
-    L = (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
-    rows = (L[free] @ L).tocsc()  # (q, n): the free rows of L² (L is symmetric)
+    if cotan:
+        near = np.zeros(n, dtype=bool)
+        near[free] = True
+        near[faces[near[faces].any(axis=1)]] = True  # the free vertices and their ring
+        W, mass = cotangent_laplacian(verts, faces[near[faces].any(axis=1)])  # exact rows on ``near``
+        inv_mass = np.divide(1.0, mass, out=np.zeros(n), where=mass > 0)
+        rows = (W[free] @ sp.diags(inv_mass) @ W).tocsc()
+    else:
+        e, _ = unique_edges(faces)
+        adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+        L = (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
+        rows = (L[free] @ L).tocsc()  # (q, n): the free rows of L² (L is symmetric)
     held = verts.copy()
     held[free] = 0.0
     out = verts.copy()
@@ -177,12 +190,15 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
     """Close every boundary loop shorter than ``max_perimeter``: refined, faired lids.
 
     A loop of three vertices gets its triangle. A longer one starts as a :func:`fan` around a new
-    vertex, and rounds of faring (:func:`fair`, every new vertex of every lid) and refining
+    vertex, and rounds of fairing (:func:`fair`, every new vertex of every lid) and refining
     (:func:`split_round`, at the faired positions) alternate until no triangle splits. Refining
     a flat lid once, as Liepa does, is not enough where the hole is curved: a hole on a leg or a
     flank has a saddle-shaped boundary, its flat lid is a strip of slivers that never split (a
     1 % hole on TOSCA_r cat0 got no new vertex and 40 % of the area it had lost); faired, the lid
-    bulges like the surface around it, its triangles grow and split in turn.
+    bulges like the surface around it, its triangles grow and split in turn. The first fairing
+    uses the uniform Laplacian (the fan's geometry is not yet a surface's), the later ones the
+    cotangent Laplacian of the current lid: the umbrella's thin plate grows with its vertex count,
+    and alternated with refinement it ballooned out of TOSCA_fullres david0's mouth.
 
     Returns:
         The vertices (the input's, then the lids' new ones), the faces (the input's, then the
@@ -209,10 +225,10 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
             lids.append(fan(loop, verts.shape[0]).tolist())
             verts = np.concatenate([verts, verts[loop].mean(axis=0, keepdims=True)])
             sigma = np.append(sigma, edge.mean())
-    for _ in range(MAX_REFINE_ROUNDS):
+    for round_ in range(MAX_REFINE_ROUNDS):
         all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
         if verts.shape[0] > n_input:
-            verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]))
+            verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]), cotan=round_ > 0)
         grown = verts.shape[0]
         for lid in lids:
             new, new_sigma = split_round(verts, sigma, lid, frozen)
@@ -221,5 +237,5 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
             break
     all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
     if verts.shape[0] > n_input:
-        verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]))
+        verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]), cotan=True)
     return verts, all_faces, [lp.size for lp in loops]
