@@ -369,3 +369,25 @@ def test_real_openings_get_lids_that_stay_in_them():
     nearest = (np.linalg.norm(new[:, None] - centres[None], axis=2) / radii).min(axis=1)
     assert nearest.max() < 1.2
     assert 60 < new.shape[0] < 200  # the three openings' ~100 boundary vertices, refined
+
+
+def test_two_holes_touching_at_a_vertex_are_both_filled():
+    """Two faces of one vertex's fan removed: the boundary passes that vertex twice (a pinch).
+
+    The walk turns about each vertex through its faces, so it cuts the pinched boundary into two
+    triangles and fills both, which gives back the sphere; loops through such a vertex were left
+    open before.
+    """
+    from torch_fmaps.holes import boundary_loops
+
+    mesh = icosphere(2)
+    faces = mesh.faces.numpy()
+    fan = np.flatnonzero((faces == 0).any(axis=1))  # vertex 0 has 5 faces
+    apart = next(j for j in fan[1:] if np.intersect1d(faces[fan[0]], faces[j]).size == 1)  # only vertex 0 shared
+    holed = np.delete(faces, [fan[0], apart], axis=0)
+    loops = boundary_loops(holed, mesh.n_verts)
+    assert sorted(map(sorted, (lp.tolist() for lp in loops))) == sorted(sorted(faces[i].tolist()) for i in (fan[0], apart))
+    prepared = prepare_mesh(TriangleMesh(mesh.verts, torch.from_numpy(holed)))
+    assert prepared.notes == ("filled 2 holes (3 + 3 boundary vertices)",)
+    assert {tuple(sorted(f)) for f in prepared.mesh.faces.tolist()} == {tuple(sorted(f)) for f in faces.tolist()}
+    assert half_edges_unique(prepared.mesh.faces)  # and wound like the rest

@@ -149,27 +149,74 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
 
 
 def boundary_loops(faces: np.ndarray, n: int) -> list[np.ndarray]:
-    """Boundary loops ``[(L,), ...]``, each ordered along its faces' half-edges.
+    """Boundary loops ``[(L,), ...]``, each simple and ordered along its faces' half-edges.
 
-    Loops through a vertex with two outgoing boundary half-edges (two holes touching) are left out.
+    The boundary is walked edge by edge, turning about each vertex through its faces to the next
+    boundary edge, so a vertex where the boundary passes twice (two holes touching at a corner,
+    or one hole pinched: common in scans) is handled: the walk is cut there into simple loops, and
+    filling them all closes the disc around that vertex. The walk does not need a consistent
+    winding; a loop runs the way its first edge's face goes. ``n`` is the number of vertices.
     """
-    half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # oriented, side-major
-    _, edge_id, counts = face_edges(faces)  # edge_id's columns are the sides (1, 2), (2, 0), (0, 1)
-    boundary = half[counts[edge_id[:, [2, 0, 1]].T.ravel()] == 1]
-    nxt = -np.ones(n, dtype=np.int64)
-    nxt[boundary[:, 0]] = boundary[:, 1]
-    pinched = np.bincount(boundary[:, 0], minlength=n) > 1
-    seen = np.zeros(n, dtype=bool)
+    edges, edge_id, counts = face_edges(faces)
+    on_boundary = counts == 1
+    if not on_boundary.any():
+        return []
+    # the faces of each edge: ``faces_of[first[e] : first[e] + counts[e]]``
+    faces_of = np.argsort(edge_id.ravel(), kind="stable") // 3
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tri, sides = faces.tolist(), edge_id.tolist()  # side i of a face is opposite its corner i
+
+    def turn(face: int, edge: int, v: int) -> tuple[int, int] | None:
+        """The boundary edge reached from ``edge`` (of ``face``, at ``v``) by turning about ``v``;
+        ``None`` past an edge of more than two faces (the way on is ambiguous)."""
+        for _ in range(len(tri)):
+            corner = tri[face].index(v)
+            edge = next(e for i, e in enumerate(sides[face]) if i != corner and e != edge)
+            if counts[edge] != 2:
+                return (face, edge) if counts[edge] == 1 else None
+            a = faces_of[first[edge]]
+            face = int(faces_of[first[edge] + 1]) if a == face else int(a)
+        return None
+
+    seen = np.zeros(len(edges), dtype=bool)
     loops = []
-    for start in boundary[:, 0].tolist():
-        loop, v, ok = [], start, True
-        while v >= 0 and not seen[v]:
-            seen[v] = True
-            ok = ok and not pinched[v]
-            loop.append(v)
-            v = int(nxt[v])
-        if ok and v == start and loop:
-            loops.append(np.array(loop))
+    for start in np.flatnonzero(on_boundary).tolist():
+        if seen[start]:
+            continue
+        face = int(faces_of[first[start]])
+        u, w = edges[start].tolist()
+        f = tri[face]
+        if f[(f.index(u) + 1) % 3] != w:  # run the way the face goes
+            u, w = w, u
+        walk, edge = [u], start
+        while not seen[edge]:
+            seen[edge] = True
+            walk.append(w)
+            step = turn(face, edge, w)
+            if step is None:
+                break
+            face, edge = step
+            w = int(edges[edge, 0] + edges[edge, 1] - w)
+        if step is None or walk[-1] != u:
+            continue  # a boundary through non-manifold edges: left open
+        walk.pop()  # back at u
+        # cut the closed walk into simple loops where it passes a vertex again
+        stack: list[int] = []
+        where: dict[int, int] = {}
+        for v in walk:
+            if v in where:
+                cut = where[v]
+                loop = stack[cut:]
+                for x in loop[1:]:
+                    del where[x]
+                del stack[cut + 1:]
+                if len(loop) >= 3:
+                    loops.append(np.array(loop))
+            else:
+                where[v] = len(stack)
+                stack.append(v)
+        if len(stack) >= 3:
+            loops.append(np.array(stack))
     return loops
 
 
