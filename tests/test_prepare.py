@@ -360,7 +360,7 @@ def test_real_openings_get_lids_that_stay_in_them():
         pytest.skip("benchmark data ../shared/data/TOSCA_fullres not present")
     mesh = TriangleMesh.load(path, validate=False)
     verts, faces = mesh.verts.numpy().astype(np.float64), mesh.faces.numpy()
-    loops = boundary_loops(faces, verts.shape[0])
+    loops = boundary_loops(faces)
     filled_verts, _, sizes = fill_holes(verts, faces, max_perimeter=np.inf)
     assert sorted(sizes) == [32, 34, 34]
     new = filled_verts[verts.shape[0]:]
@@ -385,7 +385,7 @@ def test_two_holes_touching_at_a_vertex_are_both_filled():
     fan = np.flatnonzero((faces == 0).any(axis=1))  # vertex 0 has 5 faces
     apart = next(j for j in fan[1:] if np.intersect1d(faces[fan[0]], faces[j]).size == 1)  # only vertex 0 shared
     holed = np.delete(faces, [fan[0], apart], axis=0)
-    loops = boundary_loops(holed, mesh.n_verts)
+    loops = boundary_loops(holed)
     assert sorted(map(sorted, (lp.tolist() for lp in loops))) == sorted(sorted(faces[i].tolist()) for i in (fan[0], apart))
     prepared = prepare_mesh(TriangleMesh(mesh.verts, torch.from_numpy(holed)))
     assert prepared.notes == ("filled 2 holes (3 + 3 boundary vertices)",)

@@ -148,14 +148,15 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
     return out
 
 
-def boundary_loops(faces: np.ndarray, n: int) -> list[np.ndarray]:
+def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """Boundary loops ``[(L,), ...]``, each simple and ordered along its faces' half-edges.
 
     The boundary is walked edge by edge, turning about each vertex through its faces to the next
     boundary edge, so a vertex where the boundary passes twice (two holes touching at a corner,
     or one hole pinched: common in scans) is handled: the walk is cut there into simple loops, and
     filling them all closes the disc around that vertex. The walk does not need a consistent
-    winding; a loop runs the way its first edge's face goes. ``n`` is the number of vertices.
+    winding; a loop runs the way its first edge's face goes. ``faces``: ``(m, 3)``, no edge of more
+    than two faces on the boundary (a boundary through one is left out).
     """
     edges, edge_id, counts = face_edges(faces)
     on_boundary = counts == 1
@@ -251,7 +252,7 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
         The vertices (the input's, then the lids' new ones), the faces (the input's, then the
         lids'), and the sizes (boundary vertices) of the loops filled.
     """
-    loops = [lp for lp in boundary_loops(faces, verts.shape[0])
+    loops = [lp for lp in boundary_loops(faces)
              if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter
              and not _collinear(verts[lp])]
     if not loops:
