@@ -391,3 +391,28 @@ def test_two_holes_touching_at_a_vertex_are_both_filled():
     assert prepared.notes == ("filled 2 holes (3 + 3 boundary vertices)",)
     assert {tuple(sorted(f)) for f in prepared.mesh.faces.tolist()} == {tuple(sorted(f)) for f in faces.tolist()}
     assert half_edges_unique(prepared.mesh.faces)  # and wound like the rest
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_filled_holes_close_a_sphere_into_a_sphere(seed):
+    """Random patches (0.5-8 % of the vertices, one to three at once) cut from a closed sphere and
+    filled: every edge has two faces again and the Euler characteristic is 2 (genus 0), with
+    finite positions and no zero-area face."""
+    from torch_fmaps.geometry import face_cross, unique_edges
+    from torch_fmaps.holes import fill_holes
+
+    rng = np.random.default_rng(seed)
+    mesh = bumpy_sphere(3, seed=seed)
+    holed = mesh
+    for _ in range(int(rng.integers(1, 4))):
+        holed = remove_patch(holed, float(rng.uniform(0.005, 0.08)), seed=int(rng.integers(1 << 30)))
+    verts, faces = holed.verts.numpy(), holed.faces.numpy()
+    used = np.unique(faces)
+    filled_verts, filled_faces, loops = fill_holes(verts, faces, max_perimeter=np.inf)
+    assert loops
+    _, counts = unique_edges(filled_faces)
+    assert (counts == 2).all()
+    n_used = used.size + filled_verts.shape[0] - verts.shape[0]
+    assert n_used - counts.size + filled_faces.shape[0] == 2
+    assert np.isfinite(filled_verts).all()
+    assert np.linalg.norm(face_cross(filled_verts, filled_faces), axis=1).min() > 0
