@@ -416,3 +416,16 @@ def test_filled_holes_close_a_sphere_into_a_sphere(seed):
     assert n_used - counts.size + filled_faces.shape[0] == 2
     assert np.isfinite(filled_verts).all()
     assert np.linalg.norm(face_cross(filled_verts, filled_faces), axis=1).min() > 0
+
+
+def test_cotangent_fairing_of_a_degenerate_lid_falls_back_to_the_uniform_one():
+    """A lid vertex on its boundary's line has zero-area triangles: the cotangent weights are
+    undefined there, and the faired positions come from the uniform thin plate, finite."""
+    from torch_fmaps.holes import fair
+
+    t = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    verts = np.r_[np.stack([np.cos(t), np.sin(t), np.zeros(8)], 1), [[1.0, 0.0, 0.0]]]  # centre on corner 0
+    faces = np.stack([np.roll(np.arange(8), -1), np.arange(8), np.full(8, 8)], 1)
+    faired = fair(verts, faces, np.array([8]), cotan=True)
+    assert np.isfinite(faired).all()
+    np.testing.assert_allclose(faired, fair(verts, faces, np.array([8])))

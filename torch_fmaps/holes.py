@@ -124,6 +124,9 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
     the mesh (0.02 s for TOSCA_fullres david0's 74 new vertices at 52.6k, where the whole
     ``L @ L`` took 1.6 s).
 
+    Where a degenerate triangle leaves the cotangent system singular or non-finite, the uniform
+    one is solved instead.
+
     Args:
         verts: ``(n, 3)`` positions; faces: ``(m, 3)`` the whole mesh, lids included.
         free: ``(q,)`` indices of the vertices to place.
@@ -133,7 +136,8 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
         near = np.zeros(n, dtype=bool)
         near[free] = True
         near[faces[near[faces].any(axis=1)]] = True  # the free vertices and their ring
-        W, mass = cotangent_laplacian(verts, faces[near[faces].any(axis=1)])  # exact rows on ``near``
+        with np.errstate(divide="ignore", invalid="ignore"):
+            W, mass = cotangent_laplacian(verts, faces[near[faces].any(axis=1)])  # exact rows on ``near``
         inv_mass = np.divide(1.0, mass, out=np.zeros(n), where=mass > 0)
         rows = (W[free] @ sp.diags(inv_mass) @ W).tocsc()
     else:
@@ -144,7 +148,12 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
     held = verts.copy()
     held[free] = 0.0
     out = verts.copy()
-    out[free] = sla.splu(rows[:, free].tocsc()).solve(-(rows @ held))
+    try:
+        out[free] = sla.splu(rows[:, free].tocsc()).solve(-(rows @ held))
+    except RuntimeError:  # singular: a degenerate lid triangle made the cotangent weights meaningless
+        out[free] = np.nan
+    if cotan and not np.isfinite(out[free]).all():
+        return fair(verts, faces, free)  # the uniform thin plate needs no geometry
     return out
 
 
