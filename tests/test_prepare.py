@@ -296,8 +296,9 @@ def test_match_does_not_depend_on_the_winding():
 
 
 def _area(verts: np.ndarray, faces: np.ndarray) -> float:
-    return 0.5 * float(np.linalg.norm(np.cross(verts[faces[:, 1]] - verts[faces[:, 0]],
-                                               verts[faces[:, 2]] - verts[faces[:, 0]]), axis=1).sum())
+    from torch_fmaps.geometry import face_cross
+
+    return 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
 
 
 def test_a_flat_hole_gets_a_flat_lid_of_its_area_and_edge_length():

@@ -30,8 +30,8 @@ import scipy.sparse.linalg as sla
 from .geometry import face_edges, unique_edges
 from .spectral.laplacian import cotangent_laplacian
 
-#: Split rounds at most (each at least triples the triangles it splits; 10 is far more than a
-#: hole of a few hundred boundary vertices needs).
+#: Rounds of fairing and splitting at most (each split triples a triangle). A 122-vertex hole
+#: (a 40-degree cap of a 10k-vertex icosphere) got 1415 new vertices in 10 rounds, 1417 in 30.
 MAX_REFINE_ROUNDS = 10
 #: Delaunay flip sweeps per round at most.
 MAX_FLIP_SWEEPS = 20
@@ -120,9 +120,9 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
     ``L`` is the uniform (umbrella) Laplacian, or with ``cotan`` the cotangent Laplacian of the
     current positions with the lumped mass (``‖L x‖² = xᵀ W M⁻¹ W x``, the discrete thin-plate
     energy, which does not depend on how finely the lid is meshed). Only the rows of the free
-    vertices are formed (``L[free] @ L``: their 2-ring), so the cost is that of the lids, not of
-    the mesh (0.02 s for TOSCA_fullres david0's 74 new vertices at 52.6k, where the whole
-    ``L @ L`` took 1.6 s).
+    vertices are formed (``L[free] @ L``, from the faces of the free vertices and their ring), so
+    the cost is that of the lids, not of the mesh (about 0.017 s for TOSCA_fullres david0's 112 new
+    vertices at 52.6k, where the whole ``L @ L`` took 1.6 s).
 
     Where a degenerate triangle leaves the cotangent system singular or non-finite, the uniform
     one is solved instead.
@@ -132,16 +132,17 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
         free: ``(q,)`` indices of the vertices to place.
     """
     n = verts.shape[0]
+    near = np.zeros(n, dtype=bool)
+    near[free] = True
+    near[faces[near[faces].any(axis=1)]] = True  # the free vertices and their ring
+    local = faces[near[faces].any(axis=1)]  # every face of those: L's rows on ``near`` are exact
     if cotan:
-        near = np.zeros(n, dtype=bool)
-        near[free] = True
-        near[faces[near[faces].any(axis=1)]] = True  # the free vertices and their ring
         with np.errstate(divide="ignore", invalid="ignore"):
-            W, mass = cotangent_laplacian(verts, faces[near[faces].any(axis=1)])  # exact rows on ``near``
+            W, mass = cotangent_laplacian(verts, local)
         inv_mass = np.divide(1.0, mass, out=np.zeros(n), where=mass > 0)
         rows = (W[free] @ sp.diags(inv_mass) @ W).tocsc()
     else:
-        e, _ = unique_edges(faces)
+        e, _ = unique_edges(local)
         adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
         L = (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
         rows = (L[free] @ L).tocsc()  # (q, n): the free rows of L² (L is symmetric)
@@ -157,6 +158,20 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
     return out
 
 
+class _Rows:
+    """Rows of an ``(m, 3)`` int array as lists, converted when first read (the walk reads only the
+    faces along the boundary; converting a whole 100k-face mesh took 0.43 s)."""
+
+    def __init__(self, array: np.ndarray) -> None:
+        self.array, self.rows = array, {}
+
+    def __getitem__(self, i: int) -> list[int]:
+        row = self.rows.get(i)
+        if row is None:
+            row = self.rows[i] = self.array[i].tolist()
+        return row
+
+
 def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     """Boundary loops ``[(L,), ...]``, each simple and ordered along its faces' half-edges.
 
@@ -167,19 +182,23 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
     winding; a loop runs the way its first edge's face goes. ``faces``: ``(m, 3)``, no edge of more
     than two faces on the boundary (a boundary through one is left out).
     """
-    edges, edge_id, counts = face_edges(faces)
+    return _walk_boundary(faces, *face_edges(faces))
+
+
+def _walk_boundary(faces: np.ndarray, edges: np.ndarray, edge_id: np.ndarray, counts: np.ndarray) -> list[np.ndarray]:
+    """:func:`boundary_loops` from the faces' :func:`~torch_fmaps.geometry.face_edges`."""
     on_boundary = counts == 1
     if not on_boundary.any():
         return []
     # the faces of each edge: ``faces_of[first[e] : first[e] + counts[e]]``
     faces_of = np.argsort(edge_id.ravel(), kind="stable") // 3
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    tri, sides = faces.tolist(), edge_id.tolist()  # side i of a face is opposite its corner i
+    tri, sides = _Rows(faces), _Rows(edge_id)  # side i of a face is opposite its corner i
 
     def turn(face: int, edge: int, v: int) -> tuple[int, int] | None:
         """The boundary edge reached from ``edge`` (of ``face``, at ``v``) by turning about ``v``;
         ``None`` past an edge of more than two faces (the way on is ambiguous)."""
-        for _ in range(len(tri)):
+        for _ in range(len(faces)):
             corner = tri[face].index(v)
             edge = next(e for i, e in enumerate(sides[face]) if i != corner and e != edge)
             if counts[edge] != 2:
@@ -261,20 +280,24 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
         The vertices (the input's, then the lids' new ones), the faces (the input's, then the
         lids'), and the sizes (boundary vertices) of the loops filled.
     """
-    loops = [lp for lp in boundary_loops(faces)
-             if np.linalg.norm(verts[lp] - verts[np.roll(lp, 1)], axis=1).sum() <= max_perimeter
-             and not _collinear(verts[lp])]
+    e, edge_id, counts = face_edges(faces)
+
+    def loop_edges(loop: np.ndarray) -> np.ndarray:
+        """``(L,)`` edge lengths along a loop, edge ``i`` ending at ``loop[i]``."""
+        return np.linalg.norm(verts[loop] - verts[np.roll(loop, 1)], axis=1)
+
+    loops = [lp for lp in _walk_boundary(faces, e, edge_id, counts)
+             if loop_edges(lp).sum() <= max_perimeter and not _collinear(verts[lp])]
     if not loops:
         return verts, faces, []
     on_loop = np.zeros(verts.shape[0], dtype=bool)
     on_loop[np.concatenate(loops)] = True
-    e, _ = unique_edges(faces)
     frozen = set(map(tuple, e[on_loop[e].all(1)].tolist()))  # mesh edges among boundary vertices
     n_input = verts.shape[0]
     sigma = np.full(n_input, np.nan)
     lids = []
     for loop in loops:
-        edge = np.linalg.norm(verts[loop] - verts[np.roll(loop, 1)], axis=1)
+        edge = loop_edges(loop)
         sigma[loop] = 0.5 * (edge + np.roll(edge, -1))
         if loop.size == 3:
             lids.append([loop[::-1].tolist()])
