@@ -430,3 +430,37 @@ def test_cotangent_fairing_of_a_degenerate_lid_falls_back_to_the_uniform_one():
     faired = fair(verts, faces, np.array([8]), cotan=True)
     assert np.isfinite(faired).all()
     np.testing.assert_allclose(faired, fair(verts, faces, np.array([8])))
+
+
+def test_a_lid_does_not_depend_on_the_other_holes():
+    """Two holes far apart on a sphere: each gets the lid it gets alone (the same new vertices and
+    triangles), however many rounds the other one needs; a lid used to be refined until every
+    lid stopped growing."""
+    import trimesh
+
+    from torch_fmaps.holes import fill_holes
+
+    sphere = trimesh.creation.icosphere(4)
+    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    small = verts[:, 2] >= np.cos(np.radians(15.0))  # fewer rounds than the large one
+    large = verts[:, 2] <= -np.cos(np.radians(45.0))
+
+    def lid(holes: np.ndarray, where: np.ndarray) -> tuple[np.ndarray, set]:
+        """The new vertices near the hole ``where`` (sorted) and the lid's triangles there, by position."""
+        kept = faces[~holes[faces].any(1)]
+        filled_verts, filled_faces, loops = fill_holes(verts, kept, max_perimeter=np.inf)
+        assert len(loops) == int(holes.sum() > where.sum()) + 1
+        near = np.zeros(filled_verts.shape[0], dtype=bool)
+        near[verts.shape[0]:] = np.sign(filled_verts[verts.shape[0]:, 2]) == np.sign(verts[where, 2].mean())
+        tris = filled_faces[kept.shape[0]:]
+        tris = tris[near[tris].any(1)]
+        key = {tuple(sorted(map(tuple, np.round(filled_verts[t], 9).tolist()))) for t in tris}
+        new = np.round(filled_verts[near], 9)
+        return new[np.lexsort(new.T)], key
+
+    for hole in (small, large):
+        alone_verts, alone_tris = lid(hole, hole)
+        both_verts, both_tris = lid(small | large, hole)
+        assert alone_verts.shape[0] > 1
+        np.testing.assert_allclose(both_verts, alone_verts, atol=1e-9)
+        assert both_tris == alone_tris

@@ -295,25 +295,37 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
     frozen = set(map(tuple, e[on_loop[e].all(1)].tolist()))  # mesh edges among boundary vertices
     n_input = verts.shape[0]
     sigma = np.full(n_input, np.nan)
-    lids = []
+    lids, growing = [], []  # each lid's triangles, and its new vertices
     for loop in loops:
         edge = loop_edges(loop)
         sigma[loop] = 0.5 * (edge + np.roll(edge, -1))
         if loop.size == 3:
             lids.append([loop[::-1].tolist()])
+            growing.append(np.zeros(0, dtype=np.int64))
         else:
             lids.append(fan(loop, verts.shape[0]).tolist())
+            growing.append(np.array([verts.shape[0]]))
             verts = np.concatenate([verts, verts[loop].mean(axis=0, keepdims=True)])
             sigma = np.append(sigma, edge.mean())
+    # a lid is refined until a round of its own splits nothing, then left alone until the last
+    # fairing: each lid is what the hole would get alone (others do not add rounds to it), and
+    # only the lids still growing are flipped and split (58 small holes cut from TOSCA_fullres
+    # david0: fill 2.5 -> 1.1 s)
+    active = list(range(len(lids)))
     for round_ in range(MAX_REFINE_ROUNDS):
-        all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
-        if verts.shape[0] > n_input:
-            verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]), cotan=round_ > 0)
-        grown = verts.shape[0]
-        for lid in lids:
-            new, new_sigma = split_round(verts, sigma, lid, frozen)
-            verts, sigma = np.concatenate([verts, new]), np.concatenate([sigma, new_sigma])
-        if verts.shape[0] == grown:
+        free = np.concatenate([growing[i] for i in active] + [np.zeros(0, dtype=np.int64)])
+        if free.size:
+            all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
+            verts = fair(verts, all_faces, free, cotan=round_ > 0)
+        still = []
+        for i in active:
+            new, new_sigma = split_round(verts, sigma, lids[i], frozen)
+            if len(new):
+                growing[i] = np.concatenate([growing[i], verts.shape[0] + np.arange(len(new))])
+                verts, sigma = np.concatenate([verts, new]), np.concatenate([sigma, new_sigma])
+                still.append(i)
+        active = still
+        if not active:
             break
     all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
     if verts.shape[0] > n_input:
