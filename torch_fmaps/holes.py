@@ -21,8 +21,6 @@ bulges into (see :func:`fill_holes`).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
@@ -37,81 +35,87 @@ MAX_REFINE_ROUNDS = 10
 MAX_FLIP_SWEEPS = 20
 
 
-def _opposite_angle(p, a, b) -> float:
-    """The angle at ``p`` of the triangle ``(p, a, b)`` (3-sequences of floats; plain Python, as the
-    lids are small and numpy's per-call overhead would dominate)."""
-    u = (a[0] - p[0], a[1] - p[1], a[2] - p[2])
-    v = (b[0] - p[0], b[1] - p[1], b[2] - p[2])
-    cross = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
-    return math.atan2(math.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2),
-                      u[0] * v[0] + u[1] * v[1] + u[2] * v[2])
+#: Edge keys ``min * _KEY + max`` (vertex indices stay below 2**31).
+_KEY = np.int64(1) << 31
 
 
-def _flip_to_delaunay(points: dict, tris: list[list[int]], frozen: set[tuple[int, int]]) -> None:
-    """Flip the lid's inner edges (in place) until each is locally Delaunay.
+def _edge_keys(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(e,)`` int64 keys of the undirected edges ``(a[i], b[i])``."""
+    return np.minimum(a, b).astype(np.int64) * _KEY + np.maximum(a, b)
 
-    ``frozen`` holds the edges that must not appear or change: the hole's boundary and every edge
-    of the mesh among its boundary vertices (a flip creating one would make it non-manifold). Each
-    sweep flips every non-Delaunay edge whose two triangles no earlier flip of the sweep touched.
+
+def _angles(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(e,)`` the angle at ``p`` of each triangle ``(p, a, b)`` (rows of ``(e, 3)`` positions)."""
+    u, v = a - p, b - p
+    return np.arctan2(np.linalg.norm(np.cross(u, v), axis=1), (u * v).sum(axis=1))
+
+
+def _flip_to_delaunay(verts: np.ndarray, tris: np.ndarray, frozen: np.ndarray) -> np.ndarray:
+    """``tris (t, 3)`` with their inner edges flipped until each is locally Delaunay.
+
+    ``frozen`` (sorted :func:`_edge_keys`) holds the edges that must not appear or change: the
+    holes' boundaries and every mesh edge among their vertices (a flip creating one would make it
+    non-manifold), and the edges of lids left alone. Each sweep flips, at once, every
+    non-Delaunay edge that is the first such edge of both its triangles.
     """
+    tris = tris.copy()
     for _ in range(MAX_FLIP_SWEEPS):
-        where: dict[tuple[int, int], list[int]] = {}
-        for t, tri in enumerate(tris):
-            for i in range(3):
-                a, b = tri[i], tri[(i + 1) % 3]
-                where.setdefault((min(a, b), max(a, b)), []).append(t)
-        touched: set[int] = set()
-        created: set[tuple[int, int]] = set()
-        for (a, b), ts in where.items():
-            if len(ts) != 2 or (a, b) in frozen or ts[0] in touched or ts[1] in touched:
-                continue
-            t1, t2 = ts
-            c = next(v for v in tris[t1] if v not in (a, b))
-            d = next(v for v in tris[t2] if v not in (a, b))
-            cd = (min(c, d), max(c, d))
-            if c == d or cd in where or cd in created or cd in frozen:
-                continue
-            if _opposite_angle(points[c], points[a], points[b]) + _opposite_angle(points[d], points[a], points[b]) \
-                    <= math.pi + 1e-12:
-                continue
-            # keep the orientation: t1 runs a -> b (then c) or b -> a
-            i = tris[t1].index(a)
-            first, second = (a, b) if tris[t1][(i + 1) % 3] == b else (b, a)
-            tris[t1] = [first, d, c]
-            tris[t2] = [second, c, d]
-            touched.update(ts)
-            created.add(cd)
-        if not touched:
-            return
+        # side j of triangle t runs a -> b, c opposite; an inner edge is two sides, once each way
+        a, b, c = tris.ravel(), tris[:, [1, 2, 0]].ravel(), tris[:, [2, 0, 1]].ravel()
+        key = _edge_keys(a, b)
+        order = np.argsort(key, kind="stable")
+        sorted_keys = np.r_[-1, key[order], -1]
+        pair = np.flatnonzero((sorted_keys[1:-2] == sorted_keys[2:-1]) & (sorted_keys[:-3] != sorted_keys[1:-2])
+                              & (sorted_keys[3:] != sorted_keys[2:-1]))  # keys there exactly twice
+        s1, s2 = order[pair], order[pair + 1]
+        cd = _edge_keys(c[s1], c[s2])
+        flip = (c[s1] != c[s2]) & ~np.isin(key[s1], frozen) & ~np.isin(cd, key) & ~np.isin(cd, frozen)
+        s1, s2, cd = s1[flip], s2[flip], cd[flip]
+        flip = _angles(verts[c[s1]], verts[a[s1]], verts[b[s1]]) + \
+            _angles(verts[c[s2]], verts[a[s1]], verts[b[s1]]) > np.pi + 1e-12
+        s1, s2, cd = s1[flip], s2[flip], cd[flip]
+        if not s1.size:
+            break
+        t1, t2, rank = s1 // 3, s2 // 3, np.arange(s1.size)
+        first = np.full(tris.shape[0], s1.size)
+        np.minimum.at(first, t1, rank)
+        np.minimum.at(first, t2, rank)
+        take = np.flatnonzero((first[t1] == rank) & (first[t2] == rank))
+        take = take[np.sort(np.unique(cd[take], return_index=True)[1])]  # no edge made twice
+        s1, s2 = s1[take], s2[take]
+        A, B, C, D = a[s1], b[s1], c[s1], c[s2]
+        tris[s1 // 3] = np.stack([A, D, C], axis=1)  # the winding kept: (A, B, C) -> (A, D, C)
+        tris[s2 // 3] = np.stack([B, C, D], axis=1)  # (B, A, D) -> (B, C, D)
+    return tris
 
 
-def split_round(verts: np.ndarray, sigma: np.ndarray, faces: list[list[int]],
-                frozen: set[tuple[int, int]]) -> tuple[np.ndarray, np.ndarray]:
-    """One round of Liepa's refinement of a lid (``faces``, in place): flip to Delaunay, split at centroids.
+def split_round(verts: np.ndarray, sigma: np.ndarray, tris: np.ndarray,
+                frozen: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One round of Liepa's refinement of lid triangles: flip to Delaunay, split at centroids.
 
     A triangle is split at its centroid when the centroid lies farther than ``sqrt(2)`` times the
     local edge length ``σ`` from each of its corners (``σ`` of the corner, and the corners' mean).
 
     Args:
-        verts: ``(n, 3)`` positions; sigma: ``(n,)`` local edge lengths (read at the lid's vertices).
-        faces: the lid's triangles, replaced by the refined ones; the new vertices are numbered
-            from ``n`` on.
+        verts: ``(n, 3)`` positions; sigma: ``(n,)`` local edge lengths (read at the lids' vertices).
+        tris: ``(t, 3)`` the lids' triangles; the new vertices are numbered from ``n`` on.
         frozen: edges that must not appear or be flipped (see :func:`_flip_to_delaunay`).
 
     Returns:
-        ``(q, 3)`` the new vertices (centroids) and ``(q,)`` their ``σ``.
+        ``(t', 3)`` the refined triangles, ``(t',)`` the row of ``tris`` each comes from (the last
+        ``q`` are the rows split, new vertex ``n + j`` the centroid of the ``j``-th), and ``(q, 3)``
+        the new vertices (centroids) with ``(q,)`` their ``σ``.
     """
-    _flip_to_delaunay({v: tuple(verts[v].tolist()) for tri in faces for v in tri}, faces, frozen)
-    tri = np.array(faces, dtype=np.int64)
-    centre = verts[tri].mean(axis=1)
-    s = sigma[tri].mean(axis=1)
-    far = np.sqrt(2.0) * np.linalg.norm(centre[:, None] - verts[tri], axis=2)
-    split = ((far > s[:, None]) & (far > sigma[tri])).all(axis=1)
-    w = verts.shape[0] + np.arange(split.sum())
-    a, b, c = tri[split].T
-    faces[:] = np.concatenate([tri[~split], np.stack([a, b, w], 1), np.stack([b, c, w], 1),
-                               np.stack([c, a, w], 1)]).tolist()
-    return centre[split], s[split]
+    tris = _flip_to_delaunay(verts, tris, frozen)
+    centre = verts[tris].mean(axis=1)
+    s = sigma[tris].mean(axis=1)
+    far = np.sqrt(2.0) * np.linalg.norm(centre[:, None] - verts[tris], axis=2)
+    split = np.flatnonzero(((far > s[:, None]) & (far > sigma[tris])).all(axis=1))
+    kept = np.flatnonzero(~np.isin(np.arange(tris.shape[0]), split))
+    w = verts.shape[0] + np.arange(split.size)
+    a, b, c = tris[split].T
+    refined = np.concatenate([tris[kept], np.stack([a, b, w], 1), np.stack([b, c, w], 1), np.stack([c, a, w], 1)])
+    return refined, np.concatenate([kept, np.tile(split, 3)]), centre[split], s[split]
 
 
 def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool = False) -> np.ndarray:
@@ -266,8 +270,8 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
     """Close every boundary loop shorter than ``max_perimeter``: refined, faired lids.
 
     A loop of three vertices gets its triangle. A longer one starts as a :func:`fan` around a new
-    vertex, and rounds of fairing (:func:`fair`, every new vertex of every lid) and refining
-    (:func:`split_round`, at the faired positions) alternate until no triangle splits. Refining
+    vertex, and rounds of fairing (:func:`fair`) and refining (:func:`split_round`, at the faired
+    positions) alternate until a round splits none of its triangles, lid by lid. Refining
     a flat lid once, as Liepa does, is not enough where the hole is curved: a hole on a leg or a
     flank has a saddle-shaped boundary, its flat lid is a strip of slivers that never split (a
     1 % hole on TOSCA_r cat0 got no new vertex and 40 % of the area it had lost); faired, the lid
@@ -292,42 +296,45 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
         return verts, faces, []
     on_loop = np.zeros(verts.shape[0], dtype=bool)
     on_loop[np.concatenate(loops)] = True
-    frozen = set(map(tuple, e[on_loop[e].all(1)].tolist()))  # mesh edges among boundary vertices
+    frozen = np.unique(_edge_keys(*e[on_loop[e].all(1)].T))  # mesh edges among boundary vertices
     n_input = verts.shape[0]
     sigma = np.full(n_input, np.nan)
-    lids, growing = [], []  # each lid's triangles, and its new vertices
-    for loop in loops:
+    tris, owner = [], []  # the lids' triangles; the lid of each new vertex
+    for i, loop in enumerate(loops):
         edge = loop_edges(loop)
         sigma[loop] = 0.5 * (edge + np.roll(edge, -1))
         if loop.size == 3:
-            lids.append([loop[::-1].tolist()])
-            growing.append(np.zeros(0, dtype=np.int64))
+            tris.append(loop[None, ::-1])
         else:
-            lids.append(fan(loop, verts.shape[0]).tolist())
-            growing.append(np.array([verts.shape[0]]))
+            tris.append(fan(loop, verts.shape[0]))
+            owner.append(i)
             verts = np.concatenate([verts, verts[loop].mean(axis=0, keepdims=True)])
             sigma = np.append(sigma, edge.mean())
-    # a lid is refined until a round of its own splits nothing, then left alone until the last
-    # fairing: each lid is what the hole would get alone (others do not add rounds to it), and
-    # only the lids still growing are flipped and split (58 small holes cut from TOSCA_fullres
-    # david0: fill 2.5 -> 1.1 s)
-    active = list(range(len(lids)))
+    lid_of = np.concatenate([np.full(len(t), i) for i, t in enumerate(tris)])  # (t,) lid of each triangle
+    tris, owner = np.concatenate(tris).astype(np.int64), np.array(owner, dtype=np.int64)
+    # A lid is refined until a round of its own splits nothing, then left alone until the last
+    # fairing: each lid is what its hole would get alone (others do not add rounds to it), and
+    # only the lids still growing are faired, flipped and split, all of them at once (58 small
+    # holes cut from TOSCA_fullres david0: 2.5 s for the fill one lid at a time, every lid
+    # every round; 1.1 s for the growing ones only, one at a time; 0.4 s now).
+    active = np.arange(len(loops))
     for round_ in range(MAX_REFINE_ROUNDS):
-        free = np.concatenate([growing[i] for i in active] + [np.zeros(0, dtype=np.int64)])
+        free = n_input + np.flatnonzero(np.isin(owner, active))
         if free.size:
-            all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
-            verts = fair(verts, all_faces, free, cotan=round_ > 0)
-        still = []
-        for i in active:
-            new, new_sigma = split_round(verts, sigma, lids[i], frozen)
-            if len(new):
-                growing[i] = np.concatenate([growing[i], verts.shape[0] + np.arange(len(new))])
-                verts, sigma = np.concatenate([verts, new]), np.concatenate([sigma, new_sigma])
-                still.append(i)
-        active = still
-        if not active:
+            verts = fair(verts, np.concatenate([faces, tris]), free, cotan=round_ > 0)
+        growing = np.isin(lid_of, active)
+        left = tris[~growing]
+        refined, source, new, new_sigma = split_round(
+            verts, sigma, tris[growing], np.union1d(frozen, _edge_keys(left.ravel(), left[:, [1, 2, 0]].ravel())))
+        split_lids = lid_of[growing][source[source.size - new.shape[0]:]]  # the lid of each new vertex
+        tris, lid_of = np.concatenate([left, refined]), np.concatenate([lid_of[~growing], lid_of[growing][source]])
+        verts, sigma = np.concatenate([verts, new]), np.concatenate([sigma, new_sigma])
+        owner = np.concatenate([owner, split_lids])
+        active = np.unique(split_lids)
+        if not active.size:
             break
-    all_faces = np.concatenate([faces] + [np.array(lid, dtype=np.int64) for lid in lids])
+    tris = tris[np.argsort(lid_of, kind="stable")]  # lid by lid
+    all_faces = np.concatenate([faces, tris])
     if verts.shape[0] > n_input:
         verts = fair(verts, all_faces, np.arange(n_input, verts.shape[0]), cotan=True)
     return verts, all_faces, [lp.size for lp in loops]
