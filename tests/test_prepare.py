@@ -399,14 +399,29 @@ def test_filled_holes_close_a_sphere_into_a_sphere(seed):
     """Random patches (0.5-8 % of the vertices, one to three at once) cut from a closed sphere and
     filled: every edge has two faces again and the Euler characteristic is 2 (genus 0), with
     finite positions and no zero-area face."""
+    rng = np.random.default_rng(seed)
+    holed = bumpy_sphere(3, seed=seed)
+    for _ in range(int(rng.integers(1, 4))):
+        holed = remove_patch(holed, float(rng.uniform(0.005, 0.08)), seed=int(rng.integers(1 << 30)))
+    _assert_filled_into_a_sphere(holed)
+
+
+def test_many_small_holes_close_a_sphere_into_a_sphere():
+    """A scan's dozens of small holes (40 patches of 0.2 % of the vertices, 24 holes where they touch),
+    filled in one pass."""
+    holed = bumpy_sphere(4, seed=3)
+    for seed in range(40):
+        holed = remove_patch(holed, 0.002, seed=seed)
+    assert len(_assert_filled_into_a_sphere(holed)) >= 20
+
+
+def _assert_filled_into_a_sphere(holed: TriangleMesh) -> list[int]:
+    """Fill every hole of a holed sphere and check that a closed genus-0 surface comes out (every
+    edge two faces, Euler characteristic 2) with finite positions and no zero-area face; returns
+    the filled loops' sizes."""
     from torch_fmaps.geometry import face_cross, unique_edges
     from torch_fmaps.holes import fill_holes
 
-    rng = np.random.default_rng(seed)
-    mesh = bumpy_sphere(3, seed=seed)
-    holed = mesh
-    for _ in range(int(rng.integers(1, 4))):
-        holed = remove_patch(holed, float(rng.uniform(0.005, 0.08)), seed=int(rng.integers(1 << 30)))
     verts, faces = holed.verts.numpy(), holed.faces.numpy()
     used = np.unique(faces)
     filled_verts, filled_faces, loops = fill_holes(verts, faces, max_perimeter=np.inf)
@@ -417,6 +432,7 @@ def test_filled_holes_close_a_sphere_into_a_sphere(seed):
     assert n_used - counts.size + filled_faces.shape[0] == 2
     assert np.isfinite(filled_verts).all()
     assert np.linalg.norm(face_cross(filled_verts, filled_faces), axis=1).min() > 0
+    return loops
 
 
 def test_cotangent_fairing_of_a_degenerate_lid_falls_back_to_the_uniform_one():
