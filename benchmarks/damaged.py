@@ -8,7 +8,8 @@ Both shapes of each pair are damaged (``torch_fmaps.synthetic.damage``, seeds 0 
 y): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-box diagonal);
 ``duplicate_faces`` appends 5 faces a second time (15 edges with 3 faces); ``fins`` adds 5
 triangles standing on interior edges; ``hole`` removes the faces around the 1 % of vertices nearest
-a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``split_vertices``
+a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``scan_holes`` cuts
+12 such patches of 0.1-0.5 % each (a scan's small holes; patches that meet make one); ``split_vertices``
 duplicates 10 vertices and rewires a face of each to its copy. Vertex indices are kept, so the clean ground
 truth applies. Each damaged pair goes through ``torch_fmaps.match`` with the default
 configuration; the table gives the clean and damaged strict geodesic errors ×100, the relative

@@ -1,7 +1,8 @@
 """Damaged meshes are matched by default: one warning per repaired mesh, a match for every input vertex.
 
 Synthetic meshes first (no data needed), then damaged TOSCA_r pairs (``synthetic.damage``: a
-detached sphere, duplicate faces, fins, a hole) whose error must stay within 10 % of the clean pair's.
+detached sphere, duplicate faces, fins, a hole, a scan's small holes) whose error must stay within
+10 % of the clean pair's.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import torch_fmaps as tf
 from torch_fmaps.cli import main
 from torch_fmaps.pipeline import MatchConfig
 from torch_fmaps.prepare import MeshRepairWarning
-from torch_fmaps.synthetic.damage import add_detached_sphere, add_fins, damage, duplicate_faces, split_vertices
+from torch_fmaps.synthetic.damage import (add_detached_sphere, add_fins, damage, duplicate_faces, remove_patches,
+                                          split_vertices)
 
 from conftest import bumpy_sphere
 
@@ -57,6 +59,22 @@ def test_repaired_pair_gives_the_clean_map_on_every_input_vertex():
     moved, _ = match_quietly(damaged_x, damaged_y, config=SMALL, descriptor=None, gt=(copies, originals))
     same, _ = match_quietly(damaged_x, damaged_y, config=SMALL, descriptor=None, gt=(originals, originals))
     assert torch.equal(moved.errors.strict, same.errors.strict)
+
+
+def test_scan_holes_keep_the_vertices_and_the_one_piece():
+    """Twelve small patches: the vertex array is unchanged (ground truth still applies), the faces
+    of the removed vertices are gone, the surface stays one piece, with a boundary loop per hole."""
+    from torch_fmaps.holes import boundary_loops
+    from torch_fmaps.prepare import _component_labels
+
+    mesh = bumpy_sphere(4, seed=2)
+    holed = remove_patches(mesh, 12, (0.002, 0.004), seed=5)
+    assert torch.equal(holed.verts, mesh.verts)
+    faces = holed.faces.numpy()
+    assert 0.02 < 1 - np.unique(faces).size / mesh.n_verts < 0.05  # 12 patches of 0.2-0.4 %, some meeting
+    assert np.unique(_component_labels(mesh.n_verts, faces)[faces[:, 0]]).size == 1
+    assert 4 <= len(boundary_loops(faces)) <= 14  # a pinch can cut one hole's boundary in two
+    assert torch.equal(remove_patches(mesh, 12, (0.002, 0.004), seed=5).faces, holed.faces)
 
 
 def test_policies_reach_match():
@@ -132,6 +150,7 @@ def errors_clean_and_damaged(pair, kind: str, name: str) -> tuple[float, float, 
 
 @pytest.mark.parametrize("descriptor, kind", [
     ("auto", "hole"),
+    ("auto", "scan_holes"),
     pytest.param("wks", "hole", marks=pytest.mark.slow),
     pytest.param("learned", "hole", marks=pytest.mark.slow),
     *[pytest.param(d, k, marks=pytest.mark.slow) for d in ("wks", "learned")

@@ -1,5 +1,5 @@
 """Damaged copies of a mesh, as real meshes come: an extra component, non-manifold edges, a hole,
-duplicate vertices.
+a scan's many small holes, duplicate vertices.
 
 Every damage keeps the input vertices at their indices (new vertices are appended, removed
 faces leave their vertices unreferenced), so ground truth of the clean mesh (``.vts`` rows)
@@ -15,8 +15,8 @@ import torch
 
 from ..mesh import TriangleMesh
 
-DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "split_vertices"]
-DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole", "split_vertices")
+DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "scan_holes", "split_vertices"]
+DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole", "scan_holes", "split_vertices")
 
 
 def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -110,8 +110,20 @@ def remove_patch(mesh: TriangleMesh, fraction: float = 0.01, *, seed: int = 0) -
     raise ValueError(f"{mesh.name}: no patch of {fraction:.1%} of the vertices leaves the mesh in one piece.")
 
 
+def remove_patches(mesh: TriangleMesh, count: int = 12, fractions: tuple[float, float] = (0.001, 0.005), *,
+                   seed: int = 0) -> TriangleMesh:
+    """``mesh`` with ``count`` holes, as a scan has (occluded folds, pinholes): :func:`remove_patch`
+    ``count`` times, each patch a uniformly drawn share of the vertices in ``fractions``. Patches
+    that meet make one larger hole; none cuts a part off."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        mesh = remove_patch(mesh, float(rng.uniform(*fractions)), seed=int(rng.integers(1 << 31)))
+    return mesh
+
+
 def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0, hole_fraction: float = 0.01) -> TriangleMesh:
-    """One of :data:`DAMAGE_KINDS` with its default size (a hole: ``hole_fraction`` of the vertices)."""
+    """One of :data:`DAMAGE_KINDS` with its default size (a hole: ``hole_fraction`` of the vertices;
+    scan holes: 12 of 0.1-0.5 % each)."""
     if kind == "component":
         return add_detached_sphere(mesh)
     if kind == "duplicate_faces":
@@ -120,6 +132,8 @@ def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0, hole_fraction
         return add_fins(mesh, seed=seed)
     if kind == "hole":
         return remove_patch(mesh, hole_fraction, seed=seed)
+    if kind == "scan_holes":
+        return remove_patches(mesh, seed=seed)
     if kind == "split_vertices":
         return split_vertices(mesh, seed=seed)
     raise ValueError(f"damage kind must be one of {DAMAGE_KINDS}, got {kind!r}.")
