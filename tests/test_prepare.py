@@ -449,9 +449,9 @@ def test_cotangent_fairing_of_a_degenerate_lid_falls_back_to_the_uniform_one():
 
 
 def test_a_lid_does_not_depend_on_the_other_holes():
-    """Two holes far apart on a sphere: each gets the lid it gets alone (the same new vertices and
-    triangles), however many rounds the other one needs; a lid used to be refined until every
-    lid stopped growing."""
+    """Two holes far apart on a sphere: each gets the lid it gets alone (the same new vertices, in
+    the same order, and triangles), however many rounds the other one needs; a lid used to be
+    refined until every lid stopped growing."""
     import trimesh
 
     from torch_fmaps.holes import fill_holes
@@ -462,7 +462,7 @@ def test_a_lid_does_not_depend_on_the_other_holes():
     large = verts[:, 2] <= -np.cos(np.radians(45.0))
 
     def lid(holes: np.ndarray, where: np.ndarray) -> tuple[np.ndarray, set]:
-        """The new vertices near the hole ``where`` (sorted) and the lid's triangles there, by position."""
+        """The new vertices near the hole ``where`` and the lid's triangles there, by position."""
         kept = faces[~holes[faces].any(1)]
         filled_verts, filled_faces, loops = fill_holes(verts, kept, max_perimeter=np.inf)
         assert len(loops) == int(holes.sum() > where.sum()) + 1
@@ -471,8 +471,7 @@ def test_a_lid_does_not_depend_on_the_other_holes():
         tris = filled_faces[kept.shape[0]:]
         tris = tris[near[tris].any(1)]
         key = {tuple(sorted(map(tuple, np.round(filled_verts[t], 9).tolist()))) for t in tris}
-        new = np.round(filled_verts[near], 9)
-        return new[np.lexsort(new.T)], key
+        return filled_verts[near], key  # in the order of their indices
 
     for hole in (small, large):
         alone_verts, alone_tris = lid(hole, hole)
