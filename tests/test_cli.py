@@ -9,9 +9,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
+from torch_fmaps import TriangleMesh
 from torch_fmaps.cli import main
 from torch_fmaps.synthetic.export import export_dataset
 
@@ -62,6 +64,22 @@ def test_package_import_is_lazy_but_complete():
             "assert 'match' in dir(tf)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_the_console_script_returns_the_status_of_main(pair_files, tmp_path):
+    """``python -m torch_fmaps.cli`` (and the ``torch-fmaps`` script, :func:`torch_fmaps.cli.run`,
+    which skips the interpreter's last garbage collection): the map written in full, exit 0; a
+    missing file, one line and exit 2."""
+    x, y = pair_files
+    out = tmp_path / "map.txt"
+    proc = subprocess.run([sys.executable, "-m", "torch_fmaps.cli", "match", str(x), str(y), "--out", str(out),
+                           *FAST], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert np.loadtxt(out, dtype=np.int64).shape == (TriangleMesh.load(y).n_verts,)
+    proc = subprocess.run([sys.executable, "-m", "torch_fmaps.cli", "match", str(tmp_path / "none.off"), str(y),
+                           "--out", str(out), *FAST], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("torch-fmaps match: error: ")
 
 
 # ------------------------------------------------------------------ outputs checked first

@@ -12,6 +12,7 @@ naming the fix); 130 interrupted (Ctrl-C).
 from __future__ import annotations
 
 import contextlib
+import gc
 import sys
 import warnings
 from typing import Sequence
@@ -21,7 +22,7 @@ from .messages import cli_wording, one_line_repair_warnings
 from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
 from .parser import build_parser
 
-__all__ = ["main", "build_parser", "DEFAULT_DESCRIPTOR", "DEMO_SEED"]
+__all__ = ["main", "run", "build_parser", "DEFAULT_DESCRIPTOR", "DEMO_SEED"]
 
 #: Exit status of an interrupted command (128 + SIGINT, as shells report it).
 EXIT_INTERRUPTED = 130
@@ -55,3 +56,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{prefix}: interrupted; files already written are complete, nothing is half-written.",
               file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def run() -> int:
+    """The console script: :func:`main`, then the interpreter's exit without its last garbage
+    collection. Once torch, scipy and a match are loaded, that collection walks millions of
+    objects that the exit frees anyway (0.7-0.9 s of a 5k pair's 7-8 s wall time on this
+    project's 2-core machine); frozen (:func:`gc.freeze`), they are skipped. Files and streams
+    are closed and flushed as before; only a process that is about to end calls this, never
+    :func:`main`'s in-process callers (tests), whose objects must stay collectable.
+    """
+    status = main()
+    gc.freeze()
+    return status
