@@ -124,3 +124,23 @@ def test_cli_budget_flag(tmp_path, capsys):
     assert len((tmp_path / "map.txt").read_text().split()) == mesh.n_verts
     assert cli_main(["match", *common, "--max-verts", "10"]) == 2
     assert "--max-verts" in capsys.readouterr().err
+
+
+def test_simplification_from_several_threads_gives_the_one_thread_result():
+    """fast-simplification is not thread-safe (its C++ core keeps the mesh in globals): TOSCA_fullres
+    david0 and david1 simplified at once, in two threads, came out different from one at a time
+    on 3 of 16, silently. Proxies made from several threads, as matches run side by side in a
+    thread pool, take turns and come out as when made one at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from conftest import DATA_DIR
+
+    paths = [DATA_DIR / "TOSCA_fullres" / "off" / f"david{i}.off" for i in (0, 1)]
+    if not all(p.is_file() for p in paths):
+        pytest.skip("benchmark data ../shared/data/TOSCA_fullres not present")
+    meshes = [tf.TriangleMesh.load(p, validate=False) for p in paths]
+    alone = [multires.simplify(m, 10000) for m in meshes]
+    with ThreadPoolExecutor(2) as pool:
+        proxies = list(pool.map(lambda i: multires.simplify(meshes[i % 2], 10000), range(8)))
+    for i, proxy in enumerate(proxies):
+        assert torch.equal(proxy.faces, alone[i % 2].faces) and torch.equal(proxy.verts, alone[i % 2].verts)

@@ -16,6 +16,7 @@ the proxy match (a KD-tree), so the cost is ``n_y · n_candidates · k`` instead
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -31,6 +32,9 @@ if TYPE_CHECKING:
 
 #: Original vertices of y scored per block in :func:`lift_map` (bounds its memory).
 LIFT_BLOCK = 4096
+#: ``fast_simplification.simplify`` is not thread-safe: two calls at once returned no faces on
+#: 5 of 12 (TOSCA_fullres david0 to 20 %, two threads); calls from any thread take turns.
+_SIMPLIFY_LOCK = threading.Lock()
 
 
 class MultiresError(TorchFmapsError):
@@ -182,7 +186,8 @@ def simplify(mesh: TriangleMesh, n_target: int) -> TriangleMesh:
 
     verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
     reduction = 1.0 - n_target / mesh.n_verts
-    v, f = fast_simplification.simplify(verts, faces.astype(np.int32), target_reduction=reduction)
+    with _SIMPLIFY_LOCK:
+        v, f = fast_simplification.simplify(verts, faces.astype(np.int32), target_reduction=reduction)
     v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
     # decimation can leave repeated vertices, slivers, a few non-manifold edges and specks: the
     # same repairs as for an input mesh (holes are left; the input's were filled before)
