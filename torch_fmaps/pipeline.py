@@ -29,7 +29,7 @@ from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best
 from .spectral import SpectralBasis
-from .threads import split_threads, thread_budget
+from .threads import both, split_threads, thread_budget
 
 #: A descriptor function: ``(mesh, basis) -> (n, P)`` per-vertex channels.
 DescriptorFn = Callable[[TriangleMesh, SpectralBasis], torch.Tensor]
@@ -108,7 +108,7 @@ def _stage_threads(cfg: MatchConfig) -> bool:
 
 
 def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis | None, SpectralBasis | None],
-           k: int, laplacian: str, cache_dir: str | None, threads: bool = True) -> list[SpectralBasis]:
+           k: int, laplacian: str, cache_dir: str | None, threads: bool = True) -> tuple[SpectralBasis, SpectralBasis]:
     """Both shapes' bases with ``k`` eigenpairs: the given ones truncated, the others computed.
 
     Two missing bases are computed in two threads (the eigen-solves spend their time in BLAS and
@@ -122,10 +122,7 @@ def _bases(meshes: tuple[TriangleMesh, TriangleMesh], given: tuple[SpectralBasis
             return given[i].truncate(k)
         return SpectralBasis.from_mesh(meshes[i], k, laplacian=laplacian, cache_dir=cache_dir)
 
-    if not any(usable) and threads:
-        with split_threads(2), ThreadPoolExecutor(max_workers=2) as pool:
-            return list(pool.map(build, (0, 1)))
-    return [build(0), build(1)]
+    return both(build, 0, 1, threads=threads and not any(usable))
 
 
 def _rescaled(mesh: TriangleMesh, s: float) -> TriangleMesh:
@@ -299,8 +296,9 @@ def match(
     candidates = _candidates(descriptor, cfg)
     # Repair what the spectral solve cannot take (extra components, non-manifold edges, duplicate
     # vertices, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.
+    threads = _stage_threads(cfg)
     prep_x, prep_y = prepare_pair(mesh_x, mesh_y, components=cfg.components, nonmanifold=cfg.nonmanifold,
-                                  holes=cfg.holes)
+                                  holes=cfg.holes, threads=threads)
     mesh_x, mesh_y = prep_x.mesh, prep_y.mesh
     check_basis_sizes((mesh_x, mesh_y), cfg, candidates)  # each part's k named, before any solve
     basis_x = basis_x if prep_x.identity else None  # given bases are of the input meshes
@@ -318,13 +316,14 @@ def match(
     t = time.perf_counter()
     # Above the budget the spectral part runs on simplified proxies (given bases do not fit them).
     full_x, full_y = mesh_x, mesh_y
-    proxy_x, proxy_y = make_proxy(mesh_x, cfg.max_verts), make_proxy(mesh_y, cfg.max_verts)
+    proxy_x, proxy_y = both(lambda m: make_proxy(m, cfg.max_verts), mesh_x, mesh_y,
+                            threads=threads and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.max_verts > 0)
     if proxy_x is not None or proxy_y is not None:
         mesh_x, basis_x = (mesh_x, basis_x) if proxy_x is None else (proxy_x.mesh, None)
         mesh_y, basis_y = (mesh_y, basis_y) if proxy_y is None else (proxy_y.mesh, None)
         t = timer.lap("simplify", t)
     basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir,
-                               threads=_stage_threads(cfg))
+                               threads=threads)
     t = timer.lap("basis", t)
 
     # The safeguard: with several candidates, keep the one whose map scores best without ground
@@ -336,7 +335,7 @@ def match(
     subsample = _zoomout_samples(cfg, meshes)
     timer.lap("refine", t)
 
-    side_by_side = len(candidates) > 1 and _stage_threads(cfg)
+    side_by_side = len(candidates) > 1 and threads
     deferred = _deferred_refines(candidates, side_by_side and not early)
 
     def run(name: str) -> _CandidateMap:

@@ -347,12 +347,18 @@ def prepare_mesh(
 
 
 def prepare_pair(mesh_x: TriangleMesh, mesh_y: TriangleMesh, *, components: ComponentsPolicy = "largest",
-                 nonmanifold: NonmanifoldPolicy = "repair", holes: HolesPolicy = "fill",
+                 nonmanifold: NonmanifoldPolicy = "repair", holes: HolesPolicy = "fill", threads: bool = False,
                  ) -> tuple[PreparedMesh, PreparedMesh]:
     """:func:`prepare_mesh` of both shapes of a pair, with one :class:`MeshRepairWarning` per repaired
-    mesh (its :meth:`PreparedMesh.summary`)."""
-    prepared = tuple(prepare_mesh(m, components=components, nonmanifold=nonmanifold, holes=holes)
-                     for m in (mesh_x, mesh_y))
+    mesh (its :meth:`PreparedMesh.summary`), x's first.
+
+    ``threads``: the two side by side (:func:`~torch_fmaps.threads.both`; TOSCA_fullres david0 and
+    david1, 52.6k vertices, 3 holes each: 1.65 -> 0.95 s on 2 cores).
+    """
+    from .threads import both
+
+    prepared = both(lambda m: prepare_mesh(m, components=components, nonmanifold=nonmanifold, holes=holes),
+                    mesh_x, mesh_y, threads=threads)
     for p in prepared:
         if not p.identity:
             warnings.warn(p.summary(), MeshRepairWarning, stacklevel=3)

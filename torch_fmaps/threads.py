@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import contextlib
 import os
-from typing import Iterator
+from typing import Callable, Iterator, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 def available_cores() -> int:
@@ -66,3 +69,18 @@ def split_threads(parts: int) -> Iterator[int]:
     finally:
         limits.restore_original_limits()
         torch.set_num_threads(before)
+
+
+def both(fn: Callable[[T], R], x: T, y: T, *, threads: bool = True) -> tuple[R, R]:
+    """``(fn(x), fn(y))``, in two threads sharing the budget (:func:`split_threads`) when ``threads``
+    and this process may use more than one; else one after the other. For the two shapes' stages
+    that spend their time in numpy, scipy and BLAS, which release the GIL. An exception of
+    ``fn(x)`` is raised first, as run in turn.
+    """
+    if not (threads and thread_budget() > 1):
+        return fn(x), fn(y)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with split_threads(2), ThreadPoolExecutor(max_workers=2) as pool:
+        fx, fy = pool.submit(fn, x), pool.submit(fn, y)
+        return fx.result(), fy.result()
