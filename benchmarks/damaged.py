@@ -9,7 +9,9 @@ y): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-b
 ``duplicate_faces`` appends 5 faces a second time (15 edges with 3 faces); ``fins`` adds 5
 triangles standing on interior edges; ``hole`` removes the faces around the 1 % of vertices nearest
 a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``scan_holes`` cuts
-12 such patches of 0.1-0.5 % each (a scan's small holes; patches that meet make one); ``split_vertices``
+12 such patches of 0.1-0.5 % each (a scan's small holes; patches that meet make one); ``noise``
+moves every vertex by Gaussian noise of 0.2 mean edge lengths (a scanner's; no repair, no
+warning); ``split_vertices``
 duplicates 10 vertices and rewires a face of each to its copy. Vertex indices are kept, so the clean ground
 truth applies. Each damaged pair goes through ``torch_fmaps.match`` with the default
 configuration; the table gives the clean and damaged strict geodesic errors ×100, the relative

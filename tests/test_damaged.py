@@ -18,8 +18,8 @@ import torch_fmaps as tf
 from torch_fmaps.cli import main
 from torch_fmaps.pipeline import MatchConfig
 from torch_fmaps.prepare import MeshRepairWarning
-from torch_fmaps.synthetic.damage import (add_detached_sphere, add_fins, damage, duplicate_faces, remove_patches,
-                                          split_vertices)
+from torch_fmaps.synthetic.damage import (add_detached_sphere, add_fins, add_noise, damage, duplicate_faces,
+                                          remove_patches, split_vertices)
 
 from conftest import bumpy_sphere
 
@@ -75,6 +75,18 @@ def test_scan_holes_keep_the_vertices_and_the_one_piece():
     assert np.unique(_component_labels(mesh.n_verts, faces)[faces[:, 0]]).size == 1
     assert 4 <= len(boundary_loops(faces)) <= 14  # a pinch can cut one hole's boundary in two
     assert torch.equal(remove_patches(mesh, 12, (0.002, 0.004), seed=5).faces, holed.faces)
+
+
+def test_noise_moves_every_vertex_by_its_share_of_the_edge_length():
+    mesh = bumpy_sphere(4, seed=2)
+    v, f = mesh.verts.numpy(), mesh.faces.numpy()
+    edge = np.linalg.norm(v[f] - v[f[:, [1, 2, 0]]], axis=2).mean()
+    noisy = add_noise(mesh, 0.3, seed=4)
+    assert torch.equal(noisy.faces, mesh.faces)
+    step = (noisy.verts - mesh.verts).numpy()
+    assert step.std() == pytest.approx(0.3 * edge, rel=0.05)  # 3 x 2562 draws
+    assert abs(step.mean()) < 0.05 * edge
+    assert torch.equal(add_noise(mesh, 0.3, seed=4).verts, noisy.verts)
 
 
 def test_policies_reach_match():

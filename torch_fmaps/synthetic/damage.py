@@ -1,5 +1,5 @@
 """Damaged copies of a mesh, as real meshes come: an extra component, non-manifold edges, a hole,
-a scan's many small holes, duplicate vertices.
+a scan's many small holes, duplicate vertices, scanner noise.
 
 Every damage keeps the input vertices at their indices (new vertices are appended, removed
 faces leave their vertices unreferenced), so ground truth of the clean mesh (``.vts`` rows)
@@ -15,8 +15,9 @@ import torch
 
 from ..mesh import TriangleMesh
 
-DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "scan_holes", "split_vertices"]
-DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole", "scan_holes", "split_vertices")
+DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "noise", "scan_holes", "split_vertices"]
+DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole", "noise", "scan_holes",
+                                 "split_vertices")
 
 
 def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -121,9 +122,18 @@ def remove_patches(mesh: TriangleMesh, count: int = 12, fractions: tuple[float, 
     return mesh
 
 
+def add_noise(mesh: TriangleMesh, sigma: float = 0.2, *, seed: int = 0) -> TriangleMesh:
+    """``mesh`` with every vertex moved by isotropic Gaussian noise of standard deviation ``sigma``
+    times the mean edge length, as a scanner's depth noise (the faces and vertex order kept)."""
+    v, f = mesh.verts.numpy(), mesh.faces.numpy()
+    edge = np.linalg.norm(v[f] - v[f[:, [1, 2, 0]]], axis=2).mean()
+    noisy = v + sigma * edge * np.random.default_rng(seed).standard_normal(v.shape)
+    return _with(mesh, noisy, f.copy(), f"noise{sigma:g}")
+
+
 def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0, hole_fraction: float = 0.01) -> TriangleMesh:
     """One of :data:`DAMAGE_KINDS` with its default size (a hole: ``hole_fraction`` of the vertices;
-    scan holes: 12 of 0.1-0.5 % each)."""
+    scan holes: 12 of 0.1-0.5 % each; noise: 0.2 mean edge lengths)."""
     if kind == "component":
         return add_detached_sphere(mesh)
     if kind == "duplicate_faces":
@@ -134,6 +144,8 @@ def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0, hole_fraction
         return remove_patch(mesh, hole_fraction, seed=seed)
     if kind == "scan_holes":
         return remove_patches(mesh, seed=seed)
+    if kind == "noise":
+        return add_noise(mesh, seed=seed)
     if kind == "split_vertices":
         return split_vertices(mesh, seed=seed)
     raise ValueError(f"damage kind must be one of {DAMAGE_KINDS}, got {kind!r}.")
