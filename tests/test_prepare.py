@@ -479,3 +479,19 @@ def test_a_lid_does_not_depend_on_the_other_holes():
         assert alone_verts.shape[0] > 1
         np.testing.assert_allclose(both_verts, alone_verts, atol=1e-9)
         assert both_tris == alone_tris
+
+
+def test_the_note_of_many_filled_holes_names_the_four_largest():
+    """A scan's dozens of holes stay one short warning line: the four largest boundaries, then '...'."""
+    import re
+
+    from torch_fmaps.holes import boundary_loops
+
+    holed = bumpy_sphere(4, seed=3)
+    for seed in range(40):
+        holed = remove_patch(holed, 0.002, seed=seed)
+    sizes = sorted((lp.size for lp in boundary_loops(holed.faces.numpy())), reverse=True)
+    note = next(n for n in prepare_mesh(holed).notes if n.startswith("filled"))
+    largest = re.escape(" + ".join(map(str, sizes[:4])))
+    assert re.fullmatch(rf"filled {len(sizes)} holes \({largest} \+ \.\.\. boundary vertices; \d+ vertices added\)",
+                        note), note

@@ -208,6 +208,13 @@ def _signed_volume(verts: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", v[faces[:, 0]], np.cross(v[faces[:, 1]], v[faces[:, 2]])).sum()) / 6.0
 
 
+def _first(sizes, shown: int = 4) -> str:
+    """``"a + b + c + d + ..."``: the first ``shown`` of ``sizes`` (so that a scan's hundreds of
+    holes, or specks, stay one short warning line)."""
+    sizes = [int(s) for s in sizes]
+    return " + ".join(map(str, sizes[:shown])) + (" + ..." if len(sizes) > shown else "")
+
+
 def _plural(count: int, word: str, plural: str | None = None) -> str:
     return f"{count} {word if count == 1 else plural or word + 's'}"
 
@@ -300,15 +307,14 @@ def prepare_mesh(
                         "match the largest and lift the others through their nearest vertex")
         biggest = comp_ids[0]
         faces = faces[face_label == biggest]
-        shown = " + ".join(str(int(s)) for s in sizes[comp_ids][:4]) + (" + ..." if n_comp > 4 else "")
-        notes.append(f"{n_comp} components ({shown} vertices): matched the largest")
+        notes.append(f"{n_comp} components ({_first(sizes[comp_ids])} vertices): matched the largest")
 
     if holes == "fill":
         area = 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
         verts, faces, filled = fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
         if filled:
             added = verts.shape[0] - n
-            notes.append(f"filled {_plural(len(filled), 'hole')} ({' + '.join(map(str, filled))} boundary vertices"
+            notes.append(f"filled {_plural(len(filled), 'hole')} ({_first(sorted(filled, reverse=True))} boundary vertices"
                          + (f"; {_plural(added, 'vertex', 'vertices')} added)" if added else ")"))
 
     if nonmanifold != "keep":
