@@ -26,6 +26,16 @@ def vertex_normals(verts: np.ndarray, faces: np.ndarray, unit: bool = True) -> n
     return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30) if unit else normals
 
 
+#: Undirected edge keys are ``min * EDGE_KEY + max`` (vertex indices below 2**31).
+EDGE_KEY = np.int64(1) << 31
+
+
+def edge_keys(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(e,)`` int64 keys of the undirected edges ``(a[i], b[i])``: equal keys, the same edge; the
+    keys sort as the ``(min, max)`` pairs do."""
+    return np.minimum(a, b).astype(np.int64) * EDGE_KEY + np.maximum(a, b)
+
+
 def face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The undirected edges of ``faces`` ``(m, 3)`` and which face side uses which.
 
@@ -35,11 +45,16 @@ def face_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ``counts (e,)`` the number of face sides on each edge (1: boundary, > 2: non-manifold).
     """
     m = faces.shape[0]
-    sides = np.sort(np.stack([faces[:, [1, 2]], faces[:, [2, 0]], faces[:, [0, 1]]], axis=1), axis=2)
-    n = int(faces.max()) + 1 if faces.size else 1
-    keys = sides[..., 0].astype(np.int64) * n + sides[..., 1]  # 1-D keys sort fast
+    keys = edge_keys(faces[:, [1, 2, 0]], faces[:, [2, 0, 1]])  # (m, 3): 1-D keys sort fast
     unique, edge_id, counts = np.unique(keys.ravel(), return_inverse=True, return_counts=True)
-    return np.stack([unique // n, unique % n], axis=1), edge_id.reshape(m, 3), counts
+    return np.stack([unique // EDGE_KEY, unique % EDGE_KEY], axis=1), edge_id.reshape(m, 3), counts
+
+
+def edge_sides(edge_id: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each edge of :func:`face_edges` is used: the face sides of edge ``e`` are
+    ``sides[first[e] : first[e] + counts[e]]``, in face order, as flat indices ``3 * face + i``
+    (side ``i`` of a face is opposite its corner ``i``)."""
+    return np.argsort(edge_id.ravel(), kind="stable"), np.concatenate([[0], np.cumsum(counts)[:-1]])
 
 
 def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .geometry import face_edges, unique_edges
+from .geometry import edge_keys, edge_sides, face_edges, unique_edges
 from .spectral.laplacian import cotangent_laplacian
 
 #: Rounds of fairing and splitting at most (each split triples a triangle). A 122-vertex hole
@@ -33,15 +33,6 @@ from .spectral.laplacian import cotangent_laplacian
 MAX_REFINE_ROUNDS = 10
 #: Delaunay flip sweeps per round at most.
 MAX_FLIP_SWEEPS = 20
-
-
-#: Edge keys ``min * _KEY + max`` (vertex indices stay below 2**31).
-_KEY = np.int64(1) << 31
-
-
-def _edge_keys(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``(e,)`` int64 keys of the undirected edges ``(a[i], b[i])``."""
-    return np.minimum(a, b).astype(np.int64) * _KEY + np.maximum(a, b)
 
 
 def _angles(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -53,39 +44,35 @@ def _angles(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _flip_to_delaunay(verts: np.ndarray, tris: np.ndarray, frozen: np.ndarray) -> np.ndarray:
     """``tris (t, 3)`` with their inner edges flipped until each is locally Delaunay.
 
-    ``frozen`` (sorted :func:`_edge_keys`) holds the edges that must not appear or change: the
-    holes' boundaries and every mesh edge among their vertices (a flip creating one would make it
-    non-manifold), and the edges of lids left alone. Each sweep flips, at once, every
-    non-Delaunay edge that is the first such edge of both its triangles.
+    ``frozen`` (sorted :func:`~torch_fmaps.geometry.edge_keys`) holds the edges that must not
+    appear or change: the holes' boundaries and every mesh edge among their vertices (a flip
+    creating one would make it non-manifold), and the edges of lids left alone. Each sweep flips,
+    at once, every non-Delaunay edge that is the first such edge of both its triangles.
     """
     tris = tris.copy()
     for _ in range(MAX_FLIP_SWEEPS):
-        # side j of triangle t runs a -> b, c opposite; an inner edge is two sides, once each way
-        a, b, c = tris.ravel(), tris[:, [1, 2, 0]].ravel(), tris[:, [2, 0, 1]].ravel()
-        key = _edge_keys(a, b)
-        order = np.argsort(key, kind="stable")
-        sorted_keys = np.r_[-1, key[order], -1]
-        pair = np.flatnonzero((sorted_keys[1:-2] == sorted_keys[2:-1]) & (sorted_keys[:-3] != sorted_keys[1:-2])
-                              & (sorted_keys[3:] != sorted_keys[2:-1]))  # keys there exactly twice
-        s1, s2 = order[pair], order[pair + 1]
-        cd = _edge_keys(c[s1], c[s2])
-        flip = (c[s1] != c[s2]) & ~np.isin(key[s1], frozen) & ~np.isin(cd, key) & ~np.isin(cd, frozen)
-        s1, s2, cd = s1[flip], s2[flip], cd[flip]
-        flip = _angles(verts[c[s1]], verts[a[s1]], verts[b[s1]]) + \
-            _angles(verts[c[s2]], verts[a[s1]], verts[b[s1]]) > np.pi + 1e-12
-        s1, s2, cd = s1[flip], s2[flip], cd[flip]
-        if not s1.size:
+        edges, edge_id, counts = face_edges(tris)
+        sides, first = edge_sides(edge_id, counts)
+        inner = np.flatnonzero(counts == 2)
+        s1, s2 = sides[first[inner]], sides[first[inner] + 1]  # flat 3 * face + i, face order
+        # side i of a triangle runs from corner i + 1 to corner i + 2, opposite corner i
+        t1, i1, t2, i2 = s1 // 3, s1 % 3, s2 // 3, s2 % 3
+        a, b, c, d = tris[t1, (i1 + 1) % 3], tris[t1, (i1 + 2) % 3], tris[t1, i1], tris[t2, i2]
+        cd = edge_keys(c, d)
+        flip = (c != d) & ~np.isin(edge_keys(a, b), frozen) & ~np.isin(cd, edge_keys(*edges.T)) \
+            & ~np.isin(cd, frozen)
+        flip &= _angles(verts[c], verts[a], verts[b]) + _angles(verts[d], verts[a], verts[b]) > np.pi + 1e-12
+        cand = np.flatnonzero(flip)
+        if not cand.size:
             break
-        t1, t2, rank = s1 // 3, s2 // 3, np.arange(s1.size)
-        first = np.full(tris.shape[0], s1.size)
-        np.minimum.at(first, t1, rank)
-        np.minimum.at(first, t2, rank)
-        take = np.flatnonzero((first[t1] == rank) & (first[t2] == rank))
+        rank = np.arange(cand.size)
+        lowest = np.full(tris.shape[0], cand.size)
+        np.minimum.at(lowest, t1[cand], rank)
+        np.minimum.at(lowest, t2[cand], rank)
+        take = cand[(lowest[t1[cand]] == rank) & (lowest[t2[cand]] == rank)]
         take = take[np.sort(np.unique(cd[take], return_index=True)[1])]  # no edge made twice
-        s1, s2 = s1[take], s2[take]
-        A, B, C, D = a[s1], b[s1], c[s1], c[s2]
-        tris[s1 // 3] = np.stack([A, D, C], axis=1)  # the winding kept: (A, B, C) -> (A, D, C)
-        tris[s2 // 3] = np.stack([B, C, D], axis=1)  # (B, A, D) -> (B, C, D)
+        tris[t1[take]] = np.stack([a[take], d[take], c[take]], axis=1)  # the winding kept: (a, b, c) -> (a, d, c)
+        tris[t2[take]] = np.stack([b[take], c[take], d[take]], axis=1)  # (b, a, d) -> (b, c, d)
     return tris
 
 
@@ -110,8 +97,8 @@ def split_round(verts: np.ndarray, sigma: np.ndarray, tris: np.ndarray,
     centre = verts[tris].mean(axis=1)
     s = sigma[tris].mean(axis=1)
     far = np.sqrt(2.0) * np.linalg.norm(centre[:, None] - verts[tris], axis=2)
-    split = np.flatnonzero(((far > s[:, None]) & (far > sigma[tris])).all(axis=1))
-    kept = np.flatnonzero(~np.isin(np.arange(tris.shape[0]), split))
+    is_split = ((far > s[:, None]) & (far > sigma[tris])).all(axis=1)
+    split, kept = np.flatnonzero(is_split), np.flatnonzero(~is_split)
     w = verts.shape[0] + np.arange(split.size)
     a, b, c = tris[split].T
     refined = np.concatenate([tris[kept], np.stack([a, b, w], 1), np.stack([b, c, w], 1), np.stack([c, a, w], 1)])
@@ -194,9 +181,8 @@ def _walk_boundary(faces: np.ndarray, edges: np.ndarray, edge_id: np.ndarray, co
     on_boundary = counts == 1
     if not on_boundary.any():
         return []
-    # the faces of each edge: ``faces_of[first[e] : first[e] + counts[e]]``
-    faces_of = np.argsort(edge_id.ravel(), kind="stable") // 3
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    sides_of, first = edge_sides(edge_id, counts)
+    faces_of = sides_of // 3  # the faces of edge e: ``faces_of[first[e] : first[e] + counts[e]]``
     tri, sides = _Rows(faces), _Rows(edge_id)  # side i of a face is opposite its corner i
 
     def turn(face: int, edge: int, v: int) -> tuple[int, int] | None:
@@ -296,22 +282,21 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
         return verts, faces, []
     on_loop = np.zeros(verts.shape[0], dtype=bool)
     on_loop[np.concatenate(loops)] = True
-    frozen = np.unique(_edge_keys(*e[on_loop[e].all(1)].T))  # mesh edges among boundary vertices
+    frozen = np.unique(edge_keys(*e[on_loop[e].all(1)].T))  # mesh edges among boundary vertices
     n_input = verts.shape[0]
     sigma = np.full(n_input, np.nan)
-    tris, owner = [], []  # the lids' triangles; the lid of each new vertex
-    for i, loop in enumerate(loops):
+    tris = []  # each lid's triangles
+    for loop in loops:
         edge = loop_edges(loop)
         sigma[loop] = 0.5 * (edge + np.roll(edge, -1))
         if loop.size == 3:
             tris.append(loop[None, ::-1])
         else:
             tris.append(fan(loop, verts.shape[0]))
-            owner.append(i)
             verts = np.concatenate([verts, verts[loop].mean(axis=0, keepdims=True)])
             sigma = np.append(sigma, edge.mean())
     lid_of = np.concatenate([np.full(len(t), i) for i, t in enumerate(tris)])  # (t,) lid of each triangle
-    tris, owner = np.concatenate(tris).astype(np.int64), np.array(owner, dtype=np.int64)
+    tris = np.concatenate(tris).astype(np.int64)
     # A lid is refined until a round of its own splits nothing, then left alone until the last
     # fairing: each lid is what its hole would get alone (others do not add rounds to it), and
     # only the lids still growing are faired, flipped and split, all of them at once (58 small
@@ -319,18 +304,18 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
     # every round; 1.1 s for the growing ones only, one at a time; 0.4 s now).
     active = np.arange(len(loops))
     for round_ in range(MAX_REFINE_ROUNDS):
-        free = n_input + np.flatnonzero(np.isin(owner, active))
+        growing = np.isin(lid_of, active)
+        free = np.unique(tris[growing])
+        free = free[free >= n_input]  # the new vertices of the growing lids (lids share no new vertex)
         if free.size:
             verts = fair(verts, np.concatenate([faces, tris]), free, cotan=round_ > 0)
-        growing = np.isin(lid_of, active)
         left = tris[~growing]
         refined, source, new, new_sigma = split_round(
-            verts, sigma, tris[growing], np.union1d(frozen, _edge_keys(left.ravel(), left[:, [1, 2, 0]].ravel())))
-        split_lids = lid_of[growing][source[source.size - new.shape[0]:]]  # the lid of each new vertex
-        tris, lid_of = np.concatenate([left, refined]), np.concatenate([lid_of[~growing], lid_of[growing][source]])
+            verts, sigma, tris[growing], np.union1d(frozen, edge_keys(left, left[:, [1, 2, 0]]).ravel()))
+        refined_lid = lid_of[growing][source]
+        active = np.unique(refined_lid[source.size - new.shape[0]:])  # the lids that split
+        tris, lid_of = np.concatenate([left, refined]), np.concatenate([lid_of[~growing], refined_lid])
         verts, sigma = np.concatenate([verts, new]), np.concatenate([sigma, new_sigma])
-        owner = np.concatenate([owner, split_lids])
-        active = np.unique(split_lids)
         if not active.size:
             break
     tris = tris[np.argsort(lid_of, kind="stable")]  # lid by lid
