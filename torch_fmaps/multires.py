@@ -32,8 +32,9 @@ if TYPE_CHECKING:
 
 #: Original vertices of y scored per block in :func:`lift_map` (bounds its memory).
 LIFT_BLOCK = 4096
-#: ``fast_simplification.simplify`` is not thread-safe: two calls at once returned no faces on
-#: 5 of 12 (TOSCA_fullres david0 to 20 %, two threads); calls from any thread take turns.
+#: ``fast_simplification.simplify`` is not thread-safe (its C++ core keeps the mesh in globals):
+#: two calls at once on TOSCA_fullres david0 returned no faces on 5 of 12, and david0 and david1
+#: at once came out different, silently, on 3 of 16; calls from any thread take turns.
 _SIMPLIFY_LOCK = threading.Lock()
 
 

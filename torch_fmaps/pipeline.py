@@ -316,8 +316,7 @@ def match(
     t = time.perf_counter()
     # Above the budget the spectral part runs on simplified proxies (given bases do not fit them).
     full_x, full_y = mesh_x, mesh_y
-    proxy_x, proxy_y = both(lambda m: make_proxy(m, cfg.max_verts), mesh_x, mesh_y,
-                            threads=threads and min(mesh_x.n_verts, mesh_y.n_verts) > cfg.max_verts > 0)
+    proxy_x, proxy_y = both(lambda m: make_proxy(m, cfg.max_verts), mesh_x, mesh_y, threads=threads)
     if proxy_x is not None or proxy_y is not None:
         mesh_x, basis_x = (mesh_x, basis_x) if proxy_x is None else (proxy_x.mesh, None)
         mesh_y, basis_y = (mesh_y, basis_y) if proxy_y is None else (proxy_y.mesh, None)

@@ -61,8 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run() -> int:
     """The console script: :func:`main`, then the interpreter's exit without its last garbage
     collection. Once torch, scipy and a match are loaded, that collection walks millions of
-    objects that the exit frees anyway (0.7-0.9 s of a 5k pair's 7-8 s wall time on this
-    project's 2-core machine); frozen (:func:`gc.freeze`), they are skipped. Files and streams
+    objects that the exit frees anyway; frozen (:func:`gc.freeze`), they are skipped (a process
+    that only imports the package exits in 0.3 s instead of 0.7-0.8; a cold 5k pair, median of 6
+    alternating runs on this project's loaded 2-core machine, 8.30 -> 7.97 s). Files and streams
     are closed and flushed as before; only a process that is about to end calls this, never
     :func:`main`'s in-process callers (tests), whose objects must stay collectable.
     """
