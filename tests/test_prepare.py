@@ -495,3 +495,21 @@ def test_the_note_of_many_filled_holes_names_the_four_largest():
     largest = re.escape(" + ".join(map(str, sizes[:4])))
     assert re.fullmatch(rf"filled {len(sizes)} holes \({largest} \+ \.\.\. boundary vertices; \d+ vertices added\)",
                         note), note
+
+
+def test_edge_sides_name_the_faces_of_each_edge():
+    """geometry.edge_sides: the flat sides ``3 * face + i`` listed for an edge are the face sides
+    (opposite corner ``i``) that run along it, every side once, in face order."""
+    from torch_fmaps.geometry import EDGE_KEY, edge_keys, edge_sides, face_edges
+
+    faces = icosphere(2).faces.numpy()
+    edges, edge_id, counts = face_edges(faces)
+    sides, first = edge_sides(edge_id, counts)
+    assert np.array_equal(np.sort(sides), np.arange(faces.size))
+    for e in range(0, len(edges), 17):
+        listed = sides[first[e]:first[e] + counts[e]]
+        face, i = listed // 3, listed % 3
+        assert np.all(np.diff(face) > 0)
+        ends = np.sort(np.stack([faces[face, (i + 1) % 3], faces[face, (i + 2) % 3]], 1), axis=1)
+        assert (ends == edges[e]).all()
+    assert edge_keys(np.array([7]), np.array([3]))[0] == 3 * EDGE_KEY + 7 == edge_keys(np.array([3]), np.array([7]))[0]
