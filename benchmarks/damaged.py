@@ -3,6 +3,7 @@
     python benchmarks/damaged.py                          # 4 test pairs: the default (auto), WKS, the shipped model
     python benchmarks/damaged.py --pairs 8 --descriptors wks
     python benchmarks/damaged.py --study nonmanifold      # repair vs keeping the edges (cotan / robust)
+    python benchmarks/damaged.py --model runs/x/model_best.pt   # a candidate model instead of the shipped one
 
 Both shapes of each pair are damaged (``torch_fmaps.synthetic.damage``, seeds 0 for x and 1 for
 y): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-box diagonal);
@@ -70,6 +71,7 @@ def main() -> None:
                         help="auto: match's default (the model and WKS, the safeguard keeps one)")
     parser.add_argument("--kinds", nargs="+", choices=DAMAGE_KINDS, default=list(DAMAGE_KINDS))
     parser.add_argument("--study", choices=["default", "nonmanifold"], default="default")
+    parser.add_argument("--model", help="checkpoint for 'learned' and 'auto' (default: the shipped model)")
     parser.add_argument("--hole-fraction", type=float, default=0.01,
                         help="share of the vertices whose faces the hole removes (default 0.01)")
     args = parser.parse_args()
@@ -77,7 +79,7 @@ def main() -> None:
 
     dataset = ShapeDataset(TOSCA)
     pairs = dataset.pairs[:: max(1, len(dataset.pairs) // args.pairs)][: args.pairs]
-    model = tf.load_default_model()
+    model = tf.DescriptorModel.load(args.model) if args.model else tf.load_default_model()
     descriptors = {"wks": wks_descriptor(), "learned": model, "auto": {"learned": model, "wks": wks_descriptor()}}
     if args.study == "nonmanifold":
         variants = NONMANIFOLD_VARIANTS

@@ -6,6 +6,7 @@
     python benchmarks/learned.py --pairs 0 --descriptors wks              # WKS only (kept for later runs)
     python benchmarks/learned.py --humans-plus 40      # all 147 human-class pairs + 40 of the others
     python benchmarks/learned.py --class-fraction 0.25  # a quarter of every class, human classes first
+    python benchmarks/learned.py --pairs 0 --synthetic-damaged 12 --descriptors wks,learned,auto
 
 Both descriptors go through the same `torch_fmaps.match` (same layer weights, orientation term, k
 and ZoomOut); only the per-vertex channels differ: `pipeline.wks_descriptor(100)` against the model
@@ -19,7 +20,10 @@ Held-out synthetic humans (``--synthetic-humans N``): the pairs of seeds ``SYNTH
 every training and validation range in train/configs (below 200 000), so their bodies and poses
 were never seen. The error is measured on 1000 fixed random vertices of y (the symmetric-allowed
 one against the generator's mirror ground truth); the limb-swap rate is the share of lateral
-vertices of y (side label ±1) mapped to the other side.
+vertices of y (side label ±1) mapped to the other side. ``--synthetic-damaged N``: the first N of
+those pairs with both sides damaged (one hole, scan holes, noise, or noise and scan holes, sizes
+drawn from the seed; ``torch_fmaps.synthetic.augment``), filled as ``match`` fills them.
+``--descriptors auto`` adds ``match``'s default (model and WKS, the safeguard keeps one).
 
 Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
 reused by later runs, so a new model costs only its own half.
@@ -164,25 +168,31 @@ def tosca_jobs(dataset, pairs):
     return [(f"{x}-{y}", make(x, y)) for x, y in pairs]
 
 
-def synthetic_human_jobs(n: int, cache_dir: str | None):
+def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False):
+    """The first ``n`` held-out synthetic human pairs; ``damaged``: the same pairs with both sides
+    damaged as in training augmentation (``synthetic.augment``, ``p = 1``, drawn from the seed) and
+    prepared as ``match`` prepares them, the error measured on the prepared y."""
     from torch_fmaps.synthetic import PairConfig
+    from torch_fmaps.synthetic.augment import DamageAugment
     from torch_fmaps.synthetic.dataset import SyntheticPairDataset
     from train.unsupervised import validation_points
 
     config = replace(PairConfig(), kinds=("human",), human_n_verts=(4500, 5500))
     seeds = range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + n)
-    dataset = SyntheticPairDataset(seeds, config, cache_dir=None if cache_dir is None else Path(cache_dir) / "synthetic")
+    dataset = SyntheticPairDataset(seeds, config, cache_dir=None if cache_dir is None else Path(cache_dir) / "synthetic",
+                                   damage=DamageAugment(p=1.0) if damaged else None)
 
     def make(i):
         def build():
-            pair = dataset.pair(i)
-            gt_y = validation_points(pair.y.n_verts, SYNTHETIC_POINTS, pair.seed)
-            sym = None if pair.p2p_sym_yx is None else pair.p2p_sym_yx[gt_y]
-            sides = None if pair.side_x is None else (pair.side_x, pair.side_y)
-            return pair.x, pair.y, (pair.p2p_yx[gt_y], gt_y), sym, sides
+            item = dataset[i]
+            gt_y = validation_points(item["y"].n_verts, SYNTHETIC_POINTS, item["seed"])
+            sym = None if item.get("p2p_sym_yx") is None else item["p2p_sym_yx"][gt_y]
+            sides = None if item.get("side_x") is None else (item["side_x"], item["side_y"])
+            return item["x"], item["y"], (item["p2p_yx"][gt_y], gt_y), sym, sides
         return build
 
-    return [(f"human{seed}", make(i)) for i, seed in enumerate(seeds)]
+    suffix = "-damaged" if damaged else ""
+    return [(f"human{seed}{suffix}", make(i)) for i, seed in enumerate(seeds)]
 
 
 def main() -> None:
@@ -203,10 +213,13 @@ def main() -> None:
                              "the human classes first")
     parser.add_argument("--classes", default=None, help="comma list: keep only these TOSCA_r classes")
     parser.add_argument("--model", default=None, help="checkpoint (default: the shipped model)")
-    parser.add_argument("--descriptors", default="wks,learned", help="comma list of wks, learned")
+    parser.add_argument("--descriptors", default="wks,learned",
+                        help="comma list of wks, learned, auto (match's default: both, the safeguard keeps one)")
     parser.add_argument("--adapt", type=int, default=0, help="also run with this many adaptation steps")
     parser.add_argument("--synthetic-humans", type=int, default=0, metavar="N",
                         help="also evaluate N held-out synthetic human pairs (the anny family)")
+    parser.add_argument("--synthetic-damaged", type=int, default=0, metavar="N",
+                        help="also evaluate the first N of those pairs damaged (holes, noise; filled as match does)")
     parser.add_argument("--cache", default=None, help="spectral/geodesic cache directory")
     parser.add_argument("--out", default="out")
     parser.add_argument("--results", default=None, help="per-pair results store (default OUT/learned_results.pt)")
@@ -237,10 +250,14 @@ def main() -> None:
             if args.adapt:
                 runs[f"learned + {args.adapt} adapt"] = (f"{descriptor_key(model_path)}-adapt{args.adapt}",
                                                          replace(config, adapt_steps=args.adapt), model)
+        elif name == "auto":
+            model = DescriptorModel.load(model_path).eval()
+            runs["auto"] = (f"auto-{descriptor_key(model_path)}", config,
+                            {"learned": model, "wks": wks_descriptor(config.n_descriptors)})
         else:
-            raise SystemExit(f"--descriptors: unknown {name!r}; use wks and/or learned")
-    if "learned" in runs:
-        print(f"model: {model_path} ({runs['learned'][0]})")
+            raise SystemExit(f"--descriptors: unknown {name!r}; use wks, learned and/or auto")
+    if "learned" in runs or "auto" in runs:
+        print(f"model: {model_path} ({descriptor_key(model_path)})")
 
     sections = []
     if Path(args.data, "off").is_dir():
@@ -263,6 +280,9 @@ def main() -> None:
         print(f"{args.data} not found: no TOSCA_r")
     if args.synthetic_humans:
         sections.append(("synthetic humans", synthetic_human_jobs(args.synthetic_humans, args.cache),
+                         lambda n: "human"))
+    if args.synthetic_damaged:
+        sections.append(("damaged synthetic humans", synthetic_human_jobs(args.synthetic_damaged, args.cache, True),
                          lambda n: "human"))
 
     for title, jobs, group in sections:

@@ -15,8 +15,8 @@ from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from train.unsupervised import (Objective, plot_history, PairModel, learning_rate, load_config, make_layer,  # noqa: E402
-                                pair_config, pair_step, train, validate, validation_points)
+from train.unsupervised import (Objective, plot_history, PairModel, datasets, learning_rate, load_config,  # noqa: E402
+                                make_layer, pair_config, pair_step, train, validate, validation_points)
 
 TINY = ROOT / "train" / "configs" / "tiny.yaml"
 
@@ -213,6 +213,25 @@ def test_validation_on_sampled_points_and_modes(cfg):
     assert abs(sampled - full) < 0.25 * full + 1.0  # 200 of ~800 vertices estimate the same mean
     with pytest.raises(ValueError, match="val_mode='zoom'"):
         validate(ds, model, layer, k, None, mode="zoom")
+
+
+def test_damage_section_augments_training_and_doubles_the_validation(cfg):
+    """data.damage damages training pairs (drawn per seed); data.val_damage validates on the clean
+    pairs and on the same seeds damaged on both sides, reported as <family>_damaged."""
+    damaged_cfg = {**cfg, "data": {**cfg["data"], "damage": {"p": 1.0, "kinds": ["scan_holes"]},
+                                   "val_damage": True}}
+    train_set, val_set = datasets(damaged_cfg)
+    assert train_set[0]["damage"] == ("scan_holes", "scan_holes")
+    n_val = len(range(*cfg["data"]["val_seeds"]))
+    assert len(val_set) == 2 * n_val
+    assert [val_set[i]["damage"] for i in range(len(val_set))] == [("", "")] * n_val + [("scan_holes",) * 2] * n_val
+    model, layer, k = DescriptorModel(ModelConfig(**cfg["model"])), make_layer(cfg), cfg["layer"]["k"]
+    per_kind: dict = {}
+    validate(val_set, model, layer, k, None, per_kind)
+    families = {val_set[i]["kind"] for i in range(n_val)}
+    assert sorted(per_kind) == sorted(families | {f + "_damaged" for f in families})
+    with pytest.raises(ValueError, match="val_damage needs data.damage"):
+        datasets({**cfg, "data": {**cfg["data"], "val_damage": True}})
 
 
 def test_fill_only_then_validation_at_start(tmp_path, cfg):

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
+from torch.utils.data import ConcatDataset, Dataset
 
 try:
     import yaml
@@ -46,6 +47,7 @@ from torch_fmaps.metrics import geodesic_errors, side_swap_rate
 from torch_fmaps.nn.model import DescriptorModel, ModelConfig, TrainedWith
 from torch_fmaps.pointwise import fmap_to_p2p
 from torch_fmaps.synthetic import PairConfig
+from torch_fmaps.synthetic.augment import DamageAugment
 from torch_fmaps.synthetic.dataset import SyntheticPairDataset
 
 TRAIN_STATE_FORMAT = "torch_fmaps.train_state"
@@ -80,6 +82,35 @@ def pair_config(dc: dict[str, Any]) -> PairConfig:
         lo, hi = dc["human_n_verts"]
         pc = replace(pc, human_n_verts=(int(lo), int(hi)))
     return pc
+
+
+def damage_config(dc: dict[str, Any]) -> DamageAugment | None:
+    """The damage augmentation of a ``data`` section's optional ``damage`` mapping (``p``, the
+    probability per side, and ``kinds``; :class:`~torch_fmaps.synthetic.augment.DamageAugment`),
+    or ``None`` (clean pairs)."""
+    spec = dc.get("damage")
+    if not spec:
+        return None
+    return DamageAugment(p=float(spec.get("p", 0.5)), kinds=tuple(spec.get("kinds", DamageAugment.kinds)))
+
+
+def datasets(cfg: dict[str, Any]) -> tuple[SyntheticPairDataset, Dataset]:
+    """The training and validation pairs of a run. With ``data.damage``, training pairs are
+    augmented; with ``data.val_damage: true`` too, the validation set is the clean pairs followed
+    by the same seeds with both sides damaged (``p = 1``), so a model is chosen by both."""
+    dc = cfg["data"]
+    cache_dir = Path(dc["cache_dir"]).expanduser()
+    pair_cfg, damage = pair_config(dc), damage_config(dc)
+    k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
+    train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir,
+                                     damage=damage)
+    val_set: Dataset = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
+    if dc.get("val_damage"):
+        if damage is None:
+            raise ValueError("data.val_damage needs data.damage (the kinds to damage the validation pairs with).")
+        val_set = ConcatDataset([val_set, SyntheticPairDataset(
+            _seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir, damage=replace(damage, p=1.0))])
+    return train_set, val_set
 
 
 def learning_rate(tc: dict[str, Any], step: int) -> float:
@@ -201,13 +232,13 @@ def validation_map(item: dict[str, Any], model: DescriptorModel, layer: Commutat
 
 
 @torch.no_grad()
-def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: CommutativeFMapLayer, k_fmap: int,
+def validate(dataset: Dataset, model: DescriptorModel, layer: CommutativeFMapLayer, k_fmap: int,
              cache_dir, per_kind: dict[str, list[float]] | None = None, *, mode: str = "layer",
              n_points: int = 0, swaps: dict[str, list[float]] | None = None) -> float:
     """Mean geodesic error ×100 of the point maps (:func:`validation_map`) on held-out synthetic pairs.
 
-    With ``per_kind`` (a dict), each pair's error ×100 is also appended under its family; with
-    ``swaps``, each pair whose family has per-vertex side labels (``side_x``, ``side_y``: +1 / -1
+    With ``per_kind`` (a dict), each pair's error ×100 is also appended under its family
+    (``<family>_damaged`` for a pair with damage); with ``swaps``, each pair whose family has per-vertex side labels (``side_x``, ``side_y``: +1 / -1
     on lateral body parts, 0 elsewhere) appends its limb-swap rate ×100
     (:func:`~torch_fmaps.metrics.side_swap_rate`). ``n_points`` > 0 measures the error on that many
     fixed random vertices of y instead of all (the geodesics cost ~0.5 ms per vertex).
@@ -219,15 +250,16 @@ def validate(dataset: SyntheticPairDataset, model: DescriptorModel, layer: Commu
         p2p = validation_map(item, model, layer, k_fmap, cache_dir, mode)
         gt_y = validation_points(item["y"].n_verts, n_points, int(item["seed"]))
         errors.append(geodesic_errors(p2p, item["x"], item["p2p_yx"][gt_y], gt_y).mean())
+        kind = item["kind"] + ("_damaged" if any(item.get("damage", ())) else "")
         if per_kind is not None:
-            per_kind.setdefault(item["kind"], []).append(100.0 * float(errors[-1]))
+            per_kind.setdefault(kind, []).append(100.0 * float(errors[-1]))
         if swaps is not None and item.get("side_x") is not None:
-            swaps.setdefault(item["kind"], []).append(100.0 * side_swap_rate(p2p, item["side_x"], item["side_y"]))
+            swaps.setdefault(kind, []).append(100.0 * side_swap_rate(p2p, item["side_x"], item["side_y"]))
     model.train()
     return 100.0 * float(torch.stack(errors).mean())
 
 
-def validation_entry(val_set: SyntheticPairDataset, model: DescriptorModel, layer: CommutativeFMapLayer,
+def validation_entry(val_set: Dataset, model: DescriptorModel, layer: CommutativeFMapLayer,
                      k_fmap: int, cache_dir: Path, tc: dict[str, Any], step: int, history: list[dict],
                      out: Path, cfg: dict[str, Any], write=print) -> dict[str, Any]:
     """Validate at ``step``, append the entry to ``history`` and keep ``model_best.pt`` (lowest
@@ -255,13 +287,9 @@ def fill_caches(cfg: dict[str, Any], progress: bool = True) -> None:
     the two meet halfway instead of making the same pairs one after the other."""
     from tqdm.auto import tqdm
 
-    dc = cfg["data"]
-    cache_dir = Path(dc["cache_dir"]).expanduser()
-    pair_cfg = pair_config(dc)
+    cache_dir = Path(cfg["data"]["cache_dir"]).expanduser()
     model = DescriptorModel(ModelConfig(**cfg["model"]))
-    k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
-    train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
-    val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
+    train_set, val_set = datasets(cfg)
     order = np.random.default_rng(int(cfg["train"]["seed"])).permutation(len(train_set))  # epoch 0
     jobs = [(train_set, int(i)) for i in order[::-1]] + [(val_set, i) for i in range(len(val_set))]
     for dataset, i in tqdm(jobs, desc="fill", unit="pair", disable=not progress):
@@ -330,10 +358,7 @@ def train(cfg: dict[str, Any], out: Path, *, resume: bool = False, budget_minute
     torch.manual_seed(seed)
     out.mkdir(parents=True, exist_ok=True)
     cache_dir = Path(dc["cache_dir"]).expanduser()
-    pair_cfg = pair_config(dc)
-    k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
-    train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
-    val_set = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
+    train_set, val_set = datasets(cfg)
 
     model = DescriptorModel(ModelConfig(**cfg["model"]))
     model.trained_with = TrainedWith.from_training_config(cfg)  # saved with every checkpoint, read by adapt

@@ -20,6 +20,7 @@ from torch.utils.data import Dataset
 from ..cache import content_key, read_entry, require, write_entry
 from ..mesh import TriangleMesh
 from ..spectral import SpectralBasis
+from .augment import DamageAugment, damage_pair
 from .pairs import PairConfig, SyntheticPair, make_pair
 
 #: Bumped whenever a cached pair would change for the same seed and configuration.
@@ -99,7 +100,9 @@ class SyntheticPairDataset(Dataset):
     - ``"seed"``, ``"kind"``;
     - for the ``"human"`` family also ``"side_x"`` ``(n_x,)``, ``"side_y"`` ``(n_y,)`` (int8 body
       side: -1 left, 0 midline, +1 right) and ``"p2p_sym_yx"`` ``(n_y,)`` (the mirror ground
-      truth, left and right swapped).
+      truth, left and right swapped);
+    - ``"damage"``: the augmentation kinds applied to x and y (``""``: none; always ``("", "")``
+      without ``damage``).
 
     Use ``DataLoader(..., collate_fn=collate_pairs)``: meshes of different sizes do not stack.
 
@@ -108,26 +111,31 @@ class SyntheticPairDataset(Dataset):
         config: how pairs are made.
         k: spectral basis size, or ``None`` for no bases.
         cache_dir: cache directory, or ``None`` to recompute every time.
+        damage: damage augmentation (:func:`~torch_fmaps.synthetic.augment.damage_pair`, drawn
+            once per seed, applied to the cached clean pair), or ``None`` for clean pairs.
     """
 
     def __init__(self, seeds: Sequence[int], config: PairConfig = PairConfig(), *, k: int | None = None,
-                 cache_dir: str | os.PathLike | None = None) -> None:
+                 cache_dir: str | os.PathLike | None = None, damage: DamageAugment | None = None) -> None:
         self.seeds = list(seeds)
         self.config = config
         self.k = k
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.damage = damage
 
     def __len__(self) -> int:
         return len(self.seeds)
 
     def pair(self, index: int) -> SyntheticPair:
-        """The :class:`SyntheticPair` of item ``index``."""
+        """The clean :class:`SyntheticPair` of item ``index`` (before any damage)."""
         return cached_pair(self.seeds[index], self.config, self.cache_dir)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        pair = self.pair(index)
+        pair, damage = self.pair(index), ("", "")
+        if self.damage is not None:
+            pair, damage = damage_pair(pair, self.damage, self.seeds[index])
         item: dict[str, Any] = {"x": pair.x, "y": pair.y, "p2p_yx": pair.p2p_yx, "face_yx": pair.face_yx,
-                                "bary_yx": pair.bary_yx, "seed": pair.seed, "kind": pair.kind}
+                                "bary_yx": pair.bary_yx, "seed": pair.seed, "kind": pair.kind, "damage": damage}
         item.update({name: getattr(pair, name) for name in _OPTIONAL if getattr(pair, name) is not None})
         if self.k is not None:
             spectral_dir = None if self.cache_dir is None else self.cache_dir / "spectral"
