@@ -25,6 +25,7 @@ the match (on a shared machine the wall clock also counts other people's work).
 
     python benchmarks/resolution.py --classes cat,dog --max-pairs 1 --descriptor wks
     python benchmarks/resolution.py                      # all classes, both descriptors
+    python benchmarks/resolution.py --descriptor auto --model runs/x/model_best.pt   # a candidate model
 """
 
 from __future__ import annotations
@@ -55,16 +56,18 @@ def _mesh_path(data: Path, name: str, res: str) -> Path:
 
 
 def _worker(argv: list[str]) -> None:
-    """``--worker x_path y_path descriptor max_verts out.npy``: match, save the map, print JSON."""
+    """``--worker x_path y_path descriptor max_verts out.npy [model.pt]``: match, save the map, print JSON."""
     from dataclasses import replace
 
     from torch_fmaps.mesh import TriangleMesh
-    from torch_fmaps.nn.model import load_default_model
+    from torch_fmaps.nn.model import DescriptorModel, load_default_model
     from torch_fmaps.pipeline import MatchConfig, match
     from _common import peak_rss_mb
 
-    x_path, y_path, descriptor, max_verts, out = argv
-    model = None if descriptor == "wks" else load_default_model()  # read before the clock starts
+    x_path, y_path, descriptor, max_verts, out = argv[:5]
+    model_path = argv[5] if len(argv) > 5 else ""
+    load = (lambda: DescriptorModel.load(model_path)) if model_path else load_default_model
+    model = None if descriptor == "wks" else load()  # read before the clock starts
     spec = {"wks": None, "learned": model, "auto": {"learned": model, "wks": None}}[descriptor]
     mesh_x, mesh_y = TriangleMesh.load(x_path), TriangleMesh.load(y_path)
     cpu = time.process_time()
@@ -133,6 +136,7 @@ def main() -> None:
     p.add_argument("--max-pairs", type=int, default=1, help="pairs per class (default 1; 0 = all 3)")
     p.add_argument("--descriptor", default="learned,wks",
                    help="comma-separated descriptors of match(): learned, wks, auto (default learned,wks)")
+    p.add_argument("--model", default="", help="checkpoint for learned and auto (default: the shipped model)")
     p.add_argument("--groups", default=",".join(GROUPS), help=f"comma-separated groups (default {','.join(GROUPS)})")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
     p.add_argument("--gt-points", type=int, default=1000, help="ground-truth rows evaluated per pair (default 1000)")
@@ -181,7 +185,7 @@ def main() -> None:
     for desc, cls, x, y, group in tqdm(runs, desc="matches", unit="match"):
         res_x, res_y = group.split("-")
         out = run_worker(__file__, [str(_mesh_path(data, x, res_x)), str(_mesh_path(data, y, res_y)), desc,
-                                    str(max_verts), map_path])
+                                    str(max_verts), map_path] + ([args.model] if args.model else []))
         rec = {"descriptor": desc, "class": cls, "x": x, "y": y, "group": group, "max_verts": max_verts,
                "gt_rows": len(gt.rows), **out}
         if "error" not in out:
