@@ -4,9 +4,11 @@
     python benchmarks/damaged.py --pairs 8 --descriptors wks
     python benchmarks/damaged.py --study nonmanifold      # repair vs keeping the edges (cotan / robust)
     python benchmarks/damaged.py --model runs/x/model_best.pt   # a candidate model instead of the shipped one
+    python benchmarks/damaged.py --pairs 16 --damage-seeds 3 --descriptors auto --kinds hole scan_holes
 
 Both shapes of each pair are damaged (``torch_fmaps.synthetic.damage``, seeds 0 for x and 1 for
-y): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-box diagonal);
+y; ``--damage-seeds K`` repeats each damage K times, seeds 2s and 2s+1, since a single pair's
+error moves by whole units with where its hole lands): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-box diagonal);
 ``duplicate_faces`` appends 5 faces a second time (15 edges with 3 faces); ``fins`` adds 5
 triangles standing on interior edges; ``hole`` removes the faces around the 1 % of vertices nearest
 a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``scan_holes`` cuts
@@ -71,6 +73,8 @@ def main() -> None:
                         help="auto: match's default (the model and WKS, the safeguard keeps one)")
     parser.add_argument("--kinds", nargs="+", choices=DAMAGE_KINDS, default=list(DAMAGE_KINDS))
     parser.add_argument("--study", choices=["default", "nonmanifold"], default="default")
+    parser.add_argument("--damage-seeds", type=int, default=1, metavar="K",
+                        help="damage each pair K times (seeds 2s for x, 2s+1 for y; default 1: seeds 0 and 1)")
     parser.add_argument("--model", help="checkpoint for 'learned' and 'auto' (default: the shipped model)")
     parser.add_argument("--hole-fraction", type=float, default=0.01,
                         help="share of the vertices whose faces the hole removes (default 0.01)")
@@ -91,19 +95,22 @@ def main() -> None:
     for name_x, name_y in pairs:
         pair = dataset.pair(name_x, name_y)
         size = {"hole_fraction": args.hole_fraction}
-        damaged = {k: (damage(pair.mesh_x, k, seed=0, **size), damage(pair.mesh_y, k, seed=1, **size)) for k in kinds}
         for desc in args.descriptors:
             for label, changes in variants.items():
                 config = replace(MatchConfig(), **changes)
                 clean, seconds, _ = run(pair.mesh_x, pair.mesh_y, pair, config, descriptors[desc])
-                row = [f"{name_x}-{name_y}", desc, label, clean]
-                for kind in kinds:
-                    err, sec, n_warn = run(*damaged[kind], pair, config, descriptors[desc])
-                    row += [err, f"{100 * (err / clean - 1):+.1f} %", n_warn]
-                    summary.setdefault((desc, label, kind), []).append((clean, err))
                 summary.setdefault((desc, label, "clean"), []).append((clean, clean))
-                rows.append(row)
-                print(f"{row[0]} {desc} {label}: clean {clean:.2f} ({seconds:.1f} s)", flush=True)
+                for s in range(args.damage_seeds):
+                    name = f"{name_x}-{name_y}" + (f" seed {s}" if args.damage_seeds > 1 else "")
+                    row = [name, desc, label, clean]
+                    for kind in kinds:
+                        mesh_x = damage(pair.mesh_x, kind, seed=2 * s, **size)
+                        mesh_y = damage(pair.mesh_y, kind, seed=2 * s + 1, **size)
+                        err, sec, n_warn = run(mesh_x, mesh_y, pair, config, descriptors[desc])
+                        row += [err, f"{100 * (err / clean - 1):+.1f} %", n_warn]
+                        summary.setdefault((desc, label, kind), []).append((clean, err))
+                    rows.append(row)
+                print(f"{name_x}-{name_y} {desc} {label}: clean {clean:.2f} ({seconds:.1f} s)", flush=True)
     headers = ["pair", "descriptor", "variant", "clean"]
     for kind in kinds:
         headers += [kind, "change", "warnings"]
@@ -115,9 +122,10 @@ def main() -> None:
             continue
         clean, err = np.array(values).T
         means.append([desc, label, kind, len(values), clean.mean(), err.mean(),
-                      f"{100 * (err.mean() / clean.mean() - 1):+.1f} %", f"{100 * np.max(err / clean - 1):+.1f} %"])
-    print_table(["descriptor", "variant", "damage", "pairs", "clean mean", "damaged mean", "change of mean",
-                 "worst pair"], means)
+                      f"{100 * (err.mean() / clean.mean() - 1):+.1f} %", int(np.sum(err <= 1.1 * clean)),
+                      f"{100 * np.max(err / clean - 1):+.1f} %"])
+    print_table(["descriptor", "variant", "damage", "matches", "clean mean", "damaged mean", "change of mean",
+                 "within +10 %", "worst match"], means)
 
 
 if __name__ == "__main__":
