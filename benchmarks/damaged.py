@@ -8,7 +8,8 @@
 
 Both shapes of each pair are damaged (``torch_fmaps.synthetic.damage``, seeds 0 for x and 1 for
 y; ``--damage-seeds K`` repeats each damage K times, seeds 2s and 2s+1, since a single pair's
-error moves by whole units with where its hole lands): ``component`` adds a detached icosphere (162 vertices, 3 % of the bounding-box diagonal);
+error moves by whole units with where its hole lands): ``component`` adds a detached icosphere
+(162 vertices, 3 % of the bounding-box diagonal);
 ``duplicate_faces`` appends 5 faces a second time (15 edges with 3 faces); ``fins`` adds 5
 triangles standing on interior edges; ``hole`` removes the faces around the 1 % of vertices nearest
 a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``scan_holes`` cuts
@@ -95,6 +96,8 @@ def main() -> None:
     for name_x, name_y in pairs:
         pair = dataset.pair(name_x, name_y)
         size = {"hole_fraction": args.hole_fraction}
+        damaged = [{k: (damage(pair.mesh_x, k, seed=2 * s, **size), damage(pair.mesh_y, k, seed=2 * s + 1, **size))
+                    for k in kinds} for s in range(args.damage_seeds)]
         for desc in args.descriptors:
             for label, changes in variants.items():
                 config = replace(MatchConfig(), **changes)
@@ -104,9 +107,7 @@ def main() -> None:
                     name = f"{name_x}-{name_y}" + (f" seed {s}" if args.damage_seeds > 1 else "")
                     row = [name, desc, label, clean]
                     for kind in kinds:
-                        mesh_x = damage(pair.mesh_x, kind, seed=2 * s, **size)
-                        mesh_y = damage(pair.mesh_y, kind, seed=2 * s + 1, **size)
-                        err, sec, n_warn = run(mesh_x, mesh_y, pair, config, descriptors[desc])
+                        err, sec, n_warn = run(*damaged[s][kind], pair, config, descriptors[desc])
                         row += [err, f"{100 * (err / clean - 1):+.1f} %", n_warn]
                         summary.setdefault((desc, label, kind), []).append((clean, err))
                     rows.append(row)

@@ -240,23 +240,23 @@ def main() -> None:
 
     config = MatchConfig()
     model_path = str(SHIPPED_MODEL) if args.model is None else args.model
+    names = args.descriptors.split(",")
+    model = DescriptorModel.load(model_path).eval() if {"learned", "auto"} & set(names) else None
     runs = {}
-    for name in args.descriptors.split(","):
+    for name in names:
         if name == "wks":
             runs["WKS"] = ("wks", config, wks_descriptor(config.n_descriptors))
         elif name == "learned":
-            model = DescriptorModel.load(model_path).eval()
             runs["learned"] = (descriptor_key(model_path), config, model)
             if args.adapt:
                 runs[f"learned + {args.adapt} adapt"] = (f"{descriptor_key(model_path)}-adapt{args.adapt}",
                                                          replace(config, adapt_steps=args.adapt), model)
         elif name == "auto":
-            model = DescriptorModel.load(model_path).eval()
             runs["auto"] = (f"auto-{descriptor_key(model_path)}", config,
                             {"learned": model, "wks": wks_descriptor(config.n_descriptors)})
         else:
             raise SystemExit(f"--descriptors: unknown {name!r}; use wks, learned and/or auto")
-    if "learned" in runs or "auto" in runs:
+    if model is not None:
         print(f"model: {model_path} ({descriptor_key(model_path)})")
 
     sections = []

@@ -238,8 +238,9 @@ def validate(dataset: Dataset, model: DescriptorModel, layer: CommutativeFMapLay
     """Mean geodesic error ×100 of the point maps (:func:`validation_map`) on held-out synthetic pairs.
 
     With ``per_kind`` (a dict), each pair's error ×100 is also appended under its family
-    (``<family>_damaged`` for a pair with damage); with ``swaps``, each pair whose family has per-vertex side labels (``side_x``, ``side_y``: +1 / -1
-    on lateral body parts, 0 elsewhere) appends its limb-swap rate ×100
+    (``<family>_damaged`` for a pair with damage); with ``swaps``, each pair whose family has
+    per-vertex side labels (``side_x``, ``side_y``: +1 / -1 on lateral body parts, 0 elsewhere)
+    appends its limb-swap rate ×100
     (:func:`~torch_fmaps.metrics.side_swap_rate`). ``n_points`` > 0 measures the error on that many
     fixed random vertices of y instead of all (the geodesics cost ~0.5 ms per vertex).
     """

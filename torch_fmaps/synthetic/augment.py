@@ -17,16 +17,16 @@ wide ranges on purpose rather than matched to any benchmark's damage:
 
 from __future__ import annotations
 
-import hashlib
-import json
-import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 
 from ..mesh import TriangleMesh
+from ..prepare import prepare_mesh
 from .damage import add_noise, remove_patch, remove_patches
+from .groundtruth import vertex_face_incidence
+from .pairs import SyntheticPair
 
 #: The augmentation kinds :class:`DamageAugment` may name.
 AUGMENT_KINDS: tuple[str, ...] = ("hole", "scan_holes", "noise", "scan")
@@ -50,40 +50,35 @@ class DamageAugment:
             raise ValueError(f"DamageAugment needs 0 <= p <= 1 and kinds among {AUGMENT_KINDS}; got p={self.p!r}, "
                              f"kinds={self.kinds!r}.")
 
-    def key(self) -> str:
-        """Short content hash (part of cache keys and run records)."""
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
-
 
 def damage_shape(mesh: TriangleMesh, kind: str, rng: np.random.Generator) -> TriangleMesh:
     """``mesh`` damaged by ``kind`` (:data:`AUGMENT_KINDS`) with sizes drawn from ``rng``; input
     vertices keep their indices (holes leave them unreferenced)."""
+    if kind not in AUGMENT_KINDS:
+        raise ValueError(f"damage kind must be one of {AUGMENT_KINDS}, got {kind!r}.")
     seed = int(rng.integers(1 << 31))
     if kind == "hole":
         return remove_patch(mesh, float(rng.uniform(0.003, 0.03)), seed=seed)
-    if kind == "scan_holes":
-        return remove_patches(mesh, int(rng.integers(4, 21)), (0.0005, 0.005), seed=seed)
-    if kind == "noise":
-        return add_noise(mesh, float(rng.uniform(0.05, 0.3)), seed=seed)
-    if kind == "scan":
-        noisy = add_noise(mesh, float(rng.uniform(0.05, 0.2)), seed=seed)
-        return remove_patches(noisy, int(rng.integers(4, 21)), (0.0005, 0.005), seed=seed + 1)
-    raise ValueError(f"damage kind must be one of {AUGMENT_KINDS}, got {kind!r}.")
+    if kind in ("noise", "scan"):
+        mesh = add_noise(mesh, float(rng.uniform(0.05, 0.3 if kind == "noise" else 0.2)), seed=seed)
+    if kind in ("scan_holes", "scan"):
+        patch_seed = seed + 1 if kind == "scan" else seed  # after noise, the patches draw their own stream
+        mesh = remove_patches(mesh, int(rng.integers(4, 21)), (0.0005, 0.005), seed=patch_seed)
+    return mesh
 
 
 def _vertex_points(p2p_yx: torch.Tensor, mesh_x: TriangleMesh) -> tuple[torch.Tensor, torch.Tensor]:
     """``face_yx``, ``bary_yx`` of the vertices ``p2p_yx`` of x: a face holding each vertex and
     the one-hot barycentric coordinates of that vertex in it."""
     faces = mesh_x.faces
-    corner_face = torch.empty(mesh_x.n_verts, dtype=torch.int64)
-    corner_face[faces.reshape(-1)] = torch.arange(faces.shape[0]).repeat_interleave(3)
-    face_yx = corner_face[p2p_yx]
+    incidence = vertex_face_incidence(faces.numpy(), mesh_x.n_verts)  # every prepared vertex has a face
+    face_yx = torch.from_numpy(incidence.indices[incidence.indptr[p2p_yx.numpy()]].astype(np.int64))
     bary_yx = (faces[face_yx] == p2p_yx[:, None]).to(torch.float64)
     return face_yx, bary_yx
 
 
-def damage_pair(pair, augment: DamageAugment, seed: int) -> tuple[object, tuple[str, str]]:
-    """``pair`` (a :class:`~torch_fmaps.synthetic.SyntheticPair`) with each side damaged with
+def damage_pair(pair: SyntheticPair, augment: DamageAugment, seed: int) -> tuple[SyntheticPair, tuple[str, str]]:
+    """``pair`` with each side damaged with
     probability ``augment.p`` and prepared as ``match`` prepares its input.
 
     Ground truth is carried through: a kept vertex of y keeps its partner, mapped to the
@@ -96,30 +91,20 @@ def damage_pair(pair, augment: DamageAugment, seed: int) -> tuple[object, tuple[
         the damaged pair (the input itself when neither side was drawn) and the kinds applied
         to x and y (``""`` for an undamaged side).
     """
-    from dataclasses import replace
-
-    from ..prepare import MeshRepairWarning, prepare_mesh
-
     rng = np.random.default_rng([seed, 977])
     drawn = [str(rng.choice(augment.kinds)) if rng.random() < augment.p else "" for _ in range(2)]
     if not any(drawn):
         return pair, ("", "")
-    prepared = []
-    for mesh, kind in zip((pair.x, pair.y), drawn):
-        damaged = damage_shape(mesh, kind, rng) if kind else mesh
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", MeshRepairWarning)
-            prepared.append(prepare_mesh(damaged))
-    px, py = prepared
+    px, py = (prepare_mesh(damage_shape(mesh, kind, rng) if kind else mesh)  # prepare_mesh does not warn
+              for mesh, kind in zip((pair.x, pair.y), drawn))
 
     def to_x(p2p: torch.Tensor | None) -> torch.Tensor | None:
         return None if p2p is None else px.lift[p2p[py.kept]]
 
     p2p_yx = to_x(pair.p2p_yx)
     face_yx, bary_yx = _vertex_points(p2p_yx, px.mesh)
-    damaged = replace(
+    return replace(
         pair, x=px.mesh, y=py.mesh, p2p_yx=p2p_yx, face_yx=face_yx, bary_yx=bary_yx,
         side_x=None if pair.side_x is None else pair.side_x[px.kept],
         side_y=None if pair.side_y is None else pair.side_y[py.kept],
-        p2p_sym_yx=to_x(pair.p2p_sym_yx))
-    return damaged, (drawn[0], drawn[1])
+        p2p_sym_yx=to_x(pair.p2p_sym_yx)), (drawn[0], drawn[1])
