@@ -36,6 +36,16 @@ def test_pipeline_recovers_exact_permutation(permuted_pair):
     assert set(result.timings) >= {"basis", "descriptors", "solve", "refine", "total"}
 
 
+def test_initial_point_map_is_converted_when_first_read(permuted_pair):
+    mesh_x, mesh_y, _ = permuted_pair
+    result = match(mesh_x, mesh_y, config=SMALL, descriptor="wks")
+    assert result._p2p_yx_init is None  # a match without ground truth skips the conversion
+    basis_x = tf.SpectralBasis.from_mesh(mesh_x.normalised(), k=20)
+    basis_y = tf.SpectralBasis.from_mesh(mesh_y.normalised(), k=20)
+    expected = tf.fmap_to_p2p(result.C_xy_init, basis_x, basis_y)
+    assert torch.equal(result.p2p_yx_init, expected) and result.p2p_yx_init is result.p2p_yx_init
+
+
 def test_pipeline_without_zoomout_and_orientation(permuted_pair):
     mesh_x, mesh_y, perm = permuted_pair
     cfg = replace(SMALL, zoomout=False, energy=replace(SMALL.energy, w_orient=0.0))

@@ -51,7 +51,9 @@ class MatchResult:
             also when the meshes were repaired for the solve).
         C_xy: ``(k_final, k_final)`` (or ``(k, k)`` without ZoomOut) functional map x → y.
         C_xy_init: ``(k, k)`` the layer's map before refinement.
-        p2p_yx_init: ``(n_y,)`` the point map of ``C_xy_init``.
+        p2p_yx_init: ``(n_y,)`` the point map of ``C_xy_init``, computed when first read (a
+            nearest-neighbour search over every vertex, 0.16 s of the 2.5 s of a 5k pair, which a
+            match without ground truth does not need).
         timings: seconds per stage (``basis``, ``descriptors``, ``solve``, ``refine``, ``total``).
         errors: geodesic errors of ``p2p_yx`` when ground truth was given.
         errors_init: the same for ``p2p_yx_init``.
@@ -65,13 +67,20 @@ class MatchResult:
     p2p_yx: torch.Tensor
     C_xy: torch.Tensor
     C_xy_init: torch.Tensor
-    p2p_yx_init: torch.Tensor
+    initial_point_map: Callable[[], torch.Tensor] = field(repr=False)
     timings: dict[str, float] = field(default_factory=dict)
     errors: MapErrors | None = None
     errors_init: MapErrors | None = None
     picked: str = ""
     candidates: dict[str, MapScores] = field(default_factory=dict)
     prepared: tuple[PreparedMesh, PreparedMesh] | None = None
+    _p2p_yx_init: torch.Tensor | None = field(default=None, init=False, repr=False)
+
+    @property
+    def p2p_yx_init(self) -> torch.Tensor:
+        if self._p2p_yx_init is None:
+            self._p2p_yx_init = self.initial_point_map()
+        return self._p2p_yx_init
 
 
 def wks_descriptor(n_energies: int = 100) -> DescriptorFn:
@@ -361,14 +370,22 @@ def match(
     picked = names[pick_best([scores[n] for n in names])] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
-    C_init, p2p_init, C_xy, p2p = maps[picked].with_initial_p2p(bases, timer)
+    kept = maps[picked]
+    lifted = proxy_x is not None or proxy_y is not None
+    p2p = kept.p2p_yx
     t = time.perf_counter()
-    if proxy_x is not None or proxy_y is not None:
-        p2p = lift_map(C_xy, basis_x.evecs, basis_y.evecs, p2p, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
-        p2p_init = lift_nearest(p2p_init, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
+    if lifted:
+        p2p = lift_map(kept.C_xy, basis_x.evecs, basis_y.evecs, p2p, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
         t = timer.lap("lift", t)
 
-    result = MatchResult(input_map(p2p, prep_x, prep_y), C_xy, C_init, input_map(p2p_init, prep_x, prep_y),
+    def initial_point_map() -> torch.Tensor:
+        """The kept candidate's map before ZoomOut, on the input vertices."""
+        p2p_init = kept.with_initial_p2p(bases, _Timer()).p2p_yx_init
+        if lifted:
+            p2p_init = lift_nearest(p2p_init, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
+        return input_map(p2p_init, prep_x, prep_y)
+
+    result = MatchResult(input_map(p2p, prep_x, prep_y), kept.C_xy, kept.C_xy_init, initial_point_map,
                          picked=picked, candidates=scores, prepared=(prep_x, prep_y))
     if gt is not None:
         # on prepared x (one surface: geodesics are defined), input ground truth lifted to it
