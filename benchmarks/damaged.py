@@ -3,6 +3,7 @@
     python benchmarks/damaged.py                          # 4 test pairs: the default (auto), WKS, the shipped model
     python benchmarks/damaged.py --pairs 8 --descriptors wks
     python benchmarks/damaged.py --study nonmanifold      # repair vs keeping the edges (cotan / robust)
+    python benchmarks/damaged.py --study denoise --pairs 16 --damage-seeds 2   # noise smoothed or not
     python benchmarks/damaged.py --model runs/x/model_best.pt   # a candidate model instead of the shipped one
     python benchmarks/damaged.py --pairs 16 --damage-seeds 3 --descriptors auto --kinds hole scan_holes
 
@@ -14,8 +15,8 @@ error moves by whole units with where its hole lands): ``component`` adds a deta
 triangles standing on interior edges; ``hole`` removes the faces around the 1 % of vertices nearest
 a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``scan_holes`` cuts
 12 such patches of 0.1-0.5 % each (a scan's small holes; patches that meet make one); ``noise``
-moves every vertex by Gaussian noise of 0.2 mean edge lengths (a scanner's; no repair, no
-warning); ``split_vertices``
+moves every vertex by Gaussian noise of 0.2 mean edge lengths (a scanner's; nothing to repair, but
+the default smooths it for the solve and warns); ``split_vertices``
 duplicates 10 vertices and rewires a face of each to its copy. Vertex indices are kept, so the clean ground
 truth applies. Each damaged pair goes through ``torch_fmaps.match`` with the default
 configuration; the table gives the clean and damaged strict geodesic errors ×100, the relative
@@ -24,6 +25,8 @@ change, and the repair warnings ``match`` emitted (one per mesh expected).
 ``--study nonmanifold`` compares, on the non-manifold damages and the clean pair, the default
 repair (cotan Laplacian on the repaired mesh) with keeping the non-manifold edges, under the cotan
 and the robust (intrinsic Delaunay / tufted cover) Laplacian.
+``--study denoise`` compares, on the noise damage and the clean pair, the default (a rough mesh is
+matched on a Taubin-smoothed copy, ``torch_fmaps.denoise``) with ``denoise="off"``.
 """
 
 from __future__ import annotations
@@ -55,6 +58,11 @@ NONMANIFOLD_VARIANTS = {
     "keep, cotan": {"nonmanifold": "keep"},
     "keep, robust": {"nonmanifold": "keep", "laplacian": "robust"},
 }
+#: ``--study denoise``: rough meshes smoothed for the solve (the default) or not.
+DENOISE_VARIANTS = {
+    "denoise auto (default)": {},
+    "denoise off": {"denoise": "off"},
+}
 
 
 def run(mesh_x, mesh_y, pair, config, descriptor) -> tuple[float, float, int]:
@@ -73,7 +81,7 @@ def main() -> None:
                         default=["auto", "wks", "learned"],
                         help="auto: match's default (the model and WKS, the safeguard keeps one)")
     parser.add_argument("--kinds", nargs="+", choices=DAMAGE_KINDS, default=list(DAMAGE_KINDS))
-    parser.add_argument("--study", choices=["default", "nonmanifold"], default="default")
+    parser.add_argument("--study", choices=["default", "nonmanifold", "denoise"], default="default")
     parser.add_argument("--damage-seeds", type=int, default=1, metavar="K",
                         help="damage each pair K times (seeds 2s for x, 2s+1 for y; default 1: seeds 0 and 1)")
     parser.add_argument("--model", help="checkpoint for 'learned' and 'auto' (default: the shipped model)")
@@ -89,6 +97,9 @@ def main() -> None:
     if args.study == "nonmanifold":
         variants = NONMANIFOLD_VARIANTS
         kinds = [k for k in args.kinds if k in ("duplicate_faces", "fins")]
+    elif args.study == "denoise":
+        variants = DENOISE_VARIANTS
+        kinds = [k for k in args.kinds if k == "noise"]
     else:
         variants = {"default": {}}
         kinds = args.kinds

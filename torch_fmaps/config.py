@@ -19,6 +19,8 @@ ComponentsPolicy = Literal["largest", "error"]
 NonmanifoldPolicy = Literal["repair", "error", "keep"]
 #: Small holes: fill them, or keep them.
 HolesPolicy = Literal["fill", "keep"]
+#: Vertex noise: smooth rough meshes for the solve, every mesh, or none (torch_fmaps.denoise).
+DenoisePolicy = Literal["auto", "always", "off"]
 
 
 @dataclass(frozen=True)
@@ -91,6 +93,13 @@ class MatchConfig:
         solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
             channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
             TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
+        denoise: vertex noise: ``"auto"`` matches a rough mesh (noise-like roughness above
+            :data:`~torch_fmaps.denoise.ROUGHNESS_THRESHOLD`) on a Taubin-smoothed copy of its
+            positions, with a warning; ``"always"`` smooths every mesh, ``"off"`` none
+            (:mod:`torch_fmaps.denoise`). The map is on the same vertices and evaluated on the input
+            geometry; a mesh whose basis is given is not smoothed. No clean mesh of TOSCA_r,
+            TOSCA_fullres or the synthetic humans is rough, so their maps are unchanged; noise of
+            0.2 edge lengths on held-out synthetic human pairs: 5.86 without, 1.48 smoothed.
         concurrent_stages: on a machine with several cores, compute the two bases, and run the
             safeguard's candidates, in two threads each (same results as one after the other).
             Runs of many pairs turn it off in their worker processes, which already fill the cores.
@@ -115,6 +124,7 @@ class MatchConfig:
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 10000
+    denoise: DenoisePolicy = "auto"
     concurrent_stages: bool = True
 
     def __post_init__(self) -> None:
@@ -124,6 +134,8 @@ class MatchConfig:
                              f"{type(self.solver).__name__}.")
         if self.solve_dtype not in ("auto", "float64", "float32"):
             raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {self.solve_dtype!r}.")
+        if self.denoise not in ("auto", "always", "off"):
+            raise ShapeError(f"denoise must be 'auto', 'always' or 'off', got {self.denoise!r}.")
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
         for name in ("zoomout_samples", "zoomout_targets"):

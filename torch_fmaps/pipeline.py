@@ -15,6 +15,7 @@ from typing import Callable, Mapping, NamedTuple, Union
 
 import torch
 
+from .denoise import denoised
 from .descriptors import wks
 from .errors import ShapeError
 from .fmap.functional import commutative_fmap
@@ -316,6 +317,10 @@ def match(
     # two shapes, which depend on scale (a copy scaled by 2 gave 49 error x100): match unit-area
     # shapes. Vertex indices, hence the map, are unchanged; errors are relative to sqrt(area).
     mesh_x_in = mesh_x
+    # Scanner noise skews the triangles and shifts the spectrum: the solve sees filtered positions
+    # (torch_fmaps.denoise) of the same vertices; a given basis fixes its mesh's geometry.
+    mesh_x = mesh_x if basis_x is not None else denoised(mesh_x, cfg.denoise)
+    mesh_y = mesh_y if basis_y is not None else denoised(mesh_y, cfg.denoise)
     s_x = mesh_x.area ** -0.5
     s_y = mesh_y.area ** -0.5 if cfg.unit_area else s_x
     mesh_x, mesh_y = _rescaled(mesh_x, s_x), _rescaled(mesh_y, s_y)

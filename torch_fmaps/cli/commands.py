@@ -40,6 +40,7 @@ def print_result(result: "MatchResult", label: str = "") -> None:
 def cmd_info(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ..denoise import ROUGHNESS_THRESHOLD, roughness
     from ..mesh import TriangleMesh
     from ..prepare import prepare_mesh
     from ..spectral import SpectralBasis
@@ -50,8 +51,13 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"{mesh.name}: {mesh.n_verts} vertices, {mesh.n_faces} faces, area {mesh.area:.6g}")
     print(f"  components: {np.unique(labels).size}; boundary edges: {int((edge_faces == 1).sum())}; "
           f"non-manifold edges: {int((edge_faces > 2).sum())}")
-    notes = prepare_mesh(mesh).notes
+    prepared = prepare_mesh(mesh)
+    notes = prepared.notes
     print(f"  match repairs: {'; '.join(notes) if notes else 'none needed'}")
+    rough = roughness(prepared.mesh.verts.numpy(), prepared.mesh.faces.numpy())
+    print(f"  roughness: {rough:.3f} ({'above' if rough > ROUGHNESS_THRESHOLD else 'at most'} "
+          f"{ROUGHNESS_THRESHOLD}: match {'smooths' if rough > ROUGHNESS_THRESHOLD else 'keeps'} its positions "
+          "for the solve by default)")
     t0 = time.perf_counter()
     basis = SpectralBasis.from_mesh(mesh, k=args.k, laplacian=args.laplacian, cache_dir=args.cache)
     seconds = time.perf_counter() - t0

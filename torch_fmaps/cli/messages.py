@@ -9,7 +9,7 @@ import warnings
 #: Python keywords that library messages name, and the flags that set them here.
 FLAGS = {"components": "--components", "nonmanifold": "--nonmanifold", "holes": "--holes",
          "laplacian": "--laplacian", "max_verts": "--max-verts", "k_final": "--k-final", "k": "--k",
-         "descriptor": "--descriptor"}
+         "descriptor": "--descriptor", "denoise": "--denoise"}
 
 
 def cli_wording(message: str) -> str:

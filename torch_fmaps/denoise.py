@@ -1,0 +1,134 @@
+"""Vertex noise found and removed before the spectral solve: a roughness test and Taubin smoothing.
+
+A scanner's noise of a fraction of an edge length hardly moves a surface, but it makes the
+triangles skew, adds area and shifts the Laplacian's spectrum. On six held-out synthetic human
+pairs (seeds 5000000-5000005, about 5k vertices a side, the shipped model alone), isotropic noise
+of 0.2 mean edge lengths took the strict error ×100 from 1.10 to 5.86 (one pair 0.95 -> 22.0).
+Three steps of Taubin's filter ("A signal processing approach to fair surface design", SIGGRAPH
+1995) brought them back to 1.48; moving the vertices along their normals only gave 2.03 (the skew
+triangles are much of the damage).
+
+Smoothing is not free on clean meshes, though: any change of a few hundredths of an edge moves
+single pairs by whole units, and on 24 clean TOSCA_r pairs the normal-only filter took the default
+from about 2.19 to 2.43 (the full filter cost 3–30 % on most of the 8 pairs it was run on). So it
+runs only where the surface is rough (:func:`roughness`): noise makes the umbrella vector's
+normal component ``u`` jump from vertex to vertex, curvature makes it vary smoothly. The
+roughness is ``median |u − W u| / median |u|`` (``W``: the mean over the neighbours), a ratio that
+neither the scale, the resolution nor the curvature sets: measured 0.43–0.78 on the 76 TOSCA_r
+meshes, 0.15–0.50 on the 24 TOSCA_fullres ones, 0.43–0.49 on TOSCA_r_nonisometric and 0.50–0.55
+on synthetic humans; with noise of 0.05 / 0.1 / 0.2 edge lengths (isotropic or along the normals)
+0.77–1.03 / 0.89–1.16 / 1.13–1.23. :data:`ROUGHNESS_THRESHOLD` sits between the roughest clean
+mesh and noise of 0.1.
+
+Only the positions the spectral solve sees are filtered; the map is on the same vertices, and
+:func:`torch_fmaps.match` evaluates it on the input geometry.
+"""
+
+from __future__ import annotations
+
+import warnings
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from .config import DenoisePolicy
+from .errors import ShapeError
+from .geometry import unique_edges, vertex_normals
+from .mesh import TriangleMesh
+from .prepare import MeshRepairWarning
+
+#: Taubin's pass band: ``λ = 0.5``, ``μ = −0.53`` (``k_PB = 1/λ + 1/μ ≈ 0.11``).
+TAUBIN_LAMBDA = 0.5
+TAUBIN_MU = -0.53
+#: λ|μ steps applied to a rough mesh.
+DENOISE_STEPS = 3
+#: ``"auto"`` smooths a mesh whose :func:`roughness` exceeds this (see the module's figures).
+ROUGHNESS_THRESHOLD = 0.85
+
+
+class NoiseWarning(MeshRepairWarning):
+    """A mesh was matched on a smoothed copy of its positions (one line per mesh, as a repair)."""
+
+
+def _umbrella(faces: np.ndarray, n: int) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``W (n, n)``, the mean over each vertex's neighbours, and ``(n,)`` which vertices it moves
+    (in a face and off the boundary)."""
+    edges, counts = unique_edges(faces)
+    a, b = edges[:, 0], edges[:, 1]
+    adjacency = sp.csr_matrix((np.ones(2 * len(edges)), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    moving = degree > 0
+    moving[edges[counts == 1].ravel()] = False
+    return sp.diags(np.where(degree > 0, 1.0 / np.maximum(degree, 1.0), 0.0)) @ adjacency, moving
+
+
+def roughness(verts: np.ndarray, faces: np.ndarray) -> float:
+    """How noisy a surface is: ``median |u − W u| / median |u|`` over the inner vertices, where
+    ``u = nᵀ (W x − x)`` is the normal component of the umbrella vector (about 0.4–0.8 clean, above
+    1 with noise of 0.1 edge lengths or more; invariant to rigid motion, scale and vertex order).
+
+    Args:
+        verts: ``(n, 3)`` positions; faces: ``(m, 3)`` triangles.
+    """
+    verts, faces = np.asarray(verts, dtype=np.float64), np.asarray(faces)
+    W, inner = _umbrella(faces, verts.shape[0])
+    u = ((W @ verts - verts) * vertex_normals(verts, faces)).sum(axis=1)
+    scale = np.median(np.abs(u[inner])) if inner.any() else 0.0
+    return float(np.median(np.abs(u - W @ u)[inner]) / scale) if scale > 0 else 0.0
+
+
+def taubin_smooth(verts: np.ndarray, faces: np.ndarray, steps: int = DENOISE_STEPS, *,
+                  lam: float = TAUBIN_LAMBDA, mu: float = TAUBIN_MU) -> np.ndarray:
+    """``verts`` after ``steps`` λ|μ steps of Taubin smoothing with umbrella weights.
+
+    Each step shrinks, ``x += λ (W x − x)``, then inflates, ``x += μ (W x − x)`` with ``μ < −λ``:
+    the highest frequencies (per-vertex noise) are damped, the low ones (the shape the basis sees)
+    kept. Boundary vertices (on an edge of one face) stay where they are, so an open rim neither
+    shrinks nor frays; isolated vertices too.
+
+    Args:
+        verts: ``(n, 3)`` positions; faces: ``(m, 3)`` triangles.
+        steps: λ|μ pairs; 0 returns a copy of ``verts``.
+        lam, mu: the shrinking and inflating factors, ``0 < lam < -mu``.
+
+    Returns:
+        ``(n, 3)`` float64 filtered positions (the same vertices, in the same order).
+    """
+    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 0:
+        raise ShapeError(f"smoothing steps must be a non-negative integer (0 = none), got {steps!r}.")
+    if not 0.0 < lam < -mu:
+        raise ShapeError(f"Taubin smoothing needs 0 < lam < -mu (shrink, then inflate more), got "
+                         f"lam={lam}, mu={mu}.")
+    out = np.array(verts, dtype=np.float64)
+    if steps == 0 or len(faces) == 0:
+        return out
+    W, moving = _umbrella(np.asarray(faces), out.shape[0])
+    hold = ~moving
+    for _ in range(steps):
+        for factor in (lam, mu):
+            step = W @ out - out
+            step[hold] = 0.0
+            out += factor * step
+    return out
+
+
+def denoised(mesh: TriangleMesh, policy: DenoisePolicy = "auto") -> TriangleMesh:
+    """``mesh`` itself, or, when ``policy`` asks for it, a copy with :func:`taubin_smooth`'s
+    positions (same vertices and faces) and a :class:`NoiseWarning` that names the roughness.
+
+    ``"auto"`` smooths when :func:`roughness` exceeds :data:`ROUGHNESS_THRESHOLD`, ``"always"``
+    smooths, ``"off"`` never does.
+    """
+    if policy not in ("auto", "always", "off"):
+        raise ShapeError(f"denoise must be 'auto', 'always' or 'off', got {policy!r}.")
+    if policy == "off":
+        return mesh
+    verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
+    rough = roughness(verts, faces)
+    if policy == "auto" and rough <= ROUGHNESS_THRESHOLD:
+        return mesh
+    why = "denoise='always'" if policy == "always" else \
+        f"roughness {rough:.3f} > {ROUGHNESS_THRESHOLD}, as from scanner noise; denoise='off' keeps it"
+    warnings.warn(f"{mesh.name}: matched on a smoothed copy of its positions ({DENOISE_STEPS} Taubin "
+                  f"steps; {why})", NoiseWarning, stacklevel=3)
+    return TriangleMesh(torch.from_numpy(taubin_smooth(verts, faces)), mesh.faces, name=mesh.name)
