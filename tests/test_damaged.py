@@ -65,14 +65,14 @@ def test_scan_holes_keep_the_vertices_and_the_one_piece():
     """Twelve small patches: the vertex array is unchanged (ground truth still applies), the faces
     of the removed vertices are gone, the surface stays one piece, with a boundary loop per hole."""
     from torch_fmaps.holes import boundary_loops
-    from torch_fmaps.prepare import _component_labels
+    from torch_fmaps.prepare import _face_components
 
     mesh = bumpy_sphere(4, seed=2)
     holed = remove_patches(mesh, 12, (0.002, 0.004), seed=5)
     assert torch.equal(holed.verts, mesh.verts)
     faces = holed.faces.numpy()
     assert 0.02 < 1 - np.unique(faces).size / mesh.n_verts < 0.05  # 12 patches of 0.2-0.4 %, some meeting
-    assert np.unique(_component_labels(mesh.n_verts, faces)[faces[:, 0]]).size == 1
+    assert np.unique(_face_components(faces)).size == 1
     assert 4 <= len(boundary_loops(faces)) <= 14  # a pinch can cut one hole's boundary in two
     assert torch.equal(remove_patches(mesh, 12, (0.002, 0.004), seed=5).faces, holed.faces)
 

@@ -52,6 +52,24 @@ def test_extra_component_keeps_the_largest_and_lifts_by_nearest_vertex():
                               "42 vertices lifted by nearest vertex")
 
 
+def test_pieces_touching_at_one_vertex_are_separate_components():
+    """A small sphere sharing one vertex with a big one (a bowtie vertex, as a hole cut around a
+    limb leaves it): two components by shared edges; the big one is kept, pinch vertex included."""
+    big, small = bumpy_sphere(2), icosphere(1, radius=0.2)
+    top = int(torch.argmax(big.verts[:, 2]))
+    bottom = int(torch.argmin(small.verts[:, 2]))
+    moved = small.verts + (big.verts[top] - small.verts[bottom])
+    moved[bottom] = big.verts[top]  # exactly: merged into one vertex
+    mesh = TriangleMesh(torch.cat([big.verts, moved]),
+                        torch.cat([big.faces, small.faces + big.n_verts]), name="pinched")
+    prepared = prepare_mesh(mesh)  # the touching vertex is first merged, then the pieces split
+    assert torch.equal(prepared.mesh.verts, big.verts) and torch.equal(prepared.mesh.faces, big.faces)
+    assert prepared.notes[:2] == ("merged 1 duplicate vertex (same position)",
+                                  "2 components (162 + 42 vertices): matched the largest")
+    small_ids = torch.arange(big.n_verts, mesh.n_verts)
+    assert is_nearest(prepared.lift[small_ids], mesh.verts[small_ids], big.verts)
+
+
 def test_largest_component_is_by_area_not_vertex_count():
     coarse, fine = icosphere(1, radius=2.0), icosphere(3, radius=0.5)  # 42 vertices, 4x the area of 642
     mesh = TriangleMesh(torch.cat([fine.verts, coarse.verts + 5.0]), torch.cat([fine.faces, coarse.faces + 642]))

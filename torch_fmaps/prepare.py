@@ -11,7 +11,8 @@ gives the counts:
 3. non-manifold edges (shared by more than two faces): exact duplicate faces are dropped first,
    then, while an edge still has more than two faces, the faces that make it non-manifold with
    the fewest ties to the rest of the surface (most boundary edges: fins, flaps) go;
-4. the largest connected component (by area) is kept;
+4. the largest connected component (by area; faces connect through shared edges, so pieces that
+   touch at a single vertex are separate components) is kept;
 5. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed:
    a fan around a new vertex, faired and refined in turn to the size of their neighbours
    (:mod:`torch_fmaps.holes`; a 1 % hole in one TOSCA_r cat doubled the WKS error, 7.25 -> 15.2
@@ -159,12 +160,21 @@ def _nonmanifold_faces(faces: np.ndarray) -> np.ndarray:
         drop[alive[rows[order][rank < excess]]] = True
 
 
-def _component_labels(n: int, faces: np.ndarray) -> np.ndarray:
-    """``(n,)`` connected-component label of each vertex through shared faces."""
-    rows = np.concatenate([faces[:, 0], faces[:, 1]])
-    cols = np.concatenate([faces[:, 1], faces[:, 2]])
-    adj = sp.coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)), shape=(n, n))
-    return sp.csgraph.connected_components(adj, directed=False)[1]
+def _face_components(faces: np.ndarray) -> np.ndarray:
+    """``(m,)`` connected-component label of each face, through shared *edges*.
+
+    Two pieces that touch at a single vertex are two components, not one: a surface pinched to a
+    point has no Laplacian that a functional map can use across the pinch (a 1 % hole cut
+    around TOSCA_r victoria2's limb left it attached to the body at one vertex; with both sides
+    closed by lids, that vertex joined two closed surfaces). The graph links each face to its
+    three edges (faces ``0..m-1``, edges ``m..``), so it is ``O(m)``.
+    """
+    m = faces.shape[0]
+    _, edge_id, _ = face_edges(faces)
+    rows = np.repeat(np.arange(m), 3)
+    graph = sp.coo_matrix((np.ones(3 * m, dtype=np.int8), (rows, m + edge_id.ravel())),
+                          shape=(m + int(edge_id.max()) + 1,) * 2)
+    return sp.csgraph.connected_components(graph, directed=False)[1][:m]
 
 
 def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
@@ -292,12 +302,12 @@ def prepare_mesh(
         notes.append(f"{_plural(n_bad, 'non-manifold edge')}: dropped {' + '.join(what)} "
                      f"face{'' if drop.sum() == 1 else 's'}")
 
-    labels = _component_labels(n, faces)
-    face_label = labels[faces[:, 0]]
+    face_label = _face_components(faces)
     n_comp = int(np.unique(face_label).size)
     if n_comp > 1:
         area = np.bincount(face_label, weights=np.linalg.norm(face_cross(verts, faces), axis=1))
-        sizes = np.bincount(labels[np.unique(faces)])
+        corners = np.unique(np.stack([np.repeat(face_label, 3), faces.ravel()], axis=1), axis=0)
+        sizes = np.bincount(corners[:, 0])  # vertices per component (a pinch vertex in each)
         order = np.argsort(-area[np.unique(face_label)], kind="stable")
         comp_ids = np.unique(face_label)[order]
         if components == "error":
