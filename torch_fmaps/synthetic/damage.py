@@ -117,9 +117,10 @@ def remove_patches(mesh: TriangleMesh, count: int = 12, fractions: tuple[float, 
     ``count`` times, each patch a uniformly drawn share of the vertices in ``fractions``. Patches
     that meet make one larger hole; none cuts a part off."""
     rng = np.random.default_rng(seed)
+    holed = mesh
     for _ in range(count):
-        mesh = remove_patch(mesh, float(rng.uniform(*fractions)), seed=int(rng.integers(1 << 31)))
-    return mesh
+        holed = remove_patch(holed, float(rng.uniform(*fractions)), seed=int(rng.integers(1 << 31)))
+    return _with(mesh, holed.verts.numpy(), holed.faces.numpy(), f"{count}holes")  # one tag, not one per patch
 
 
 def add_noise(mesh: TriangleMesh, sigma: float = 0.2, *, seed: int = 0) -> TriangleMesh:
