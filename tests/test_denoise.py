@@ -10,6 +10,7 @@ import torch
 
 from torch_fmaps.denoise import ROUGHNESS_THRESHOLD, NoiseWarning, denoised, roughness, taubin_smooth
 from torch_fmaps.errors import ShapeError
+from torch_fmaps.geometry import unique_edges
 from torch_fmaps.synthetic.damage import add_noise
 
 from conftest import icosphere, random_rotation
@@ -28,9 +29,9 @@ def test_a_regular_plane_is_a_fixed_point_and_its_rim_is_held():
     verts, faces = lattice()
     lifted = verts.copy()
     lifted[:, 2] = 0.3 * np.random.default_rng(0).standard_normal(len(verts))  # height noise
+    edges, counts = unique_edges(faces)
     rim = np.zeros(len(verts), dtype=bool)
-    n = 8
-    rim[:n] = rim[-n:] = rim[::n] = rim[n - 1::n] = True
+    rim[edges[counts == 1].ravel()] = True
     lifted[rim, 2] = 0.0
     out = taubin_smooth(lifted, faces, 3)
     assert np.allclose(taubin_smooth(verts, faces, 5), verts, atol=1e-12)  # nothing to remove

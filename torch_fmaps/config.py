@@ -8,7 +8,7 @@ policies' names and nothing else.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 from .errors import ShapeError
 from .fmap.config import MATCHING_ENERGY, EnergyConfig, SolverConfig
@@ -21,6 +21,15 @@ NonmanifoldPolicy = Literal["repair", "error", "keep"]
 HolesPolicy = Literal["fill", "keep"]
 #: Vertex noise: smooth rough meshes for the solve, every mesh, or none (torch_fmaps.denoise).
 DenoisePolicy = Literal["auto", "always", "off"]
+DENOISE_POLICIES: tuple[str, ...] = get_args(DenoisePolicy)
+
+
+def check_denoise(policy: str) -> None:
+    """Refuse a :data:`DenoisePolicy` that is not one (the one check ``MatchConfig`` and
+    :func:`torch_fmaps.denoise.denoised` share)."""
+    if policy not in DENOISE_POLICIES:
+        *first, last = map(repr, DENOISE_POLICIES)
+        raise ShapeError(f"denoise must be {', '.join(first)} or {last}, got {policy!r}.")
 
 
 @dataclass(frozen=True)
@@ -134,8 +143,7 @@ class MatchConfig:
                              f"{type(self.solver).__name__}.")
         if self.solve_dtype not in ("auto", "float64", "float32"):
             raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {self.solve_dtype!r}.")
-        if self.denoise not in ("auto", "always", "off"):
-            raise ShapeError(f"denoise must be 'auto', 'always' or 'off', got {self.denoise!r}.")
+        check_denoise(self.denoise)
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
         for name in ("zoomout_samples", "zoomout_targets"):

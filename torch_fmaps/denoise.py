@@ -9,16 +9,18 @@ Three steps of Taubin's filter ("A signal processing approach to fair surface de
 triangles are much of the damage).
 
 Smoothing is not free on clean meshes, though: any change of a few hundredths of an edge moves
-single pairs by whole units, and on 24 clean TOSCA_r pairs the normal-only filter took the default
-from about 2.19 to 2.43 (the full filter cost 3–30 % on most of the 8 pairs it was run on). So it
+single pairs by whole units, and on 24 evenly spaced clean TOSCA_r pairs the default went from 2.18
+to 2.32 with the filter on every mesh (worse on 20 of 24), 2.43 with the normal-only one. So it
 runs only where the surface is rough (:func:`roughness`): noise makes the umbrella vector's
 normal component ``u`` jump from vertex to vertex, curvature makes it vary smoothly. The
 roughness is ``median |u − W u| / median |u|`` (``W``: the mean over the neighbours), a ratio that
 neither the scale, the resolution nor the curvature sets: measured 0.43–0.78 on the 76 TOSCA_r
 meshes, 0.15–0.50 on the 24 TOSCA_fullres ones, 0.43–0.49 on TOSCA_r_nonisometric and 0.50–0.55
-on synthetic humans; with noise of 0.05 / 0.1 / 0.2 edge lengths (isotropic or along the normals)
-0.77–1.03 / 0.89–1.16 / 1.13–1.23. :data:`ROUGHNESS_THRESHOLD` sits between the roughest clean
-mesh and noise of 0.1.
+on synthetic humans; with noise of 0.05 / 0.1 / 0.2 edge lengths 0.77–1.03 / 0.89–1.16 /
+1.13–1.23 on TOSCA_r shapes (isotropic or along the normals), 0.73–0.80 / 0.89–0.97 / 0.98–1.09
+on synthetic humans. :data:`ROUGHNESS_THRESHOLD` sits between the roughest clean mesh and noise
+of 0.1; noise of 0.05, which it mostly lets through, did not change the error of six held-out
+human pairs (1.12 with and without the filter).
 
 Only the positions the spectral solve sees are filtered; the map is on the same vertices, and
 :func:`torch_fmaps.match` evaluates it on the input geometry.
@@ -31,9 +33,9 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from .config import DenoisePolicy
+from .config import DenoisePolicy, check_denoise
 from .errors import ShapeError
-from .geometry import unique_edges, vertex_normals
+from .geometry import unique_edges, vertex_adjacency, vertex_normals
 from .mesh import TriangleMesh
 from .prepare import MeshRepairWarning
 
@@ -50,31 +52,49 @@ class NoiseWarning(MeshRepairWarning):
     """A mesh was matched on a smoothed copy of its positions (one line per mesh, as a repair)."""
 
 
-def _umbrella(faces: np.ndarray, n: int) -> tuple[sp.csr_matrix, np.ndarray]:
-    """``W (n, n)``, the mean over each vertex's neighbours, and ``(n,)`` which vertices it moves
-    (in a face and off the boundary)."""
-    edges, counts = unique_edges(faces)
-    a, b = edges[:, 0], edges[:, 1]
-    adjacency = sp.csr_matrix((np.ones(2 * len(edges)), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
-    degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    moving = degree > 0
-    moving[edges[counts == 1].ravel()] = False
-    return sp.diags(np.where(degree > 0, 1.0 / np.maximum(degree, 1.0), 0.0)) @ adjacency, moving
+class _Umbrella:
+    """The umbrella operator of a mesh, built once for the roughness test and the smoothing.
+
+    Attributes:
+        W: ``(n, n)`` sparse, the mean over each vertex's neighbours.
+        inner: ``(n,)`` the vertices it moves: in a face and not on the boundary (an edge of one face).
+    """
+
+    def __init__(self, faces: np.ndarray, n: int) -> None:
+        edges, counts = unique_edges(faces)
+        adjacency = vertex_adjacency(edges, n)
+        degree = np.asarray(adjacency.sum(axis=1)).ravel()
+        self.inner = degree > 0
+        self.inner[edges[counts == 1].ravel()] = False
+        self.W = sp.diags(np.where(degree > 0, 1.0 / np.maximum(degree, 1.0), 0.0)) @ adjacency
+
+    def roughness(self, verts: np.ndarray, faces: np.ndarray) -> float:
+        u = ((self.W @ verts - verts) * vertex_normals(verts, faces)).sum(axis=1)
+        scale = np.median(np.abs(u[self.inner])) if self.inner.any() else 0.0
+        return float(np.median(np.abs(u - self.W @ u)[self.inner]) / scale) if scale > 0 else 0.0
+
+    def smooth(self, verts: np.ndarray, steps: int, lam: float, mu: float) -> np.ndarray:
+        out = np.array(verts, dtype=np.float64)
+        hold = ~self.inner
+        for _ in range(steps):
+            for factor in (lam, mu):
+                step = self.W @ out - out
+                step[hold] = 0.0
+                out += factor * step
+        return out
 
 
 def roughness(verts: np.ndarray, faces: np.ndarray) -> float:
     """How noisy a surface is: ``median |u − W u| / median |u|`` over the inner vertices, where
-    ``u = nᵀ (W x − x)`` is the normal component of the umbrella vector (about 0.4–0.8 clean, above
-    1 with noise of 0.1 edge lengths or more; invariant to rigid motion, scale and vertex order).
+    ``u = nᵀ (W x − x)`` is the normal component of the umbrella vector (0.15–0.78 on every clean
+    mesh measured, 0.89 and more with noise of 0.1 edge lengths; invariant to rigid motion, scale
+    and vertex order).
 
     Args:
         verts: ``(n, 3)`` positions; faces: ``(m, 3)`` triangles.
     """
     verts, faces = np.asarray(verts, dtype=np.float64), np.asarray(faces)
-    W, inner = _umbrella(faces, verts.shape[0])
-    u = ((W @ verts - verts) * vertex_normals(verts, faces)).sum(axis=1)
-    scale = np.median(np.abs(u[inner])) if inner.any() else 0.0
-    return float(np.median(np.abs(u - W @ u)[inner]) / scale) if scale > 0 else 0.0
+    return _Umbrella(faces, verts.shape[0]).roughness(verts, faces)
 
 
 def taubin_smooth(verts: np.ndarray, faces: np.ndarray, steps: int = DENOISE_STEPS, *,
@@ -99,17 +119,9 @@ def taubin_smooth(verts: np.ndarray, faces: np.ndarray, steps: int = DENOISE_STE
     if not 0.0 < lam < -mu:
         raise ShapeError(f"Taubin smoothing needs 0 < lam < -mu (shrink, then inflate more), got "
                          f"lam={lam}, mu={mu}.")
-    out = np.array(verts, dtype=np.float64)
     if steps == 0 or len(faces) == 0:
-        return out
-    W, moving = _umbrella(np.asarray(faces), out.shape[0])
-    hold = ~moving
-    for _ in range(steps):
-        for factor in (lam, mu):
-            step = W @ out - out
-            step[hold] = 0.0
-            out += factor * step
-    return out
+        return np.array(verts, dtype=np.float64)
+    return _Umbrella(np.asarray(faces), len(verts)).smooth(verts, steps, lam, mu)
 
 
 def denoised(mesh: TriangleMesh, policy: DenoisePolicy = "auto") -> TriangleMesh:
@@ -119,16 +131,17 @@ def denoised(mesh: TriangleMesh, policy: DenoisePolicy = "auto") -> TriangleMesh
     ``"auto"`` smooths when :func:`roughness` exceeds :data:`ROUGHNESS_THRESHOLD`, ``"always"``
     smooths, ``"off"`` never does.
     """
-    if policy not in ("auto", "always", "off"):
-        raise ShapeError(f"denoise must be 'auto', 'always' or 'off', got {policy!r}.")
+    check_denoise(policy)
     if policy == "off":
         return mesh
     verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
-    rough = roughness(verts, faces)
+    umbrella = _Umbrella(faces, mesh.n_verts)  # one operator for the test and the filter
+    rough = umbrella.roughness(verts, faces)
     if policy == "auto" and rough <= ROUGHNESS_THRESHOLD:
         return mesh
     why = "denoise='always'" if policy == "always" else \
         f"roughness {rough:.3f} > {ROUGHNESS_THRESHOLD}, as from scanner noise; denoise='off' keeps it"
     warnings.warn(f"{mesh.name}: matched on a smoothed copy of its positions ({DENOISE_STEPS} Taubin "
                   f"steps; {why})", NoiseWarning, stacklevel=3)
-    return TriangleMesh(torch.from_numpy(taubin_smooth(verts, faces)), mesh.faces, name=mesh.name)
+    smoothed = umbrella.smooth(verts, DENOISE_STEPS, TAUBIN_LAMBDA, TAUBIN_MU)
+    return TriangleMesh(torch.from_numpy(smoothed), mesh.faces, name=mesh.name)

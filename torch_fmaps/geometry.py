@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 
 def face_cross(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -61,6 +62,12 @@ def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges ``(e, 2)`` (sorted pairs) and the number of faces using each ``(e,)``."""
     edges, _, counts = face_edges(faces)
     return edges, counts
+
+
+def vertex_adjacency(edges: np.ndarray, n: int) -> sp.csr_matrix:
+    """``(n, n)`` symmetric 0/1 adjacency of the undirected ``edges (e, 2)`` (e.g. :func:`unique_edges`)."""
+    a, b = edges[:, 0], edges[:, 1]
+    return sp.csr_matrix((np.ones(2 * len(edges)), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
 
 
 def random_rotation(rng: np.random.Generator, axis: int | None = None) -> np.ndarray:

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .geometry import edge_keys, edge_sides, face_edges, unique_edges
+from .geometry import edge_keys, edge_sides, face_edges, unique_edges, vertex_adjacency
 from .spectral.laplacian import cotangent_laplacian
 
 #: Rounds of fairing and splitting at most (each split triples a triangle). A 122-vertex hole
@@ -133,8 +133,7 @@ def fair(verts: np.ndarray, faces: np.ndarray, free: np.ndarray, *, cotan: bool 
         inv_mass = np.divide(1.0, mass, out=np.zeros(n), where=mass > 0)
         rows = (W[free] @ sp.diags(inv_mass) @ W).tocsc()
     else:
-        e, _ = unique_edges(local)
-        adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+        adj = vertex_adjacency(unique_edges(local)[0], n)
         L = (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
         rows = (L[free] @ L).tocsc()  # (q, n): the free rows of L² (L is symmetric)
     held = verts.copy()

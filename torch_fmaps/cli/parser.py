@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..config import MatchConfig
+from ..config import DENOISE_POLICIES, MatchConfig
 from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
 from ..threads import available_cores
 
@@ -32,7 +32,7 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-verts", type=int, default=d.max_verts,
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")
-    p.add_argument("--denoise", choices=["auto", "always", "off"], default=d.denoise,
+    p.add_argument("--denoise", choices=DENOISE_POLICIES, default=d.denoise,
                    help="vertex noise: match a rough mesh (noise-like roughness) on a smoothed copy of its "
                         f"positions, every mesh, or none; the map is on the same vertices (default {d.denoise})")
     p.add_argument("--components", choices=["largest", "error"], default=d.components,
