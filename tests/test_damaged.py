@@ -65,14 +65,14 @@ def test_scan_holes_keep_the_vertices_and_the_one_piece():
     """Twelve small patches: the vertex array is unchanged (ground truth still applies), the faces
     of the removed vertices are gone, the surface stays one piece, with a boundary loop per hole."""
     from torch_fmaps.holes import boundary_loops
-    from torch_fmaps.prepare import _face_components
+    from torch_fmaps.geometry import face_components
 
     mesh = bumpy_sphere(4, seed=2)
     holed = remove_patches(mesh, 12, (0.002, 0.004), seed=5)
     assert torch.equal(holed.verts, mesh.verts)
     faces = holed.faces.numpy()
     assert 0.02 < 1 - np.unique(faces).size / mesh.n_verts < 0.05  # 12 patches of 0.2-0.4 %, some meeting
-    assert np.unique(_face_components(faces)).size == 1
+    assert np.unique(face_components(faces)).size == 1
     assert 4 <= len(boundary_loops(faces)) <= 14  # a pinch can cut one hole's boundary in two
     assert torch.equal(remove_patches(mesh, 12, (0.002, 0.004), seed=5).faces, holed.faces)
 
@@ -158,6 +158,20 @@ def errors_clean_and_damaged(pair, kind: str, name: str) -> tuple[float, float, 
     damaged, notes = match_quietly(damage(pair.mesh_x, kind, seed=0), damage(pair.mesh_y, kind, seed=1),
                                    descriptor=descriptor, gt=gt)
     return _CLEAN[name], damaged.errors.strict_x100, notes
+
+
+def test_a_hole_never_leaves_a_part_hanging_on_by_one_vertex(data_dir):
+    """TOSCA_r victoria2's seed-0 patch, 1 %, once removed the faces around a limb but one vertex:
+    one piece by vertex links, two by shared edges (``match`` then dropped the 332-vertex limb), so
+    the hole damage measured an amputation. Pieces are now counted as ``match`` counts them."""
+    from torch_fmaps.geometry import face_components
+    from torch_fmaps.mesh import TriangleMesh
+
+    mesh = TriangleMesh.load(data_dir / "TOSCA_r" / "off" / "victoria2.off")
+    for seed in range(3):
+        holed = damage(mesh, "hole", seed=seed)
+        assert np.unique(face_components(holed.faces.numpy())).size == 1
+        assert 0 < mesh.n_faces - holed.n_faces  # a patch was removed
 
 
 @pytest.mark.parametrize("descriptor, kind", [

@@ -85,3 +85,21 @@ def random_rotation(rng: np.random.Generator, axis: int | None = None) -> np.nda
     rot = np.eye(3)
     rot[i, i], rot[i, j], rot[j, i], rot[j, j] = c, -s, s, c
     return rot
+
+
+def face_components(faces: np.ndarray) -> np.ndarray:
+    """``(m,)`` connected-component label of each face, through shared *edges*.
+
+    Two pieces that touch at a single vertex are two components, not one: a surface pinched to a
+    point has no Laplacian that a functional map can use across the pinch (a 1 % hole cut
+    around TOSCA_r victoria2's limb left it attached to the body at one vertex; with both sides
+    closed by lids, that vertex joined two closed surfaces). :mod:`torch_fmaps.prepare` keeps the
+    largest of these; the damage generator counts pieces the same way. The graph links each face
+    to its three edges (faces ``0..m-1``, edges ``m..``), so it is ``O(m)``.
+    """
+    m = faces.shape[0]
+    _, edge_id, _ = face_edges(faces)
+    rows = np.repeat(np.arange(m), 3)
+    graph = sp.coo_matrix((np.ones(3 * m, dtype=np.int8), (rows, m + edge_id.ravel())),
+                          shape=(m + int(edge_id.max()) + 1,) * 2)
+    return sp.csgraph.connected_components(graph, directed=False)[1][:m]

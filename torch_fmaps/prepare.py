@@ -41,7 +41,7 @@ import torch
 
 from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
-from .geometry import face_cross, face_edges
+from .geometry import face_components, face_cross, face_edges
 from .holes import fill_holes
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
@@ -158,23 +158,6 @@ def _nonmanifold_faces(faces: np.ndarray) -> np.ndarray:
         rank = np.arange(edges_sorted.size) - start
         excess = counts[edges_sorted] - 2
         drop[alive[rows[order][rank < excess]]] = True
-
-
-def _face_components(faces: np.ndarray) -> np.ndarray:
-    """``(m,)`` connected-component label of each face, through shared *edges*.
-
-    Two pieces that touch at a single vertex are two components, not one: a surface pinched to a
-    point has no Laplacian that a functional map can use across the pinch (a 1 % hole cut
-    around TOSCA_r victoria2's limb left it attached to the body at one vertex; with both sides
-    closed by lids, that vertex joined two closed surfaces). The graph links each face to its
-    three edges (faces ``0..m-1``, edges ``m..``), so it is ``O(m)``.
-    """
-    m = faces.shape[0]
-    _, edge_id, _ = face_edges(faces)
-    rows = np.repeat(np.arange(m), 3)
-    graph = sp.coo_matrix((np.ones(3 * m, dtype=np.int8), (rows, m + edge_id.ravel())),
-                          shape=(m + int(edge_id.max()) + 1,) * 2)
-    return sp.csgraph.connected_components(graph, directed=False)[1][:m]
 
 
 def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
@@ -302,7 +285,7 @@ def prepare_mesh(
         notes.append(f"{_plural(n_bad, 'non-manifold edge')}: dropped {' + '.join(what)} "
                      f"face{'' if drop.sum() == 1 else 's'}")
 
-    face_label = _face_components(faces)
+    face_label = face_components(faces)
     n_comp = int(np.unique(face_label).size)
     if n_comp > 1:
         area = np.bincount(face_label, weights=np.linalg.norm(face_cross(verts, faces), axis=1))

@@ -13,6 +13,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from ..geometry import face_components
 from ..mesh import TriangleMesh
 
 DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "noise", "scan_holes", "split_vertices"]
@@ -88,19 +89,16 @@ def remove_patch(mesh: TriangleMesh, fraction: float = 0.01, *, seed: int = 0) -
     are removed (those vertices stay in the file, unreferenced, so vertex indices still apply).
 
     Centres whose patch would cut a part off (a tail tip, an ear) are skipped: the result has as
-    many connected components as ``mesh`` and one boundary loop more.
+    many connected components as ``mesh`` and one boundary loop more. Pieces are counted through
+    shared edges (:func:`~torch_fmaps.geometry.face_components`, as ``match`` counts them), so a
+    patch that leaves a limb hanging on by one vertex cuts it off too.
     """
-    import scipy.sparse as sp
-
     rng = np.random.default_rng(seed)
     v = mesh.verts.numpy()
     f = mesh.faces.numpy()
 
     def n_components(faces: np.ndarray) -> int:
-        adj = sp.coo_matrix((np.ones(2 * len(faces)), (faces[:, [0, 1]].ravel(), faces[:, [1, 2]].ravel())),
-                            shape=(len(v), len(v)))
-        labels = sp.csgraph.connected_components(adj, directed=False)[1]
-        return np.unique(labels[faces[:, 0]]).size
+        return np.unique(face_components(faces)).size
 
     before = n_components(f)
     for centre in rng.permutation(v.shape[0])[:100]:
