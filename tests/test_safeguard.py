@@ -10,7 +10,7 @@ import torch
 
 import torch_fmaps as tf
 from torch_fmaps.pipeline import MatchConfig, match
-from torch_fmaps.safeguard import MapScorer, pick_best
+from torch_fmaps.safeguard import MapScorer, MapScores, pick_best
 
 from layer_helpers import bumpy_sphere, rotation
 
@@ -105,6 +105,25 @@ def test_bad_input_is_refused(symmetric_pair):
         MapScorer(mesh_x, mesh_y, basis_x, basis_y).score(perm[:-1])
     with pytest.raises(tf.ShapeError, match="at least one"):
         pick_best([])
+    with pytest.raises(tf.ShapeError, match="margin must be >= 0"):
+        pick_best([_scores(0.5)], margin=-0.1)
+    with pytest.raises(tf.ShapeError, match="safeguard_margin"):
+        MatchConfig(safeguard_margin=-0.01)
+
+
+def _scores(score: float) -> MapScores:
+    return MapScores(orientation=score, orientation_raw=score, laplacian=0.0, coverage=1.0, score=score)
+
+
+def test_the_first_candidate_is_kept_unless_another_scores_higher_by_the_margin():
+    """Near ties keep the primary (the model): WKS's picks on fresh synthetic pairs were ties of at
+    most 0.0075 that raised the mean error; a clearly better score, or a mirror's, still decides."""
+    first, tie, better = _scores(0.70), _scores(0.71), _scores(0.75)
+    assert pick_best([first, tie]) == 0 and pick_best([first, tie], margin=0.0) == 1
+    assert pick_best([first, better]) == 1 and pick_best([first, tie, better]) == 2
+    assert pick_best([first, _scores(0.70 + 0.02)], margin=0.02) == 0  # the margin itself is a tie
+    assert pick_best([_scores(0.02), first]) == 1  # a mirror map as the primary is replaced
+    assert pick_best([first, _scores(0.75), _scores(0.75)]) == 1  # the earliest of equal best ones
 
 
 SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)
@@ -112,14 +131,16 @@ SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)
 
 def test_auto_returns_the_picked_candidates_map():
     """``descriptor="auto"`` (the default) runs the shipped model and WKS and returns exactly the
-    map of the one it picked, which scored highest; the single-descriptor runs report no scores."""
+    map of the one it picked (the model's, unless WKS scored higher by the margin); the
+    single-descriptor runs report no scores."""
     mesh_x = bumpy_sphere(3)
     perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
     mesh_y = _moved(mesh_x, 4).permuted(perm)
     auto = match(mesh_x, mesh_y, config=SMALL)
     single = {name: match(mesh_x, mesh_y, config=SMALL, descriptor=name) for name in ("learned", "wks")}
     assert set(auto.candidates) == {"learned", "wks"} and auto.picked in single
-    assert auto.candidates[auto.picked].score == max(s.score for s in auto.candidates.values())
+    learned, wks = auto.candidates["learned"].score, auto.candidates["wks"].score
+    assert auto.picked == ("wks" if wks > learned + SMALL.safeguard_margin else "learned")
     assert torch.equal(auto.p2p_yx, single[auto.picked].p2p_yx)
     assert torch.equal(auto.C_xy, single[auto.picked].C_xy)
     assert all(not r.candidates and r.picked == name for name, r in single.items())

@@ -32,6 +32,17 @@ def check_denoise(policy: str) -> None:
         raise ShapeError(f"denoise must be {', '.join(first)} or {last}, got {policy!r}.")
 
 
+#: How much higher another candidate must score than the first to replace it
+#: (:func:`torch_fmaps.safeguard.pick_best`). Chosen on 36 synthetic pairs, none of them training,
+#: validation or held-out benchmark seeds: 12 Anny humans (the safeguard study's seeds
+#: 7000000-7000011), the same 12 damaged, 12 procedural creatures (7100000-7100011). With the
+#: shipped model against WKS, every WKS pick there was a near tie (WKS ahead by at most 0.0075)
+#: and those 8 picks took the mean error from the model's 1.365 to 1.452; any margin from 0.01 to
+#: 0.05 keeps the model on all 36. 0.02 is a bit over twice the largest tie. A mirror map scores
+#: about 1 lower than the true one.
+SAFEGUARD_MARGIN = 0.02
+
+
 @dataclass(frozen=True)
 class MatchConfig:
     """Settings of :func:`match`; the defaults are the best axiomatic pipeline we measured.
@@ -87,6 +98,9 @@ class MatchConfig:
         safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),
             score their maps before ZoomOut and refine only the one kept (one ZoomOut instead of
             one per candidate); ``False`` scores the refined maps.
+        safeguard_margin: the first candidate (the shipped model under ``"auto"``) is kept unless
+            another scores higher by more than this (:data:`SAFEGUARD_MARGIN`); 0 keeps the
+            highest score.
         unit_area: scale each shape to unit surface area before matching (the default), so the
             map does not depend on either shape's units; ``False`` scales both by x's factor,
             keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
@@ -130,6 +144,7 @@ class MatchConfig:
     holes: HolesPolicy = "fill"
     adapt_steps: int = 0
     safeguard_before_refine: bool = False
+    safeguard_margin: float = SAFEGUARD_MARGIN
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 10000
@@ -144,6 +159,9 @@ class MatchConfig:
         if self.solve_dtype not in ("auto", "float64", "float32"):
             raise ShapeError(f"solve_dtype must be 'auto', 'float64' or 'float32', got {self.solve_dtype!r}.")
         check_denoise(self.denoise)
+        if not self.safeguard_margin >= 0:
+            raise ShapeError(f"safeguard_margin must be >= 0 (0 keeps the highest score), "
+                             f"got {self.safeguard_margin!r}.")
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
         for name in ("zoomout_samples", "zoomout_targets"):

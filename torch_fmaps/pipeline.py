@@ -372,7 +372,7 @@ def match(
         scores = {name: scorer.score(m.p2p_yx_init if early else m.p2p_yx) for name, m in maps.items()}
         timer.lap("safeguard", t)
     names = list(scores)
-    picked = names[pick_best([scores[n] for n in names])] if scores else next(iter(maps))
+    picked = names[pick_best([scores[n] for n in names], cfg.safeguard_margin)] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
     kept = maps[picked]

@@ -17,7 +17,10 @@ The score of a map is ``orientation - w_isometry * laplacian`` (:class:`MapScore
 
 Measured with ``benchmarks/safeguard.py`` (records of ``benchmarks/safeguard_collect.py``).
 :class:`MapScorer` scores maps of one pair, sharing the per-pair work between candidates, and
-:func:`pick_best` keeps the candidate with the highest score.
+:func:`pick_best` keeps the first candidate (the primary, e.g. the learned model) unless another
+scores higher by more than a margin: two good maps of one pair differ in score by thousandths
+(at most 0.0075 on 36 fresh synthetic pairs), a map and its mirror image by about the whole
+orientation term (near 1 against near 0).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .config import SAFEGUARD_MARGIN
 from .errors import ShapeError
 from .geometry import vertex_normals
 from .mesh import TriangleMesh
@@ -145,9 +149,15 @@ class MapScorer:
         return float((C * lam_x - lam_y[:, None] * C).square().sum() / (lam_y[:, None] * C).square().sum())
 
 
-def pick_best(scores: list[MapScores]) -> int:
-    """Index of the candidate with the highest :attr:`MapScores.score` (the first on ties)."""
+def pick_best(scores: list[MapScores], margin: float = SAFEGUARD_MARGIN) -> int:
+    """Index of the candidate to keep: the first (the primary), unless the highest
+    :attr:`MapScores.score` beats the first's by more than ``margin``; then the highest (the
+    earliest of equal ones). ``margin=0`` keeps the highest score."""
     if not scores:
         raise ShapeError("pick_best needs at least one candidate's scores.")
+    if margin < 0:
+        raise ShapeError(f"pick_best: margin must be >= 0, got {margin}.")
     best = max(s.score for s in scores)
+    if best <= scores[0].score + margin:
+        return 0
     return next(i for i, s in enumerate(scores) if s.score == best)

@@ -18,15 +18,18 @@ if TYPE_CHECKING:
 
 
 # ------------------------------------------------------------------ output
-def print_result(result: "MatchResult", label: str = "") -> None:
-    """The safeguard's choice, the stage timings and (with ground truth) the errors, one line each."""
+def print_result(result: "MatchResult", margin: float, label: str = "") -> None:
+    """The safeguard's choice (``margin``: the config's ``safeguard_margin``), the stage timings and
+    (with ground truth) the errors, one line each."""
     from ..safeguard import DEFAULT_W_ISOMETRY
 
     if result.candidates:  # the safeguard ran: say which map it kept and why
         scores = ", ".join(f"{name} {s.score:.3f} (orientation {s.orientation:.3f}, Laplacian {s.laplacian:.3f})"
                            for name, s in result.candidates.items())
-        print(f"{label}safeguard: picked {result.picked}, the highest score = orientation agreement - "
-              f"{DEFAULT_W_ISOMETRY:g} x Laplacian residual: {scores}; a mirror map has orientation near 0")
+        first = next(iter(result.candidates))
+        print(f"{label}safeguard: picked {result.picked} (score = orientation agreement - "
+              f"{DEFAULT_W_ISOMETRY:g} x Laplacian residual; {first} is kept unless another scores "
+              f"{margin:g} more): {scores}; a mirror map has orientation near 0")
     stages = ", ".join(f"{name} {sec:.2f} s" for name, sec in result.timings.items())
     print(f"{label}timings: {stages}")
     if result.errors is not None:
@@ -104,7 +107,7 @@ def cmd_match(args: argparse.Namespace) -> int:
                    cache_dir=args.cache)
     write_map(args.out, result.p2p_yx)
     print(f"wrote {args.out}: {mesh_y.n_verts} lines, vertex of {mesh_x.name} for each vertex of {mesh_y.name}")
-    print_result(result)
+    print_result(result, config.safeguard_margin)
     if args.png:
         plot_correspondence(mesh_x, mesh_y, result.p2p_yx, args.png, up=args.up)
         print(f"wrote {args.png}")
@@ -128,7 +131,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"{time.perf_counter() - t0:.2f} s", flush=True)
     gt = (pair.p2p_yx, torch.arange(pair.y.n_verts))
     result = match(pair.x, pair.y, config=config, descriptor=descriptor.spec(), gt=gt, cache_dir=args.cache)
-    print_result(result)
+    print_result(result, config.safeguard_margin)
     write_map(out / "map.txt", result.p2p_yx)
     png = out / "demo_match.png"
     err = "" if result.errors is None else f": error x100 {result.errors.strict_x100:.2f}"
