@@ -35,7 +35,8 @@ from .threads import both, split_threads, thread_budget
 #: A descriptor function: ``(mesh, basis) -> (n, P)`` per-vertex channels.
 DescriptorFn = Callable[[TriangleMesh, SpectralBasis], torch.Tensor]
 #: Named descriptors of :func:`match`: ``"auto"`` (the safeguard: the shipped model and WKS, the
-#: map that scores best without ground truth is kept), ``"learned"`` (the shipped model), ``"wks"``.
+#: model's map is kept unless WKS's scores clearly better without ground truth), ``"learned"``
+#: (the shipped model), ``"wks"``.
 DESCRIPTOR_NAMES = ("auto", "learned", "wks")
 #: What ``match(descriptor=...)`` takes: a name, a function, a model, ``None`` (WKS), or a mapping
 #: ``{name: descriptor}`` of candidates for the safeguard.
@@ -284,12 +285,14 @@ def match(
         mesh_x, mesh_y: the source and target shapes.
         config: pipeline settings (:class:`MatchConfig`).
         descriptor: ``"auto"`` (default): the shipped descriptor model and WKS both run, on
-            the same bases, and the map that scores best without ground truth is kept
-            (:mod:`torch_fmaps.safeguard`; it sees mirror maps); ``"learned"``: the shipped model;
+            the same bases, and the model's map is kept unless WKS's scores higher without ground
+            truth by more than ``config.safeguard_margin`` (:mod:`torch_fmaps.safeguard`; it sees
+            mirror maps); ``"learned"``: the shipped model;
             ``"wks"`` or ``None``: WKS (``config.n_descriptors`` energies); or per-vertex channels
             ``(mesh, basis) -> (n, P)`` (called on the unit-area mesh and its basis); or a trained
             :class:`~torch_fmaps.nn.model.DescriptorModel`; or a mapping ``{name: descriptor}``
-            of candidates for the safeguard, tried in order.
+            of candidates for the safeguard, tried in order (the first is kept unless another
+            scores higher by the margin).
         basis_x, basis_y: precomputed bases (of the meshes as given) with at least
             ``max(k, k_final)`` eigenpairs; not used for a mesh that needs repair.
         gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
@@ -339,8 +342,8 @@ def match(
                                threads=threads)
     t = timer.lap("basis", t)
 
-    # The safeguard: with several candidates, keep the one whose map scores best without ground
-    # truth (orientation-aware, so a mirror map loses; torch_fmaps.safeguard).
+    # The safeguard: with several candidates, keep the first unless another's map scores better
+    # without ground truth by the margin (orientation-aware, so a mirror map loses; torch_fmaps.safeguard).
     scorer = MapScorer(mesh_x, mesh_y, basis_x, basis_y) if len(candidates) > 1 else None
     meshes, bases = (mesh_x, mesh_y), (basis_x, basis_y)
     early = scorer is not None and cfg.safeguard_before_refine

@@ -17,9 +17,9 @@ if TYPE_CHECKING:
     from ..pipeline import DescriptorSpec
 
 #: Descriptor of ``match``/``demo``/``eval`` when none is asked for, the same as ``tf.match``'s:
-#: ``auto`` runs the shipped model and WKS and keeps the map that scores best without ground truth
-#: (:mod:`torch_fmaps.safeguard`), since the model alone maps limbs of real human scans onto their
-#: mirror twins.
+#: ``auto`` runs the shipped model and WKS and keeps the model's map unless WKS's scores clearly
+#: better without ground truth (:mod:`torch_fmaps.safeguard`), since a model can fail on data unlike
+#: its training set (the previous one mapped limbs of real human scans onto their mirror twins).
 DEFAULT_DESCRIPTOR = "auto"
 #: Seed of ``demo``'s pair: a humanoid held out from training (seeds 0-399) and validation
 #: (100000-100015) of the shipped model, the one shown in docs/img/synthetic_contact_sheet.png.

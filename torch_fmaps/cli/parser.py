@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..config import DENOISE_POLICIES, MatchConfig
+from ..config import DENOISE_POLICIES, SAFEGUARD_MARGIN, MatchConfig
 from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
 from ..threads import available_cores
 
@@ -47,9 +47,10 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="Laplacian of the eigenbases: cotangent weights, or the robust intrinsic-Delaunay / "
                         f"tufted-cover one (default {d.laplacian})")
     p.add_argument("--descriptor", choices=["auto", "learned", "wks"], default=None,
-                   help="per-vertex descriptor: auto = both of the others, keeping the map that scores "
-                        "best without ground truth (it sees mirror maps); learned = the shipped model "
-                        f"trained on procedural shapes; wks = the axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
+                   help="per-vertex descriptor: auto = both of the others, keeping the model's map unless "
+                        f"WKS's scores better without ground truth by {SAFEGUARD_MARGIN:g} (it sees mirror maps); learned = "
+                        "the shipped model, trained on synthetic creatures and Anny bodies; wks = the "
+                        f"axiomatic WKS (default {DEFAULT_DESCRIPTOR})")
     p.add_argument("--model", default=None,
                    help="descriptor model checkpoint instead of the shipped one (with auto: it and WKS)")
     p.add_argument("--adapt", type=int, default=0, metavar="STEPS",
