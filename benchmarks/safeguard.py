@@ -1,11 +1,15 @@
 """How well ground-truth-free scores pick the better of two candidate maps (learned, WKS).
 
     python benchmarks/safeguard.py /tmp/sg/tosca.pt /tmp/sg/synth_h.pt
+    python benchmarks/safeguard.py /tmp/sg/tosca.pt --margins 0,0.01,0.02,0.05
 
 Reads the records of ``benchmarks/safeguard_collect.py`` (both candidates' maps and errors per
 pair), scores every map with several criteria and prints, per criterion and per class, how often
 it picks the candidate with the lower error, the mean error of the picked maps against each
 candidate alone and against the oracle (the better one of each pair), and the scoring time.
+With ``--margins`` it scores with ``match``'s own criterion only and prints, per class and margin,
+the mean error of the maps that :func:`torch_fmaps.safeguard.pick_best` keeps (the model's unless
+WKS's scores higher by more than the margin) and how often it keeps WKS's.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import argparse
 import sys
 import time
 from collections import defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -218,6 +223,57 @@ def report(rows: list[dict], title: str, subset: tuple[str, ...], only: list[str
           ", ".join(f"{k} {np.mean(v):.3f}" for k, v in secs.items()))
 
 
+def default_scores(path: str, cache: str) -> list[dict]:
+    """Rows of ``path`` scored with ``match``'s criterion only (:class:`MapScorer` defaults, on the
+    final maps): ``label``, ``kind``, ``names``, ``error`` and ``score`` per candidate."""
+    from tqdm.auto import tqdm
+
+    from torch_fmaps.mesh import TriangleMesh
+    from torch_fmaps.safeguard import MapScorer
+    from torch_fmaps.spectral import SpectralBasis
+
+    rows = []
+    for rec in tqdm(torch.load(path, weights_only=False), desc=Path(path).stem, unit="pair"):
+        mx = TriangleMesh(rec["verts_x"], rec["faces_x"])
+        my = TriangleMesh(rec["verts_y"], rec["faces_y"])
+        scorer = MapScorer(mx, my, SpectralBasis.from_mesh(mx, 150, cache_dir=cache),
+                           SpectralBasis.from_mesh(my, 150, cache_dir=cache))
+        names = list(rec["candidates"])
+        rows.append({"label": rec["label"], "kind": rec["kind"], "names": names,
+                     "error": [100 * float(rec["candidates"][n]["strict"].mean()) for n in names],
+                     "score": [scorer.score(rec["candidates"][n]["p2p_yx"].long()).score for n in names]})
+    return rows
+
+
+def margin_report(rows: list[dict], title: str, margins: list[float]) -> None:
+    """Per class and margin: mean error of the maps ``pick_best`` keeps, and WKS's picks."""
+    from torch_fmaps.safeguard import pick_best
+
+    rows = [r for r in rows if r["names"][:2] == ["learned", "wks"]]
+    classes = sorted({r["kind"] for r in rows})
+    print(f"\n{title}: {len(rows)} pairs; mean strict error x100 of the kept maps "
+          "(WKS kept: pairs); largest score lead of WKS among its picks at margin 0")
+    table = []
+    for cls in classes + ["all"]:
+        sel = [r for r in rows if cls in ("all", r["kind"])]
+        err = np.array([r["error"][:2] for r in sel])
+        lead = np.array([r["score"][1] - r["score"][0] for r in sel])
+        line = [cls, len(sel), err[:, 1].mean(), err[:, 0].mean()]
+        for m in margins:
+            picked = np.array([pick_best([_Score(s) for s in r["score"][:2]], margin=m) for r in sel])
+            line += [f"{err[np.arange(len(sel)), picked].mean():.3f} ({int(picked.sum())})"]
+        line += [f"{lead[lead > 0].max():.4f}" if (lead > 0).any() else "-"]
+        table.append(line)
+    print_table(["class", "pairs", "WKS", "model", *(f"margin {m:g}" for m in margins), "WKS lead"], table)
+
+
+@dataclass(frozen=True)
+class _Score:
+    """What ``pick_best`` reads of a :class:`MapScores`."""
+
+    score: float
+
+
 def grid(all_rows: dict[str, list[dict]]) -> None:
     """``orientation(k_smooth) + w * laplacian(k)`` (laplacian stored negated) over a small grid,
     learned against WKS on every file: decisive picks right and the picked mean error."""
@@ -251,7 +307,15 @@ def main() -> None:
     parser.add_argument("--cache", default="/tmp/sg_cache", help="the collector's cache directory")
     parser.add_argument("--grid", action="store_true", help="only the grid of orientation + Laplacian weights")
     parser.add_argument("--skip", type=int, default=0, help="score only the records after the first SKIP")
+    parser.add_argument("--margins", default=None,
+                        help="comma-separated safeguard margins: only match's criterion, model against WKS")
     args = parser.parse_args()
+    if args.margins is not None:
+        margins = [float(m) for m in args.margins.split(",")]
+        for path in args.records:
+            rows = sum((default_scores(p, args.cache) for p in path.split("+")), [])
+            margin_report(rows, path, margins)
+        return
     if args.save and len(args.records) > 1:
         parser.error("--save takes one records file at a time")
     all_rows = {}

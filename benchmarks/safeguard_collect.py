@@ -2,6 +2,8 @@
 
     OMP_NUM_THREADS=1 python benchmarks/safeguard_collect.py tosca --out /tmp/sg_tosca.pt
     OMP_NUM_THREADS=1 python benchmarks/safeguard_collect.py synth --seeds 2000-2060 --out /tmp/sg_synth.pt
+    OMP_NUM_THREADS=1 python benchmarks/safeguard_collect.py synth --kinds human --damaged \
+        --seeds 7000000-7000012 --out /tmp/sg_humans_damaged.pt
 
 Each record holds both shapes (vertices, faces), both candidates' point maps and functional maps
 (before and after ZoomOut), their per-point strict (and, on TOSCA_r, symmetric-allowed) errors
@@ -23,6 +25,14 @@ import torch
 TOSCA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "TOSCA_r"
 
 
+def _shard(items: list, shard: str) -> list:
+    """Part ``i`` of ``n`` (``shard = "i/n"``, ``i`` from 0) of ``items``, every n-th from i."""
+    i, n = (int(v) for v in shard.split("/"))
+    if not 0 <= i < n:
+        raise SystemExit(f"--shard {shard}: need 0 <= i < n")
+    return items[i::n]
+
+
 def _pairs(args):
     """``(count, iterator of (label, kind, mesh_x, mesh_y, gt_x, gt_y, sym_gt_x))``."""
     if args.source == "tosca":
@@ -34,7 +44,7 @@ def _pairs(args):
             pairs = pairs[:: max(1, len(pairs) // args.pairs)][: args.pairs]
         # visit the pairs with a stride coprime to their count, so a partial run covers every class
         stride = next(s for s in (37, 41, 43, 47) if np.gcd(s, len(pairs)) == 1)
-        pairs = [pairs[(i * stride) % len(pairs)] for i in range(len(pairs))]
+        pairs = _shard([pairs[(i * stride) % len(pairs)] for i in range(len(pairs))], args.shard)
 
         def tosca():
             for name_x, name_y in pairs:
@@ -48,7 +58,9 @@ def _pairs(args):
 
         return len(pairs), tosca()
     from torch_fmaps.pointwise import farthest_point_sampling
-    from torch_fmaps.synthetic import PairConfig, make_pair
+    from torch_fmaps.synthetic import PairConfig
+    from torch_fmaps.synthetic.augment import DamageAugment
+    from torch_fmaps.synthetic.dataset import SyntheticPairDataset
 
     lo, hi = (int(s) for s in args.seeds.split("-"))
     kinds = tuple(args.kinds.split(","))
@@ -56,16 +68,20 @@ def _pairs(args):
     config = PairConfig(n_verts=args.n_verts, kinds=kinds)
     if kinds == ("human",):  # the anny family: about 5k vertices, as in benchmarks/learned.py
         config = replace(config, human_n_verts=(int(0.9 * args.n_verts), int(1.1 * args.n_verts)))
+    # --damaged: both sides damaged as in training augmentation (drawn from the seed) and filled
+    dataset = SyntheticPairDataset(_shard(list(range(lo, hi)), args.shard), config,
+                                   damage=DamageAugment(p=1.0) if args.damaged else None)
 
     def synth():
-        for seed in range(lo, hi):
-            pair = make_pair(seed, config)
-            gt_y = farthest_point_sampling(pair.y.verts, args.gt_points)
-            sym = getattr(pair, "p2p_sym_yx", None)
-            yield (f"seed{seed}", pair.kind, pair.x, pair.y, pair.p2p_yx[gt_y], gt_y,
-                   None if sym is None else sym[gt_y])
+        for i in range(len(dataset)):
+            item = dataset[i]
+            gt_y = farthest_point_sampling(item["y"].verts, args.gt_points)
+            sym = item.get("p2p_sym_yx")
+            suffix = "-damaged" if args.damaged else ""
+            yield (f"seed{item['seed']}{suffix}", item["kind"], item["x"], item["y"], item["p2p_yx"][gt_y],
+                   gt_y, None if sym is None else sym[gt_y])
 
-    return hi - lo, synth()
+    return len(dataset), synth()
 
 
 def main() -> None:
@@ -86,6 +102,10 @@ def main() -> None:
     parser.add_argument("--n-verts", type=int, default=5000)
     parser.add_argument("--gt-points", type=int, default=300, help="synthetic: evaluated vertices of y")
     parser.add_argument("--gt-stride", type=int, default=5, help="TOSCA_r: evaluate every n-th ground-truth point")
+    parser.add_argument("--damaged", action="store_true", help="synth: damage both sides (holes, noise), as in training")
+    parser.add_argument("--shard", default="0/1", metavar="I/N",
+                        help="collect only part I of N (every N-th pair from I), to run N processes; "
+                             "safeguard.py joins the files with '+'")
     parser.add_argument("--cache", default="/tmp/sg_cache")
     args = parser.parse_args()
 
