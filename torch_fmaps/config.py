@@ -33,13 +33,13 @@ def check_denoise(policy: str) -> None:
 
 
 #: How much higher another candidate must score than the first to replace it
-#: (:func:`torch_fmaps.safeguard.pick_best`). Chosen on 36 synthetic pairs, none of them training,
-#: validation or held-out benchmark seeds: 12 Anny humans (the safeguard study's seeds
-#: 7000000-7000011), the same 12 damaged, 12 procedural creatures (7100000-7100011). With the
-#: shipped model against WKS, every WKS pick there was a near tie (WKS ahead by at most 0.0075)
-#: and those 8 picks took the mean error from the model's 1.365 to 1.452; any margin from 0.01 to
-#: 0.05 keeps the model on all 36. 0.02 is a bit over twice the largest tie. A mirror map scores
-#: about 1 lower than the true one.
+#: (:func:`torch_fmaps.safeguard.pick_best`): two good maps of one pair score within a few
+#: thousandths of each other, a mirror map about 1 lower than the true one. Measured with
+#: ``benchmarks/safeguard.py --margins`` (shipped model against WKS): on all 284 TOSCA_r pairs the
+#: kept maps go from 2.187 (margin 0) to 2.167, WKS kept on 6 pairs instead of 49, the human
+#: classes 1.957 -> 1.919; on 36 synthetic pairs of the safeguard study's seeds (12 Anny humans,
+#: the same damaged, 12 procedural creatures; no training, validation or held-out benchmark seed)
+#: 1.966 -> 1.982, the dropped WKS picks all ties (WKS ahead by at most 0.0031).
 SAFEGUARD_MARGIN = 0.02
 
 

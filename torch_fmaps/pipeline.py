@@ -61,7 +61,8 @@ class MatchResult:
         errors_init: the same for ``p2p_yx_init``.
         picked: name of the candidate descriptor whose map this is (``"learned"``, ``"wks"``, ...).
         candidates: ground-truth-free scores of each candidate that ran, by name (empty when only
-            one descriptor was asked for); the picked one has the highest ``score``.
+            one descriptor was asked for); the picked one is the first candidate's unless another
+            scores higher by more than ``MatchConfig.safeguard_margin``.
         prepared: the meshes the solve saw (:class:`~torch_fmaps.prepare.PreparedMesh` of x and
             y, with their repair notes); ``C_xy`` and ``C_xy_init`` are in their bases.
     """

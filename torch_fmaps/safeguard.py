@@ -18,8 +18,8 @@ The score of a map is ``orientation - w_isometry * laplacian`` (:class:`MapScore
 Measured with ``benchmarks/safeguard.py`` (records of ``benchmarks/safeguard_collect.py``).
 :class:`MapScorer` scores maps of one pair, sharing the per-pair work between candidates, and
 :func:`pick_best` keeps the first candidate (the primary, e.g. the learned model) unless another
-scores higher by more than a margin: two good maps of one pair differ in score by thousandths
-(at most 0.0075 on 36 fresh synthetic pairs), a map and its mirror image by about the whole
+scores higher by more than a margin (:data:`~torch_fmaps.config.SAFEGUARD_MARGIN`): two good
+maps of one pair differ in score by thousandths, a map and its mirror image by about the whole
 orientation term (near 1 against near 0).
 """
 
