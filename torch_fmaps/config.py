@@ -91,7 +91,7 @@ class MatchConfig:
             ``"error"`` refuses them.
         holes: ``"fill"`` closes small holes with refined, faired lids (:mod:`torch_fmaps.holes`;
             a 1 % hole in both shapes of 8 TOSCA_r pairs, benchmarks/damaged.py: the default's
-            mean error 2.28 -> 3.60, 5 pairs within +10 %; 12 small holes 2.28 -> 2.73; left
+            mean error 2.15 -> 3.01, 5 pairs within +10 %; 12 small holes 2.15 -> 2.45; left
             open, such holes took 4 held-out Anny pairs from 1.09 to 18.9), ``"keep"`` leaves them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.adapt.adapt`); 0 = off.
