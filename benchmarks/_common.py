@@ -61,6 +61,15 @@ def run_worker(script: str, args: Sequence[str]) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def shard(items: Sequence, spec: str) -> list:
+    """Part ``i`` of ``n`` (``spec = "i/n"``, ``i`` from 0) of ``items``: every n-th from i, so that
+    ``n`` processes with ``--shard 0/n`` ... ``n-1/n`` cover every item once."""
+    i, n = (int(v) for v in spec.split("/"))
+    if not 0 <= i < n:
+        raise SystemExit(f"--shard {spec}: need 0 <= i < n")
+    return list(items)[i::n]
+
+
 def print_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
     """Markdown table to stdout."""
     def fmt(x: object) -> str:

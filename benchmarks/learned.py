@@ -44,7 +44,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from _common import print_table  # noqa: E402
+from _common import print_table, shard  # noqa: E402
 
 TOSCA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "TOSCA_r"
 #: First seed of the held-out synthetic humans (training and validation seeds are below 200 000).
@@ -287,8 +287,7 @@ def main() -> None:
 
     for title, jobs, group in sections:
         if args.shard:
-            i, n = (int(v) for v in args.shard.split("/"))
-            jobs = jobs[i::n]
+            jobs = shard(jobs, args.shard)
         stores = {}
         for label, (key, cfg, descriptor) in runs.items():
             store = results.setdefault(key, {})

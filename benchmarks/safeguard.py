@@ -18,7 +18,6 @@ import argparse
 import sys
 import time
 from collections import defaultdict
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -116,25 +115,33 @@ def _mirror_candidate(rec, mesh_x, data: str, cache: str):
             for p2p in (full, limbs)]
 
 
+def _records(path: str, cache: str, skip: int = 0):
+    """Each record of ``path`` (after the first ``skip``) with its pair rebuilt: ``(rec, (mesh_x,
+    mesh_y, basis_x, basis_y, names, p2ps, errors))``, bases of 150 from ``cache``, the candidates'
+    final point maps and their strict errors ×100."""
+    from tqdm.auto import tqdm
+
+    from torch_fmaps.mesh import TriangleMesh
+    from torch_fmaps.spectral import SpectralBasis
+
+    for rec in tqdm(torch.load(path, weights_only=False)[skip:], desc=Path(path).stem, unit="pair"):
+        mx = TriangleMesh(rec["verts_x"], rec["faces_x"])
+        my = TriangleMesh(rec["verts_y"], rec["faces_y"])
+        names = list(rec["candidates"])
+        yield rec, (mx, my, SpectralBasis.from_mesh(mx, 150, cache_dir=cache),
+                    SpectralBasis.from_mesh(my, 150, cache_dir=cache), names,
+                    [rec["candidates"][n]["p2p_yx"].long() for n in names],
+                    [100 * float(rec["candidates"][n]["strict"].mean()) for n in names])
+
+
 def score_records(path: str, data: str | None, cache: str, k_smooths=(10, 20, 30, 60, 100),
                   skip: int = 0) -> list[dict]:
     """Every criterion of every candidate map in the records of ``path`` (``data``: TOSCA_r, for
     the mirrored candidates; ``cache``: the collector's cache of bases and geodesics)."""
-    from tqdm.auto import tqdm
-
-    from torch_fmaps.mesh import TriangleMesh
     from torch_fmaps.safeguard import MapScorer
-    from torch_fmaps.spectral import SpectralBasis
 
     rows = []
-    for rec in tqdm(torch.load(path, weights_only=False)[skip:], desc=Path(path).stem, unit="pair"):
-        mx = TriangleMesh(rec["verts_x"], rec["faces_x"])
-        my = TriangleMesh(rec["verts_y"], rec["faces_y"])
-        bx = SpectralBasis.from_mesh(mx, 150, cache_dir=cache)
-        by = SpectralBasis.from_mesh(my, 150, cache_dir=cache)
-        names = list(rec["candidates"])
-        p2ps = [rec["candidates"][n]["p2p_yx"].long() for n in names]
-        errors = [100 * float(rec["candidates"][n]["strict"].mean()) for n in names]
+    for rec, (mx, my, bx, by, names, p2ps, errors) in _records(path, cache, skip):
         mirror = None if data is None or rec["kind"] not in MIRRORED else _mirror_candidate(rec, mx, data, cache)
         for name, (p2p, err) in zip(("learned_mirror", "learned_limbswap"), mirror or []):
             names.append(name)
@@ -225,23 +232,15 @@ def report(rows: list[dict], title: str, subset: tuple[str, ...], only: list[str
 
 def default_scores(path: str, cache: str) -> list[dict]:
     """Rows of ``path`` scored with ``match``'s criterion only (:class:`MapScorer` defaults, on the
-    final maps): ``label``, ``kind``, ``names``, ``error`` and ``score`` per candidate."""
-    from tqdm.auto import tqdm
-
-    from torch_fmaps.mesh import TriangleMesh
+    final maps): ``label``, ``kind``, ``names``, ``error`` and ``scores`` (:class:`MapScores`) per
+    candidate."""
     from torch_fmaps.safeguard import MapScorer
-    from torch_fmaps.spectral import SpectralBasis
 
     rows = []
-    for rec in tqdm(torch.load(path, weights_only=False), desc=Path(path).stem, unit="pair"):
-        mx = TriangleMesh(rec["verts_x"], rec["faces_x"])
-        my = TriangleMesh(rec["verts_y"], rec["faces_y"])
-        scorer = MapScorer(mx, my, SpectralBasis.from_mesh(mx, 150, cache_dir=cache),
-                           SpectralBasis.from_mesh(my, 150, cache_dir=cache))
-        names = list(rec["candidates"])
-        rows.append({"label": rec["label"], "kind": rec["kind"], "names": names,
-                     "error": [100 * float(rec["candidates"][n]["strict"].mean()) for n in names],
-                     "score": [scorer.score(rec["candidates"][n]["p2p_yx"].long()).score for n in names]})
+    for rec, (mx, my, bx, by, names, p2ps, errors) in _records(path, cache):
+        scorer = MapScorer(mx, my, bx, by)  # one per pair: its work is shared by the candidates
+        rows.append({"label": rec["label"], "kind": rec["kind"], "names": names, "error": errors,
+                     "scores": [scorer.score(p) for p in p2ps]})
     return rows
 
 
@@ -257,21 +256,14 @@ def margin_report(rows: list[dict], title: str, margins: list[float]) -> None:
     for cls in classes + ["all"]:
         sel = [r for r in rows if cls in ("all", r["kind"])]
         err = np.array([r["error"][:2] for r in sel])
-        lead = np.array([r["score"][1] - r["score"][0] for r in sel])
+        lead = np.array([r["scores"][1].score - r["scores"][0].score for r in sel])
         line = [cls, len(sel), err[:, 1].mean(), err[:, 0].mean()]
         for m in margins:
-            picked = np.array([pick_best([_Score(s) for s in r["score"][:2]], margin=m) for r in sel])
+            picked = np.array([pick_best(r["scores"][:2], margin=m) for r in sel])
             line += [f"{err[np.arange(len(sel)), picked].mean():.3f} ({int(picked.sum())})"]
         line += [f"{lead[lead > 0].max():.4f}" if (lead > 0).any() else "-"]
         table.append(line)
     print_table(["class", "pairs", "WKS", "model", *(f"margin {m:g}" for m in margins), "WKS lead"], table)
-
-
-@dataclass(frozen=True)
-class _Score:
-    """What ``pick_best`` reads of a :class:`MapScores`."""
-
-    score: float
 
 
 def grid(all_rows: dict[str, list[dict]]) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import sys
 from dataclasses import replace
 import time
 from pathlib import Path
@@ -22,15 +23,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import shard  # noqa: E402
+
 TOSCA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "TOSCA_r"
-
-
-def _shard(items: list, shard: str) -> list:
-    """Part ``i`` of ``n`` (``shard = "i/n"``, ``i`` from 0) of ``items``, every n-th from i."""
-    i, n = (int(v) for v in shard.split("/"))
-    if not 0 <= i < n:
-        raise SystemExit(f"--shard {shard}: need 0 <= i < n")
-    return items[i::n]
 
 
 def _pairs(args):
@@ -44,7 +40,7 @@ def _pairs(args):
             pairs = pairs[:: max(1, len(pairs) // args.pairs)][: args.pairs]
         # visit the pairs with a stride coprime to their count, so a partial run covers every class
         stride = next(s for s in (37, 41, 43, 47) if np.gcd(s, len(pairs)) == 1)
-        pairs = _shard([pairs[(i * stride) % len(pairs)] for i in range(len(pairs))], args.shard)
+        pairs = shard([pairs[(i * stride) % len(pairs)] for i in range(len(pairs))], args.shard)
 
         def tosca():
             for name_x, name_y in pairs:
@@ -69,7 +65,7 @@ def _pairs(args):
     if kinds == ("human",):  # the anny family: about 5k vertices, as in benchmarks/learned.py
         config = replace(config, human_n_verts=(int(0.9 * args.n_verts), int(1.1 * args.n_verts)))
     # --damaged: both sides damaged as in training augmentation (drawn from the seed) and filled
-    dataset = SyntheticPairDataset(_shard(list(range(lo, hi)), args.shard), config,
+    dataset = SyntheticPairDataset(shard(list(range(lo, hi)), args.shard), config,
                                    damage=DamageAugment(p=1.0) if args.damaged else None)
 
     def synth():
