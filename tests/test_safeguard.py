@@ -116,8 +116,8 @@ def _scores(score: float) -> MapScores:
 
 
 def test_the_first_candidate_is_kept_unless_another_scores_higher_by_the_margin():
-    """Near ties keep the primary (the model): WKS's picks on fresh synthetic pairs were ties of at
-    most 0.0075 that raised the mean error; a clearly better score, or a mirror's, still decides."""
+    """Near ties keep the primary (the model): two good maps of one pair score within thousandths of
+    each other, so which one wins a tie is noise; a clearly better score, or a mirror's, still decides."""
     first, tie, better = _scores(0.70), _scores(0.71), _scores(0.75)
     assert pick_best([first, tie]) == 0 and pick_best([first, tie], margin=0.0) == 1
     assert pick_best([first, better]) == 1 and pick_best([first, tie, better]) == 2
