@@ -25,13 +25,12 @@ import torch
 
 from .errors import MeshError, TorchFmapsError
 from .mesh import TriangleMesh
+from .pointwise.nearest import nearest_among
 from .prepare import prepare_mesh
 
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
 
-#: Original vertices of y scored per block in :func:`lift_map` (bounds its memory).
-LIFT_BLOCK = 4096
 #: ``fast_simplification.simplify`` is not thread-safe (its C++ core keeps the mesh in globals):
 #: two calls at once on TOSCA_fullres david0 returned no faces on 5 of 12, and david0 and david1
 #: at once came out different, silently, on 3 of 16; calls from any thread take turns.
@@ -282,12 +281,4 @@ def lift_map(
     used, inverse = torch.unique(matched, return_inverse=True)
     m = min(n_candidates, verts_x.shape[0])
     cand_used = _candidates(centres_x[used], _kd_tree(verts_x.numpy()), m)  # (u, m)
-    sq_x = emb_x.square().sum(dim=1)  # ‖e_x‖²: the score is ‖e_x‖² − 2 ⟨e_x, e_y⟩, ranked per row
-    out = torch.empty(n_y, dtype=torch.int64)
-    for start in range(0, n_y, LIFT_BLOCK):
-        rows = slice(start, min(start + LIFT_BLOCK, n_y))
-        cand, query = cand_used[inverse[rows]], emb_y[rows]  # (b, m), (b, k_y)
-        # one candidate slot at a time: row gathers, 8x faster than a (b, m, k) gather here
-        score = torch.stack([sq_x[c] - 2.0 * (emb_x.index_select(0, c) * query).sum(dim=1) for c in cand.T], dim=1)
-        out[rows] = cand.gather(1, score.argmin(dim=1, keepdim=True)).squeeze(1)
-    return out
+    return nearest_among(emb_y, emb_x, cand_used[inverse])

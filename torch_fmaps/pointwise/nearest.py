@@ -15,6 +15,8 @@ from ..errors import MapError
 
 #: Default budget for one block of the distance matrix, in elements (2**23 float64 = 64 MiB).
 NN_BLOCK_ELEMENTS = 2**23
+#: Query rows per block of :func:`nearest_among` (bounds its memory to ``block × m`` scores).
+CANDIDATE_BLOCK = 4096
 
 
 def _score_blocks(query: torch.Tensor, ref: torch.Tensor,
@@ -78,3 +80,43 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int, *,
         values, idx[rows] = scores.topk(k, dim=1, largest=False)
         sq_dist[rows] = (values + block.square().sum(dim=1, keepdim=True)).clamp_min(0)
     return sq_dist, idx
+
+
+def nearest_among(query: torch.Tensor, ref: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """The nearest reference row of every query row, among that row's candidates only.
+
+    Cost ``n_q · m · d`` instead of ``n_q · n_r · d``: for refining a map whose matches are
+    already close (candidates around the current match), or lifting one to a finer mesh.
+
+    Args:
+        query: ``(n_q, d)`` points to match.
+        ref: ``(n_r, d)`` reference points, same dtype as ``query``.
+        candidates: ``(n_q, m)`` int64 rows of ``ref`` each query row may take.
+
+    Returns:
+        ``(n_q,)`` int64 rows of ``ref``, each one of its row's candidates; ties go to the
+        earlier candidate.
+    """
+    if candidates.ndim != 2 or candidates.shape[0] != query.shape[0]:
+        raise MapError(f"nearest_among: candidates {tuple(candidates.shape)} must be (n_q, m) with "
+                       f"n_q = {query.shape[0]} query rows.")
+    ref_sq = ref.square().sum(dim=1)  # ‖r‖² − 2 ⟨r, q⟩ ranks the candidates of each row
+    out = torch.empty(query.shape[0], dtype=torch.int64, device=query.device)
+    for start in range(0, query.shape[0], CANDIDATE_BLOCK):
+        rows = slice(start, min(start + CANDIDATE_BLOCK, query.shape[0]))
+        cand, q = candidates[rows], query[rows]  # (b, m), (b, d)
+        # one candidate slot at a time: row gathers, 8x faster than a (b, m, d) gather
+        score = torch.stack([ref_sq[c] - 2.0 * (ref.index_select(0, c) * q).sum(dim=1) for c in cand.T], dim=1)
+        out[rows] = cand.gather(1, score.argmin(dim=1, keepdim=True)).squeeze(1)
+    return out
+
+
+def spatial_neighbours(points: torch.Tensor, m: int) -> torch.Tensor:
+    """``(n, m)`` int64 the ``m`` rows of ``points (n, 3)`` nearest to each row (itself first), by
+    a KD-tree (``O(n log n)``; scipy.spatial is imported here)."""
+    from scipy.spatial import cKDTree
+
+    m = min(m, points.shape[0])
+    pts = points.detach().cpu().numpy()
+    _, idx = cKDTree(pts).query(pts, k=m)
+    return torch.from_numpy(idx.astype("int64").reshape(points.shape[0], m)).to(points.device)
