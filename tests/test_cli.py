@@ -147,6 +147,8 @@ def test_an_os_error_mid_run_is_one_line(pair_files, tmp_path, capsys, monkeypat
     (["--no-zoomout", "--zoomout-samples", "0"], "--zoomout-samples only apply to ZoomOut"),
     (["--no-zoomout", "--zoomout-targets", "0"], "--zoomout-targets only apply to ZoomOut"),
     (["--zoomout-targets", "-1"], "--zoomout-targets must be 0 (every vertex) or a vertex count"),
+    (["--no-zoomout", "--zoomout-polish", "3"], "--zoomout-polish only apply to ZoomOut"),
+    (["--zoomout-polish", "-1"], "--zoomout-polish must be 0 (none) or an iteration count"),
     (["--k", "200"], "--k-final 150 (its default); give --k-final 200 or more"),
     (["--descriptor", "wks", "--model", "m.pt"], "--model is a learned descriptor; drop --descriptor wks"),
     (["--descriptor", "wks", "--adapt", "3"], "--adapt needs a learned descriptor"),

@@ -14,12 +14,15 @@ from torch_fmaps.pointwise import (
     fmap_to_p2p,
     icp_refine,
     knn,
+    nearest_among,
     nearest_neighbour,
     nearest_orthogonal,
     p2p_to_fmap,
+    polish,
     sinkhorn_soft_map,
     sinkhorn_zoomout,
     soft_map_to_fmap,
+    spatial_neighbours,
     zoomout,
     zoomout_from_p2p,
     zoomout_sizes,
@@ -335,6 +338,48 @@ def test_knn_matches_sorted_brute_force():
     assert torch.equal(idx[:, 0], nearest_neighbour(query, ref))
     with pytest.raises(MapError):
         knn(query, ref, 91)
+
+
+def test_nearest_among_candidates_agrees_with_brute_force_on_each_row():
+    g = torch.Generator().manual_seed(8)
+    query = torch.randn(5000, 6, generator=g, dtype=torch.float64)  # more rows than one block
+    ref = torch.randn(90, 6, generator=g, dtype=torch.float64)
+    every = torch.arange(90).expand(5000, 90)
+    assert torch.equal(nearest_among(query, ref, every), nearest_neighbour(query, ref))
+    cand = torch.randint(0, 90, (5000, 7), generator=g)
+    picked = nearest_among(query, ref, cand)
+    dist = torch.cdist(query[:, None], ref[cand]).squeeze(1)  # (5000, 7) distances to the candidates
+    assert torch.equal(picked, cand.gather(1, dist.argmin(dim=1, keepdim=True)).squeeze(1))
+    with pytest.raises(MapError, match="candidates"):
+        nearest_among(query, ref, cand[:10])
+
+
+def test_spatial_neighbours_are_the_nearest_points_themselves_first():
+    pts = torch.randn(200, 3, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    nb = spatial_neighbours(pts, 6)
+    expected = torch.cdist(pts, pts).sort(dim=1).indices[:, :6]
+    assert torch.equal(nb, expected)
+    assert torch.equal(nb[:, 0], torch.arange(200))
+
+
+def test_polish_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair):
+    mesh_x, _, basis_x, basis_y, perm = iso_pair
+    neighbours_x = spatial_neighbours(mesh_x.verts, 8)
+    C, p2p = polish(perm, basis_x, basis_y, neighbours_x, k=K, n_iter=5)
+    assert torch.equal(p2p, perm)  # the exact map is a fixed point
+    assert torch.allclose(C, p2p_to_fmap(perm, basis_x, basis_y, k_x=K, k_y=K))
+    # move a fifth of the vertices of y to a 3D neighbour of their true match
+    g = torch.Generator().manual_seed(4)
+    moved = torch.rand(perm.shape[0], generator=g) < 0.2
+    step = neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)]
+    start = torch.where(moved, step, perm)
+    _, p2p = polish(start, basis_x, basis_y, neighbours_x, k=K, n_iter=20)
+    assert int((start != perm).sum()) > 100
+    assert int((p2p != perm).sum()) <= int((start != perm).sum()) // 10
+    _, once = polish(start, basis_x, basis_y, neighbours_x, k=K, n_iter=0)
+    assert torch.equal(once, start)
+    with pytest.raises(MapError, match="neighbours_x"):
+        polish(start, basis_x, basis_y, neighbours_x[:10], k=K, n_iter=1)
 
 
 def test_soft_map_rows_are_distributions_and_dense_columns_meet_the_area_marginal(iso_pair):

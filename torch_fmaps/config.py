@@ -77,6 +77,12 @@ class MatchConfig:
             from the full-resolution identity), step 5, the TOSCA_r pairs went 1.83 -> 1.72 and
             full-resolution x against TOSCA_r y 2.15 -> 1.85 (the old draw at step 1 against the
             new at step 5; ZoomOut 0.47 -> 0.58 s).
+        zoomout_polish: iterations of :func:`~torch_fmaps.pointwise.refine.polish` on the kept
+            map after ZoomOut (0 = none): the final size fitted on every vertex, each vertex of
+            y searching the ``polish_neighbours`` vertices of x nearest in 3D to its match.
+            10: TOSCA_r 2.009 → 1.943 on 27 pairs (lower on 24), held-out synthetic humans 1.051
+            → 1.055 clean and 1.787 → 1.746 damaged (12 pairs each), 0.24 s on a 5k pair.
+        polish_neighbours: candidates per vertex in the polish.
         zoomout_dtype: dtype of ZoomOut's nearest-neighbour searches (its fits stay float64).
             ``"float32"``: ZoomOut 0.77 → 0.55 s on TOSCA_r cat0 → cat1 (one thread, the same
             map), the same error on each of 24 TOSCA_r pairs matched by the shipped model; with
@@ -138,6 +144,8 @@ class MatchConfig:
     zoomout_samples: int = 1000
     zoomout_targets: int = 10000
     zoomout_dtype: Literal["float32", "float64"] = "float32"
+    zoomout_polish: int = 10
+    polish_neighbours: int = 16
     laplacian: Literal["cotan", "robust"] = "cotan"
     components: ComponentsPolicy = "largest"
     nonmanifold: NonmanifoldPolicy = "repair"
@@ -164,10 +172,13 @@ class MatchConfig:
                              f"got {self.safeguard_margin!r}.")
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
-        for name in ("zoomout_samples", "zoomout_targets"):
+        for name in ("zoomout_samples", "zoomout_targets", "zoomout_polish"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ShapeError(f"{name} must be a non-negative integer (0 = every vertex), got {value!r}.")
+                raise ShapeError(f"{name} must be a non-negative integer (0 = "
+                                 f"{'none' if name == 'zoomout_polish' else 'every vertex'}), got {value!r}.")
+        if not isinstance(self.polish_neighbours, int) or self.polish_neighbours < 1:
+            raise ShapeError(f"polish_neighbours must be a positive integer, got {self.polish_neighbours!r}.")
         if self.solver.dtype is not None:
             raise ShapeError(f"MatchConfig.solver.dtype is chosen per descriptor by solve_dtype; set "
                              f"solve_dtype={self.solver.dtype!r} instead.")

@@ -25,7 +25,7 @@ from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes
 from .multires import check_budget, lift_map, lift_nearest, make_proxy
-from .pointwise import farthest_point_sampling, fmap_to_p2p, zoomout
+from .pointwise import farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best
@@ -265,6 +265,18 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
     return initial._replace(C_xy=refined.C_xy, p2p_yx=refined.p2p_yx)
 
 
+def _polished(kept: _CandidateMap, cfg: MatchConfig, mesh_x: TriangleMesh,
+              bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
+    """The kept map after ``cfg.zoomout_polish`` polish iterations (itself when there are none)."""
+    if not (cfg.zoomout_polish and cfg.zoomout and cfg.k_final > cfg.k):
+        return kept
+    t = time.perf_counter()
+    polished = polish(kept.p2p_yx, bases[0], bases[1], spatial_neighbours(mesh_x.verts, cfg.polish_neighbours),
+                      k=kept.C_xy.shape[-1], n_iter=cfg.zoomout_polish, search_dtype=getattr(torch, cfg.zoomout_dtype))
+    timer.lap("refine", t)
+    return kept._replace(C_xy=polished.C_xy, p2p_yx=polished.p2p_yx)
+
+
 def match(
     mesh_x: TriangleMesh,
     mesh_y: TriangleMesh,
@@ -379,7 +391,7 @@ def match(
     picked = names[pick_best([scores[n] for n in names], cfg.safeguard_margin)] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
-    kept = maps[picked]
+    kept = _polished(maps[picked], cfg, mesh_x, bases, timer)
     lifted = proxy_x is not None or proxy_y is not None
     p2p = kept.p2p_yx
     t = time.perf_counter()

@@ -37,7 +37,8 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
     if args.no_zoomout:
         given = [flag for flag, value in (("--k-final", args.k_final), ("--zoomout-step", args.zoomout_step),
                                           ("--zoomout-samples", args.zoomout_samples),
-                                          ("--zoomout-targets", args.zoomout_targets)) if value is not None]
+                                          ("--zoomout-targets", args.zoomout_targets),
+                                          ("--zoomout-polish", args.zoomout_polish)) if value is not None]
         if given:
             raise FlagError(f"{' and '.join(given)} only apply to ZoomOut, which --no-zoomout turns off; "
                             "drop one or the other.")
@@ -47,6 +48,8 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
     for flag, value in (("--zoomout-samples", args.zoomout_samples), ("--zoomout-targets", args.zoomout_targets)):
         if value is not None and value < 0:
             raise FlagError(f"{flag} must be 0 (every vertex) or a vertex count, got {flag} {value}.")
+    if args.zoomout_polish is not None and args.zoomout_polish < 0:
+        raise FlagError(f"--zoomout-polish must be 0 (none) or an iteration count, got {args.zoomout_polish}.")
     if not args.no_zoomout and k_final < args.k:
         default = " (its default)" if args.k_final is None else ""
         raise FlagError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {k_final}{default}; "
@@ -56,6 +59,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_samples=d.zoomout_samples if args.zoomout_samples is None else args.zoomout_samples,
                    zoomout_targets=d.zoomout_targets if args.zoomout_targets is None else args.zoomout_targets,
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
+                   zoomout_polish=d.zoomout_polish if args.zoomout_polish is None else args.zoomout_polish,
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian,
                    denoise=args.denoise)

@@ -29,6 +29,9 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zoomout-targets", type=int, default=None,
                    help="the samples of y are matched to every vertex of x up to this many, else to this many "
                         f"samples of x; 0 = every vertex always (default {d.zoomout_targets})")
+    p.add_argument("--zoomout-polish", type=int, default=None,
+                   help="iterations of the final size fitted on every vertex after ZoomOut, each vertex "
+                        f"searching near its match; 0 = none (default {d.zoomout_polish})")
     p.add_argument("--max-verts", type=int, default=d.max_verts,
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")

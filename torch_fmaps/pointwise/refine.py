@@ -9,6 +9,8 @@
   map becomes a sparse soft map from log-domain Sinkhorn scaling on the k nearest candidates
   (:func:`sinkhorn_soft_map`), which discourages many-to-one maps; all vertices, ~4x the time
   of :func:`zoomout` at the same step.
+- :func:`polish` — the last ZoomOut size iterated on every vertex, each vertex searching only the
+  vertices around its current match: what the sampled iterations leave unconverged.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ import torch
 
 from ..errors import MapError
 from ..spectral import SpectralBasis
-from .convert import _check_basis_size, _check_fmap, _embedding_p2p, fmap_to_p2p, p2p_to_fmap
+from .convert import _check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap
+from .nearest import nearest_among
 
 
 class RefinedMap(NamedTuple):
@@ -259,3 +262,57 @@ def zoomout_from_p2p(
     """
     C_xy = p2p_to_fmap(p2p_yx, basis_x, basis_y, k_x=k_init, k_y=k_init)
     return zoomout(C_xy, basis_x, basis_y, k_final=k_final, **zoomout_options)
+
+
+def polish(
+    p2p_yx: torch.Tensor,
+    basis_x: SpectralBasis,
+    basis_y: SpectralBasis,
+    neighbours_x: torch.Tensor,
+    *,
+    k: int,
+    n_iter: int,
+    search_dtype: torch.dtype | None = None,
+) -> RefinedMap:
+    """Spectral ICP at a fixed size on every vertex, with local searches.
+
+    Each iteration fits ``C_xy = Φ_y⁺ Π_yx Φ_x`` (``k × k``) on every vertex of y, then moves each
+    vertex of y to the vertex nearest to it in ``Φ_x C_xyᵀ`` among ``neighbours_x`` of its current
+    match; stops after ``n_iter`` iterations or when the point map no longer changes. After
+    ZoomOut on samples it takes what the sampled fits (least squares on 1000 samples of y) left
+    unconverged at the final size: with the shipped model, 10 iterations (16 candidates) took 27
+    TOSCA_r pairs (the 3 wolf pairs and every 12th test pair) from 2.009 to 1.943 error ×100,
+    lower on 24; 12 held-out synthetic Anny humans 1.051 → 1.055 (lower on 6), the same damaged
+    1.787 → 1.746 (lower on 10 of 12); 30 iterations gave 1.938, 1.057 and 1.748. More ZoomOut
+    iterations on the samples do not do it (10 more: 2.003), a whole-mesh search in place of the
+    local one does about the same (1.937) at ``n_x / m`` times the cost.
+
+    Args:
+        p2p_yx: ``(n_y,)`` point map to start from, e.g. ZoomOut's.
+        basis_x, basis_y: bases with at least ``k`` eigenvectors.
+        neighbours_x: ``(n_x, m)`` int64 candidate vertices of x around each vertex of x (e.g.
+            :func:`~torch_fmaps.pointwise.nearest.spatial_neighbours`, itself included).
+        k: size of the functional maps.
+        n_iter: maximum number of iterations (0 returns the fit of ``p2p_yx``).
+        search_dtype: dtype of the searches (default: the bases').
+
+    Returns:
+        :class:`RefinedMap` with the ``(k, k)`` map fitted to the returned ``(n_y,)`` point map.
+    """
+    _check_basis_size(basis_x, k, "x (polish)")
+    _check_basis_size(basis_y, k, "y (polish)")
+    p2p_yx = check_p2p(p2p_yx, basis_x.n, basis_y.n)
+    if neighbours_x.ndim != 2 or neighbours_x.shape[0] != basis_x.n:
+        raise MapError(f"polish: neighbours_x {tuple(neighbours_x.shape)} must be (n_x, m) with "
+                       f"n_x = {basis_x.n}.")
+    phi_x, pinv_y = basis_x.evecs[:, :k], basis_y.pinv[:k]
+    dtype = search_dtype or phi_x.dtype
+    query = basis_y.evecs[:, :k].to(dtype)
+    C_xy = pinv_y @ phi_x[p2p_yx]
+    for _ in range(n_iter):
+        new = nearest_among(query, (phi_x @ C_xy.T).to(dtype), neighbours_x[p2p_yx])
+        if torch.equal(new, p2p_yx):
+            break
+        p2p_yx = new
+        C_xy = pinv_y @ phi_x[p2p_yx]
+    return RefinedMap(C_xy, p2p_yx)
