@@ -1,8 +1,9 @@
-"""Two meshes in, a vertex-to-vertex map out: descriptors → CommutativeFMapLayer → ZoomOut.
+"""Two meshes in, a vertex-to-vertex map out: descriptors → CommutativeFMapLayer → ZoomOut → polish.
 
 :func:`match` is the axiomatic pipeline of Nogneng & Ovsjanikov (2017) with the refinements the
 literature relies on (orientation-preserving operators, ZoomOut), or the learned one when a
-descriptor model is given. Every stage is timed; with ground truth the geodesic error is computed.
+descriptor model is given; the kept map's final size is then iterated on every vertex with local
+searches (:func:`~torch_fmaps.pointwise.refine.polish`). Every stage is timed; with ground truth the geodesic error is computed.
 """
 
 from __future__ import annotations
