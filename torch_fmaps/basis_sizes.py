@@ -34,7 +34,7 @@ def basis_needs(cfg: Any, candidates: Mapping[str, Any]) -> list[BasisNeed]:
     """The basis sizes ``match`` with ``cfg`` (a :class:`~torch_fmaps.pipeline.MatchConfig`) and
     these candidate descriptors asks for, in pipeline order."""
     needs = [BasisNeed(cfg.k, f"the functional map's k = {cfg.k} eigenpairs", "k={n} or less")]
-    if cfg.zoomout and cfg.k_final > cfg.k:
+    if cfg.refines:
         needs.append(BasisNeed(cfg.k_final, f"ZoomOut's k_final = {cfg.k_final} eigenpairs", "k_final={n} or less"))
     if len(candidates) > 1:
         needs.append(BasisNeed(SAFEGUARD_K, f"the safeguard of descriptor='auto' ({SAFEGUARD_K} eigenfunctions)",

@@ -159,6 +159,11 @@ class MatchConfig:
     denoise: DenoisePolicy = "auto"
     concurrent_stages: bool = True
 
+    @property
+    def refines(self) -> bool:
+        """Whether ZoomOut (and its polish) runs: asked for, and to a larger basis than ``k``."""
+        return self.zoomout and self.k_final > self.k
+
     def __post_init__(self) -> None:
         if not isinstance(self.energy, EnergyConfig) or not isinstance(self.solver, SolverConfig):
             raise ShapeError(f"MatchConfig.energy and .solver must be an EnergyConfig and a SolverConfig "
@@ -172,11 +177,11 @@ class MatchConfig:
                              f"got {self.safeguard_margin!r}.")
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
-        for name in ("zoomout_samples", "zoomout_targets", "zoomout_polish"):
+        for name, zero in (("zoomout_samples", "every vertex"), ("zoomout_targets", "every vertex"),
+                           ("zoomout_polish", "none")):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ShapeError(f"{name} must be a non-negative integer (0 = "
-                                 f"{'none' if name == 'zoomout_polish' else 'every vertex'}), got {value!r}.")
+                raise ShapeError(f"{name} must be a non-negative integer (0 = {zero}), got {value!r}.")
         if not isinstance(self.polish_neighbours, int) or self.polish_neighbours < 1:
             raise ShapeError(f"polish_neighbours must be a positive integer, got {self.polish_neighbours!r}.")
         if self.solver.dtype is not None:

@@ -25,7 +25,7 @@ import torch
 
 from .errors import MeshError, TorchFmapsError
 from .mesh import TriangleMesh
-from .pointwise.nearest import nearest_among
+from .pointwise.nearest import nearest_among, spatial_neighbours
 from .prepare import prepare_mesh
 
 if TYPE_CHECKING:
@@ -221,12 +221,6 @@ def _proxy_vertex(n: int, proxy: Proxy | None) -> torch.Tensor:
     return torch.arange(n) if proxy is None else proxy.projection.nearest_corner(proxy.mesh.faces)
 
 
-def _candidates(centres: torch.Tensor, tree: cKDTree, m: int) -> torch.Tensor:
-    """``(c, m)`` int64 the ``m`` tree points nearest to each row of ``centres (c, 3)``."""
-    _, idx = tree.query(centres.numpy(), k=m)
-    return torch.from_numpy(np.asarray(idx, dtype=np.int64).reshape(centres.shape[0], m))
-
-
 def lift_nearest(p2p_proxy_yx: torch.Tensor, verts_x: torch.Tensor, proxy_x: Proxy | None,
                  proxy_y: Proxy | None, n_y: int) -> torch.Tensor:
     """``(n_y,)`` a proxy map lifted by nearest vertices only (no spectral step).
@@ -238,7 +232,7 @@ def lift_nearest(p2p_proxy_yx: torch.Tensor, verts_x: torch.Tensor, proxy_x: Pro
     if proxy_x is None:
         return matched
     used, inverse = torch.unique(matched, return_inverse=True)
-    nearest = _candidates(proxy_x.mesh.verts[used], _kd_tree(verts_x.numpy()), 1)[:, 0]
+    nearest = spatial_neighbours(verts_x, 1, queries=proxy_x.mesh.verts[used])[:, 0]
     return nearest[inverse]
 
 
@@ -279,6 +273,5 @@ def lift_map(
     matched = p2p_proxy_yx[_proxy_vertex(n_y, proxy_y)]  # (n_y,) proxy vertex of x
     centres_x = verts_x if proxy_x is None else proxy_x.mesh.verts
     used, inverse = torch.unique(matched, return_inverse=True)
-    m = min(n_candidates, verts_x.shape[0])
-    cand_used = _candidates(centres_x[used], _kd_tree(verts_x.numpy()), m)  # (u, m)
+    cand_used = spatial_neighbours(verts_x, n_candidates, queries=centres_x[used])  # (u, m)
     return nearest_among(emb_y, emb_x, cand_used[inverse])

@@ -231,7 +231,7 @@ def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]
     ``cfg.zoomout_targets`` farthest-point samples of x when it has more.
     """
     mesh_x, mesh_y = meshes
-    if not (cfg.zoomout and cfg.k_final > cfg.k and cfg.zoomout_samples):
+    if not (cfg.refines and cfg.zoomout_samples):
         return None
     sample_y = mesh_y.n_verts > cfg.zoomout_samples
     sample_x = cfg.zoomout_targets != 0 and mesh_x.n_verts > cfg.zoomout_targets
@@ -256,7 +256,7 @@ def _deferred_refines(candidates: dict[str, DescriptorFn | DescriptorModel], sid
 def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasis, SpectralBasis],
              subsample: tuple | None, timer: _Timer) -> _CandidateMap:
     """``initial`` with its ZoomOut refinement on ``subsample`` (itself when ``cfg`` asks for none)."""
-    if not (cfg.zoomout and cfg.k_final > cfg.k):
+    if not cfg.refines:
         initial = initial.with_initial_p2p(bases, timer)
         return initial._replace(C_xy=initial.C_xy_init, p2p_yx=initial.p2p_yx_init)
     t = time.perf_counter()
@@ -269,7 +269,7 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
 def _polished(kept: _CandidateMap, cfg: MatchConfig, mesh_x: TriangleMesh,
               bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
     """The kept map after ``cfg.zoomout_polish`` polish iterations (itself when there are none)."""
-    if not (cfg.zoomout_polish and cfg.zoomout and cfg.k_final > cfg.k):
+    if not (cfg.refines and cfg.zoomout_polish):
         return kept
     t = time.perf_counter()
     polished = polish(kept.p2p_yx, bases[0], bases[1], spatial_neighbours(mesh_x.verts, cfg.polish_neighbours),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
+import numpy as np
 import torch
 
 from ..errors import MapError
@@ -111,12 +112,14 @@ def nearest_among(query: torch.Tensor, ref: torch.Tensor, candidates: torch.Tens
     return out
 
 
-def spatial_neighbours(points: torch.Tensor, m: int) -> torch.Tensor:
-    """``(n, m)`` int64 the ``m`` rows of ``points (n, 3)`` nearest to each row (itself first), by
-    a KD-tree (``O(n log n)``; scipy.spatial is imported here)."""
+def spatial_neighbours(points: torch.Tensor, m: int, *, queries: torch.Tensor | None = None) -> torch.Tensor:
+    """``(q, m)`` int64 the ``m`` rows of ``points (n, 3)`` nearest in 3D to each row of ``queries
+    (q, 3)`` (default: ``points`` itself, each row first among its own), nearest first, by a
+    KD-tree (``O(n log n)``; scipy.spatial is imported here). ``m`` is capped at ``n``."""
     from scipy.spatial import cKDTree
 
     m = min(m, points.shape[0])
     pts = points.detach().cpu().numpy()
-    _, idx = cKDTree(pts).query(pts, k=m)
-    return torch.from_numpy(idx.astype("int64").reshape(points.shape[0], m)).to(points.device)
+    queries = points if queries is None else queries
+    _, idx = cKDTree(pts).query(queries.detach().cpu().numpy(), k=m)
+    return torch.from_numpy(np.asarray(idx, dtype=np.int64).reshape(queries.shape[0], m)).to(points.device)
