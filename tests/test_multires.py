@@ -71,6 +71,20 @@ def test_lifting_a_mesh_to_itself_is_near_identity(mesh_and_proxy):
     assert float(((mesh.verts[near] - mesh.verts).norm(dim=1) / mesh.area ** 0.5).mean()) < 0.03
 
 
+def test_lifted_basis_is_near_orthonormal_on_the_original_vertices(mesh_and_proxy):
+    """The proxy's eigenvectors, interpolated to the 2562 original vertices, are orthonormal in
+    their lumped mass up to the interpolation error (3.7 times fewer vertices here); without a proxy the basis is returned."""
+    mesh, proxy = mesh_and_proxy
+    basis = tf.SpectralBasis.from_mesh(proxy.mesh, 30)
+    assert multires.lifted_basis(basis, None, proxy.mesh) is basis
+    lifted = multires.lifted_basis(basis, proxy, mesh)
+    assert lifted.evecs.shape == (mesh.n_verts, 30) and torch.equal(lifted.evals, basis.evals)
+    assert float(lifted.mass.sum()) == pytest.approx(mesh.area, rel=1e-12)
+    error = (lifted.evecs.T @ (lifted.mass[:, None] * lifted.evecs) - torch.eye(30, dtype=torch.float64)).abs()
+    # linear interpolation loses a little of each eigenvector's energy, more at high frequency
+    assert float(error[:10, :10].max()) < 0.05 and float(error.max()) < 0.15
+
+
 def test_lifted_map_follows_vertex_permutations(mesh_and_proxy):
     """Reordering the original vertices of y reorders the lifted map; reordering x relabels it."""
     mesh, proxy = mesh_and_proxy
@@ -88,8 +102,8 @@ def test_lifted_map_follows_vertex_permutations(mesh_and_proxy):
 
 
 def test_multires_match_agrees_with_direct_match():
-    """A rotated, permuted copy: the direct path is exact; simplified to 900 vertices and lifted,
-    the map keeps one entry per original vertex and stays within a fraction of an edge."""
+    """A rotated, permuted copy: the direct path is exact; simplified to 900 vertices, lifted and
+    polished, the map keeps one entry per original vertex and is exact as well."""
     mesh_x = bumpy_sphere(4)
     perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
     mesh_y = tf.TriangleMesh(mesh_x.verts @ random_rotation(1).T, mesh_x.faces).permuted(perm)
@@ -101,6 +115,9 @@ def test_multires_match_agrees_with_direct_match():
     err = (mesh_x.verts[lifted.p2p_yx] - mesh_x.verts[perm]).norm(dim=1) / mesh_x.area ** 0.5
     edge = (mesh_x.verts[mesh_x.faces[:, 0]] - mesh_x.verts[mesh_x.faces[:, 1]]).norm(dim=1).mean() / mesh_x.area ** 0.5
     assert float(err.mean()) < 0.5 * float(edge)
+    # the polish runs on the original vertices after the lift (a polish of the proxies' map, lifted,
+    # left 1 vertex in 2562 off): the exact map again
+    assert torch.equal(lifted.p2p_yx, perm)
 
 
 @pytest.mark.parametrize("budget", [-1, 50, 2.5, True])

@@ -21,6 +21,14 @@ def test_laplacian_symmetric_psd_annihilates_constants(bumpy):
     assert abs(mass.sum() - bumpy.area) < 1e-10 * bumpy.area
 
 
+def test_vertex_areas_are_the_lumped_mass(bumpy):
+    """TriangleMesh.vertex_areas is the Laplacian's barycentric lumped mass, and follows a permutation."""
+    _, mass = cotangent_laplacian(bumpy.verts.numpy(), bumpy.faces.numpy())
+    np.testing.assert_allclose(bumpy.vertex_areas().numpy(), mass, rtol=1e-12)
+    perm = torch.randperm(bumpy.n_verts, generator=torch.Generator().manual_seed(2))
+    assert torch.allclose(bumpy.permuted(perm).vertex_areas(), bumpy.vertex_areas()[perm])
+
+
 def test_cotan_weights_closed_form_on_right_triangle():
     # right isosceles triangle: angles 90, 45, 45 -> cot = 0, 1, 1
     verts = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])

@@ -81,7 +81,8 @@ class MatchConfig:
             map after ZoomOut (0 = none): the final size fitted on every vertex, each vertex of
             y searching the ``polish_neighbours`` vertices of x nearest in 3D to its match.
             10: TOSCA_r 2.009 → 1.943 on 27 pairs (lower on 24), held-out synthetic humans 1.051
-            → 1.055 clean and 1.787 → 1.746 damaged (12 pairs each), 0.24 s on a 5k pair.
+            → 1.055 clean and 1.787 → 1.746 damaged (12 pairs each), 0.24 s on a 5k pair. With
+            a proxy (``max_verts``) it runs after the lift, on the original vertices.
         polish_neighbours: candidates per vertex in the polish.
         zoomout_dtype: dtype of ZoomOut's nearest-neighbour searches (its fits stay float64).
             ``"float32"``: ZoomOut 0.77 → 0.55 s on TOSCA_r cat0 → cat1 (one thread, the same

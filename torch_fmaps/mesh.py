@@ -289,6 +289,14 @@ class TriangleMesh:
         """``(m,)`` triangle areas."""
         return 0.5 * self._cross_and_norm()[1]
 
+    def vertex_areas(self) -> torch.Tensor:
+        """``(n,)`` lumped (barycentric) vertex areas: a third of each adjacent triangle's area."""
+        areas = torch.zeros(self.n_verts, dtype=self.verts.dtype)
+        third = self.face_areas().detach() / 3
+        for c in range(3):
+            areas.index_add_(0, self.faces[:, c], third)
+        return areas
+
     def face_normals(self) -> torch.Tensor:
         """``(m, 3)`` unit face normals (orientation from the face winding)."""
         cross, norm = self._cross_and_norm()

@@ -12,6 +12,9 @@ original vertices of both shapes, and each original vertex of y is matched to th
 of x with the nearest spectral embedding (``Φ_x C_xyᵀ`` against ``Φ_y``, the last ZoomOut step at
 full resolution), searched only among the ``n_candidates`` original vertices of x nearest in 3D to
 the proxy match (a KD-tree), so the cost is ``n_y · n_candidates · k`` instead of ``n_x n_y k``.
+:func:`torch_fmaps.match` then polishes the lifted map on the original vertices
+(:func:`lifted_basis`: the interpolated eigenvectors with the original lumped mass;
+:func:`torch_fmaps.pointwise.refine.polish`), each iteration again local and sub-quadratic.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from .errors import MeshError, TorchFmapsError
 from .mesh import TriangleMesh
 from .pointwise.nearest import nearest_among, spatial_neighbours
 from .prepare import prepare_mesh
+from .spectral import SpectralBasis
 
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
@@ -219,6 +223,16 @@ def _lifted(evecs: torch.Tensor, proxy: Proxy | None) -> torch.Tensor:
 def _proxy_vertex(n: int, proxy: Proxy | None) -> torch.Tensor:
     """``(n,)`` the proxy vertex standing for each original vertex (itself without a proxy)."""
     return torch.arange(n) if proxy is None else proxy.projection.nearest_corner(proxy.mesh.faces)
+
+
+def lifted_basis(basis: SpectralBasis, proxy: Proxy | None, mesh: TriangleMesh) -> SpectralBasis:
+    """The proxy's basis on the original vertices of ``mesh``: its eigenvectors interpolated
+    ``(n, k)``, its eigenvalues, and ``mesh``'s own lumped mass ``(n,)`` (``basis`` itself without a
+    proxy). Orthonormal in that mass up to the interpolation error, enough for least-squares fits
+    of functional maps on the original vertices."""
+    if proxy is None:
+        return basis
+    return SpectralBasis(evecs=proxy.lift(basis.evecs), evals=basis.evals, mass=mesh.vertex_areas().to(basis.evecs.dtype))
 
 
 def lift_nearest(p2p_proxy_yx: torch.Tensor, verts_x: torch.Tensor, proxy_x: Proxy | None,

@@ -25,7 +25,7 @@ from .adapt import adapt
 from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes
-from .multires import check_budget, lift_map, lift_nearest, make_proxy
+from .multires import check_budget, lift_map, lift_nearest, lifted_basis, make_proxy
 from .pointwise import farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
@@ -268,7 +268,9 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
 
 def _polished(kept: _CandidateMap, cfg: MatchConfig, mesh_x: TriangleMesh,
               bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
-    """The kept map after ``cfg.zoomout_polish`` polish iterations (itself when there are none)."""
+    """The kept map after ``cfg.zoomout_polish`` polish iterations (itself when there are none);
+    ``mesh_x`` and ``bases`` are those of the vertices the map is on (the original ones, with the
+    proxies' bases interpolated, after a lift)."""
     if not (cfg.refines and cfg.zoomout_polish):
         return kept
     t = time.perf_counter()
@@ -392,13 +394,19 @@ def match(
     picked = names[pick_best([scores[n] for n in names], cfg.safeguard_margin)] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
-    kept = _polished(maps[picked], cfg, mesh_x, bases, timer)
     lifted = proxy_x is not None or proxy_y is not None
+    # with a proxy the polish runs after the lift, on the original vertices (the proxies' bases
+    # interpolated to them): finer than polishing the proxies' map and lifting it, at the same cost
+    kept = maps[picked] if lifted else _polished(maps[picked], cfg, mesh_x, bases, timer)
     p2p = kept.p2p_yx
     t = time.perf_counter()
     if lifted:
         p2p = lift_map(kept.C_xy, basis_x.evecs, basis_y.evecs, p2p, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
-        t = timer.lap("lift", t)
+        timer.lap("lift", t)
+        full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y))
+        kept = _polished(kept._replace(p2p_yx=p2p), cfg, full_x, full_bases, timer)
+        p2p = kept.p2p_yx
+        t = time.perf_counter()
 
     def initial_point_map() -> torch.Tensor:
         """The kept candidate's map before ZoomOut, on the input vertices."""

@@ -100,10 +100,7 @@ class MapScorer:
         self._verts_x = (mesh_x.verts - mesh_x.verts.mean(0)) * scale
         # area-weighted and not unit length, as the scores were measured (their length enters the smoothing)
         self._normals_x = torch.from_numpy(vertex_normals(mesh_x.verts.numpy(), mesh_x.faces.numpy(), unit=False))
-        self._area_x = torch.zeros(mesh_x.n_verts, dtype=torch.float64)
-        fa_x = mesh_x.face_areas()
-        for c in range(3):
-            self._area_x.index_add_(0, mesh_x.faces[:, c], fa_x / 3)
+        self._area_x = mesh_x.vertex_areas().double()
         self._faces_y = mesh_y.faces
         self._face_area_y = mesh_y.face_areas()
 
