@@ -1,0 +1,106 @@
+"""Held-out synthetic humans across resolutions: a 20k-50k body against a 5k one, and the 5k pair.
+
+    python benchmarks/human_resolution.py                      # 12 pairs, the default descriptor
+    python benchmarks/human_resolution.py --pairs 4 --high 45000,50000 --json runs/hr.json
+
+TOSCA_fullres (``benchmarks/resolution.py``) has three pairs a class, and its cross-resolution
+ground truth goes through the TOSCA_r remeshing. Here both resolutions come from one Anny body, so
+the ground truth is exact at either (``synthetic.human.human_ground_truth``, through the shared
+Anny topology). For each held-out seed (``learned.SYNTHETIC_HUMAN_SEED`` on, never trained or
+validated on) the ``human`` family makes the pair twice, at 4500-5500 vertices a shape ("r") and at
+``--high`` vertices ("full"): the same body and the same two poses, remeshed on their own (the
+vertex count is drawn from the shape's random stream before the pose, and the pose does not depend
+on it). Groups, x then y: ``r-r``, ``full-r`` and ``r-full`` (``full-full`` on request). Above
+``MatchConfig.max_verts`` a side goes through the multi-resolution path. The error is the strict
+geodesic error ×100 on 1000 fixed vertices of y, as in ``benchmarks/learned.py``; the table gives
+each group against r-r on the same seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import peak_rss_mb, print_table  # noqa: E402
+from learned import SYNTHETIC_HUMAN_SEED, SYNTHETIC_POINTS  # noqa: E402
+
+GROUPS = ("r-r", "full-r", "r-full", "full-full")
+LOW = (4500, 5500)
+
+
+def _mesh(shape, name: str):
+    from torch_fmaps.mesh import TriangleMesh
+
+    return TriangleMesh(torch.from_numpy(shape.verts), torch.from_numpy(shape.faces), name=name)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--pairs", type=int, default=12, help="held-out seeds (default 12)")
+    p.add_argument("--high", default="20000,50000", help="lo,hi vertex counts of the full-resolution shapes")
+    p.add_argument("--groups", default="r-r,full-r,r-full", help=f"comma-separated, of {','.join(GROUPS)}")
+    p.add_argument("--descriptor", default="auto", help="match()'s descriptor (default auto)")
+    p.add_argument("--json", default=None, help="also write the per-match records here (after each match)")
+    args = p.parse_args()
+    groups = args.groups.split(",")
+    if not set(groups) <= set(GROUPS) or "r-r" not in groups:
+        p.error(f"--groups must include r-r and come from {', '.join(GROUPS)}")
+    high = tuple(int(v) for v in args.high.split(","))
+
+    from tqdm.auto import tqdm
+    from torch_fmaps.pipeline import match
+    from torch_fmaps.synthetic import PairConfig
+    from torch_fmaps.synthetic.human import human_ground_truth, make_human_shapes
+    from train.unsupervised import validation_points
+
+    configs = {res: replace(PairConfig(), kinds=("human",), human_n_verts=n) for res, n in (("r", LOW), ("full", high))}
+    records = []
+    bar = tqdm(total=args.pairs * len(groups), desc="matches", unit="match")
+    for seed in range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + args.pairs):
+        shapes = {res: make_human_shapes(seed, 2, cfg)[1] for res, cfg in configs.items()}
+        for group in groups:
+            res_x, res_y = group.split("-")
+            x, y = shapes[res_x][0], shapes[res_y][1]
+            p2p_yx = human_ground_truth(x, y)[0]
+            gt_y = validation_points(len(y.verts), SYNTHETIC_POINTS, seed)
+            t = time.perf_counter()
+            result = match(_mesh(x, f"human{seed}_x_{res_x}"), _mesh(y, f"human{seed}_y_{res_y}"),
+                           descriptor=args.descriptor, gt=(torch.from_numpy(p2p_yx)[gt_y], gt_y))
+            records.append(dict(seed=seed, group=group, n_x=len(x.verts), n_y=len(y.verts),
+                                error_x100=100 * float(result.errors.strict.double().mean()),
+                                seconds=time.perf_counter() - t - result.timings.get("evaluate", 0.0),
+                                picked=result.picked))
+            bar.update()
+            if args.json:
+                Path(args.json).write_text(json.dumps(records, indent=1))
+    bar.close()
+
+    by = {(r["seed"], r["group"]): r for r in records}
+    seeds = sorted({r["seed"] for r in records})
+    base = np.mean([by[(s, "r-r")]["error_x100"] for s in seeds])
+    rows = []
+    for group in groups:
+        rs = [by[(s, group)] for s in seeds]
+        err = np.mean([r["error_x100"] for r in rs])
+        lower = sum(r["error_x100"] < by[(r["seed"], "r-r")]["error_x100"] for r in rs)
+        rows.append([group, len(rs), f"{min(r['n_x'] for r in rs)}-{max(r['n_x'] for r in rs)}",
+                     f"{min(r['n_y'] for r in rs)}-{max(r['n_y'] for r in rs)}", err, err / base,
+                     f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
+    print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
+          f"{args.descriptor}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
+    print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
+    print(f"peak RSS {peak_rss_mb():.0f} MB")
+
+
+if __name__ == "__main__":
+    main()
