@@ -50,6 +50,7 @@ def main() -> None:
     p.add_argument("--high", default="20000,50000", help="lo,hi vertex counts of the full-resolution shapes")
     p.add_argument("--groups", default="r-r,full-r,r-full", help=f"comma-separated, of {','.join(GROUPS)}")
     p.add_argument("--descriptor", default="auto", help="match()'s descriptor (default auto)")
+    p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
     p.add_argument("--json", default=None, help="also write the per-match records here (after each match)")
     args = p.parse_args()
     groups = args.groups.split(",")
@@ -58,11 +59,12 @@ def main() -> None:
     high = tuple(int(v) for v in args.high.split(","))
 
     from tqdm.auto import tqdm
-    from torch_fmaps.pipeline import match
+    from torch_fmaps.pipeline import MatchConfig, match
     from torch_fmaps.synthetic import PairConfig
     from torch_fmaps.synthetic.human import human_ground_truth, make_human_shapes
     from train.unsupervised import validation_points
 
+    config = MatchConfig() if args.max_verts is None else MatchConfig(max_verts=args.max_verts)
     configs = {res: replace(PairConfig(), kinds=("human",), human_n_verts=n) for res, n in (("r", LOW), ("full", high))}
     records = []
     bar = tqdm(total=args.pairs * len(groups), desc="matches", unit="match")
@@ -75,7 +77,7 @@ def main() -> None:
             gt_y = validation_points(len(y.verts), SYNTHETIC_POINTS, seed)
             t = time.perf_counter()
             result = match(_mesh(x, f"human{seed}_x_{res_x}"), _mesh(y, f"human{seed}_y_{res_y}"),
-                           descriptor=args.descriptor, gt=(torch.from_numpy(p2p_yx)[gt_y], gt_y))
+                           config=config, descriptor=args.descriptor, gt=(torch.from_numpy(p2p_yx)[gt_y], gt_y))
             records.append(dict(seed=seed, group=group, n_x=len(x.verts), n_y=len(y.verts),
                                 error_x100=100 * float(result.errors.strict.double().mean()),
                                 seconds=time.perf_counter() - t - result.timings.get("evaluate", 0.0),
@@ -97,7 +99,7 @@ def main() -> None:
                      f"{min(r['n_y'] for r in rs)}-{max(r['n_y'] for r in rs)}", err, err / base,
                      f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
     print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
-          f"{args.descriptor}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
+          f"{args.descriptor}, max_verts {config.max_verts}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
     print(f"peak RSS {peak_rss_mb():.0f} MB")
 
