@@ -50,6 +50,9 @@ def main() -> None:
     p.add_argument("--high", default="20000,50000", help="lo,hi vertex counts of the full-resolution shapes")
     p.add_argument("--groups", default="r-r,full-r,r-full", help=f"comma-separated, of {','.join(GROUPS)}")
     p.add_argument("--descriptor", default="auto", help="match()'s descriptor (default auto)")
+    p.add_argument("--damage", default="",
+                   help="comma-separated synthetic.damage kinds applied in turn to each full-resolution shape "
+                        "(as mixed-source scans come: e.g. component,fins,scan_holes)")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
     p.add_argument("--json", default=None, help="also write the per-match records here (after each match)")
     args = p.parse_args()
@@ -57,14 +60,26 @@ def main() -> None:
     if not set(groups) <= set(GROUPS) or "r-r" not in groups:
         p.error(f"--groups must include r-r and come from {', '.join(GROUPS)}")
     high = tuple(int(v) for v in args.high.split(","))
+    kinds = [k for k in args.damage.split(",") if k]
 
     from tqdm.auto import tqdm
     from torch_fmaps.pipeline import MatchConfig, match
     from torch_fmaps.synthetic import PairConfig
+    from torch_fmaps.synthetic.damage import DAMAGE_KINDS, damage
     from torch_fmaps.synthetic.human import human_ground_truth, make_human_shapes
     from train.unsupervised import validation_points
 
     config = MatchConfig() if args.max_verts is None else MatchConfig(max_verts=args.max_verts)
+    if not set(kinds) <= set(DAMAGE_KINDS):
+        p.error(f"--damage kinds come from {', '.join(DAMAGE_KINDS)}")
+
+    def mesh(shape, res: str, name: str, damage_seed: int):
+        """The shape as a mesh; a full-resolution one damaged (vertex indices kept, so is the ground truth)."""
+        out = _mesh(shape, name)
+        for i, kind in enumerate(kinds if res == "full" else []):
+            out = damage(out, kind, seed=damage_seed + i)
+        return out
+
     configs = {res: replace(PairConfig(), kinds=("human",), human_n_verts=n) for res, n in (("r", LOW), ("full", high))}
     records = []
     bar = tqdm(total=args.pairs * len(groups), desc="matches", unit="match")
@@ -75,9 +90,11 @@ def main() -> None:
             x, y = shapes[res_x][0], shapes[res_y][1]
             p2p_yx = human_ground_truth(x, y)[0]
             gt_y = validation_points(len(y.verts), SYNTHETIC_POINTS, seed)
+            mesh_x = mesh(x, res_x, f"human{seed}_x_{res_x}", 100 * seed)
+            mesh_y = mesh(y, res_y, f"human{seed}_y_{res_y}", 100 * seed + 50)
             t = time.perf_counter()
-            result = match(_mesh(x, f"human{seed}_x_{res_x}"), _mesh(y, f"human{seed}_y_{res_y}"),
-                           config=config, descriptor=args.descriptor, gt=(torch.from_numpy(p2p_yx)[gt_y], gt_y))
+            result = match(mesh_x, mesh_y, config=config, descriptor=args.descriptor,
+                           gt=(torch.from_numpy(p2p_yx)[gt_y], gt_y))
             records.append(dict(seed=seed, group=group, n_x=len(x.verts), n_y=len(y.verts),
                                 error_x100=100 * float(result.errors.strict.double().mean()),
                                 seconds=time.perf_counter() - t - result.timings.get("evaluate", 0.0),
@@ -99,7 +116,7 @@ def main() -> None:
                      f"{min(r['n_y'] for r in rs)}-{max(r['n_y'] for r in rs)}", err, err / base,
                      f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
     print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
-          f"{args.descriptor}, max_verts {config.max_verts}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
+          f"{args.descriptor}, max_verts {config.max_verts}, full resolution damaged: {', '.join(kinds) or 'no'}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
     print(f"peak RSS {peak_rss_mb():.0f} MB")
 
