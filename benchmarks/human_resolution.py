@@ -54,6 +54,7 @@ def main() -> None:
                    help="comma-separated synthetic.damage kinds applied in turn to each full-resolution shape "
                         "(as mixed-source scans come: e.g. component,fins,scan_holes)")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
+    p.add_argument("--zoomout-polish", type=int, default=None, help="MatchConfig.zoomout_polish (default: the library's)")
     p.add_argument("--json", default=None, help="also write the per-match records here (after each match)")
     args = p.parse_args()
     groups = args.groups.split(",")
@@ -69,7 +70,8 @@ def main() -> None:
     from torch_fmaps.synthetic.human import human_ground_truth, make_human_shapes
     from train.unsupervised import validation_points
 
-    config = MatchConfig() if args.max_verts is None else MatchConfig(max_verts=args.max_verts)
+    config = MatchConfig(**{name: value for name, value in (("max_verts", args.max_verts),
+                                                            ("zoomout_polish", args.zoomout_polish)) if value is not None})
     if not set(kinds) <= set(DAMAGE_KINDS):
         p.error(f"--damage kinds come from {', '.join(DAMAGE_KINDS)}")
 
@@ -116,7 +118,7 @@ def main() -> None:
                      f"{min(r['n_y'] for r in rs)}-{max(r['n_y'] for r in rs)}", err, err / base,
                      f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
     print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
-          f"{args.descriptor}, max_verts {config.max_verts}, full resolution damaged: {', '.join(kinds) or 'no'}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
+          f"{args.descriptor}, max_verts {config.max_verts}, polish {config.zoomout_polish}, full resolution damaged: {', '.join(kinds) or 'no'}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
     print(f"peak RSS {peak_rss_mb():.0f} MB")
 
