@@ -61,8 +61,9 @@ def test_lifting_a_mesh_to_itself_is_near_identity(mesh_and_proxy):
     """Identity on the proxy (C = I, its own basis) lifts to (almost) the identity of the mesh."""
     mesh, proxy = mesh_and_proxy
     basis = tf.SpectralBasis.from_mesh(proxy.mesh, 40)
-    p2p = multires.lift_map(torch.eye(40, dtype=torch.float64), basis.evecs, basis.evecs,
-                            torch.arange(proxy.mesh.n_verts), mesh.verts, proxy, proxy, mesh.n_verts)
+    lifted = multires.lifted_basis(basis, proxy, mesh)
+    p2p = multires.lift_map(torch.eye(40, dtype=torch.float64), lifted, lifted,
+                            torch.arange(proxy.mesh.n_verts), mesh.verts, proxy, proxy)
     assert p2p.shape == (mesh.n_verts,) and p2p.dtype == torch.int64
     err = (mesh.verts[p2p] - mesh.verts).norm(dim=1) / mesh.area ** 0.5
     assert float((p2p == torch.arange(mesh.n_verts)).float().mean()) > 0.9
@@ -91,13 +92,15 @@ def test_lifted_map_follows_vertex_permutations(mesh_and_proxy):
     basis = tf.SpectralBasis.from_mesh(proxy.mesh, 30)
     C = torch.eye(30, dtype=torch.float64)
     ident = torch.arange(proxy.mesh.n_verts)
-    base = multires.lift_map(C, basis.evecs, basis.evecs, ident, mesh.verts, proxy, proxy, mesh.n_verts)
+    lifted = multires.lifted_basis(basis, proxy, mesh)
+    base = multires.lift_map(C, lifted, lifted, ident, mesh.verts, proxy, proxy)
     perm = torch.randperm(mesh.n_verts, generator=torch.Generator().manual_seed(3))
     permuted = mesh.permuted(perm)  # vertex i of permuted is vertex perm[i] of mesh
     proxy_p = multires.Proxy(proxy.mesh, multires.project_to_surface(permuted.verts, proxy.mesh))
-    as_y = multires.lift_map(C, basis.evecs, basis.evecs, ident, mesh.verts, proxy, proxy_p, mesh.n_verts)
+    lifted_p = multires.lifted_basis(basis, proxy_p, permuted)
+    as_y = multires.lift_map(C, lifted, lifted_p, ident, mesh.verts, proxy, proxy_p)
     assert torch.equal(as_y, base[perm])
-    as_x = multires.lift_map(C, basis.evecs, basis.evecs, ident, permuted.verts, proxy_p, proxy, mesh.n_verts)
+    as_x = multires.lift_map(C, lifted_p, lifted, ident, permuted.verts, proxy_p, proxy)
     assert torch.equal(perm[as_x], base)
 
 

@@ -8,13 +8,12 @@ the proxy's face centroids and an exact point–triangle projection on a few can
 (``O(n log n)``, never ``n × n``).
 
 Lifting (:func:`lift_map`): the proxy eigenvectors are interpolated barycentrically to the
-original vertices of both shapes, and each original vertex of y is matched to the original vertex
+original vertices of both shapes (:func:`lifted_basis`, with the original lumped mass), and each original vertex of y is matched to the original vertex
 of x with the nearest spectral embedding (``Φ_x C_xyᵀ`` against ``Φ_y``, the last ZoomOut step at
 full resolution), searched only among the ``n_candidates`` original vertices of x nearest in 3D to
 the proxy match (a KD-tree), so the cost is ``n_y · n_candidates · k`` instead of ``n_x n_y k``.
-:func:`torch_fmaps.match` then polishes the lifted map on the original vertices
-(:func:`lifted_basis`: the interpolated eigenvectors with the original lumped mass;
-:func:`torch_fmaps.pointwise.refine.polish`), each iteration again local and sub-quadratic.
+:func:`torch_fmaps.match` then polishes the lifted map on the original vertices with the same
+interpolated bases (:func:`torch_fmaps.pointwise.refine.polish`), each iteration again local.
 """
 
 from __future__ import annotations
@@ -216,10 +215,6 @@ def make_proxy(mesh: TriangleMesh, max_verts: int) -> Proxy | None:
 
 
 # --------------------------------------------------------------------- lifting
-def _lifted(evecs: torch.Tensor, proxy: Proxy | None) -> torch.Tensor:
-    return evecs if proxy is None else proxy.lift(evecs)
-
-
 def _proxy_vertex(n: int, proxy: Proxy | None) -> torch.Tensor:
     """``(n,)`` the proxy vertex standing for each original vertex (itself without a proxy)."""
     return torch.arange(n) if proxy is None else proxy.projection.nearest_corner(proxy.mesh.faces)
@@ -252,13 +247,12 @@ def lift_nearest(p2p_proxy_yx: torch.Tensor, verts_x: torch.Tensor, proxy_x: Pro
 
 def lift_map(
     C_xy: torch.Tensor,
-    evecs_x: torch.Tensor,
-    evecs_y: torch.Tensor,
+    basis_x: SpectralBasis,
+    basis_y: SpectralBasis,
     p2p_proxy_yx: torch.Tensor,
     verts_x: torch.Tensor,
     proxy_x: Proxy | None,
     proxy_y: Proxy | None,
-    n_y: int,
     *,
     n_candidates: int = 32,
 ) -> torch.Tensor:
@@ -270,21 +264,20 @@ def lift_map(
 
     Args:
         C_xy: ``(k_y, k_x)`` functional map between the proxies.
-        evecs_x, evecs_y: ``(n_px, ≥k_x)``, ``(n_py, ≥k_y)`` proxy eigenvectors (the original
-            meshes' own when a side has no proxy).
+        basis_x, basis_y: the proxies' bases on the original vertices (:func:`lifted_basis`; a
+            side without a proxy: its own), ``(n_x, ≥k_x)`` and ``(n_y, ≥k_y)`` eigenvectors.
         p2p_proxy_yx: ``(n_py,)`` the point map of ``C_xy`` between the proxies.
         verts_x: ``(n_x, 3)`` original vertices of x.
         proxy_x, proxy_y: the proxies, or ``None`` for a side matched at its own resolution.
-        n_y: number of original vertices of y.
         n_candidates: vertices of x scored per vertex of y.
 
     Returns:
         ``(n_y,)`` int64 ``p2p_yx`` on the original vertices.
     """
     k_y, k_x = C_xy.shape
-    emb_x = _lifted(evecs_x[:, :k_x] @ C_xy.T.to(evecs_x.dtype), proxy_x)  # (n_x, k_y); linear, so lift after
-    emb_y = _lifted(evecs_y[:, :k_y], proxy_y)  # (n_y, k_y)
-    matched = p2p_proxy_yx[_proxy_vertex(n_y, proxy_y)]  # (n_y,) proxy vertex of x
+    emb_x = basis_x.evecs[:, :k_x] @ C_xy.T.to(basis_x.evecs.dtype)  # (n_x, k_y)
+    emb_y = basis_y.evecs[:, :k_y]  # (n_y, k_y)
+    matched = p2p_proxy_yx[_proxy_vertex(basis_y.n, proxy_y)]  # (n_y,) proxy vertex of x
     centres_x = verts_x if proxy_x is None else proxy_x.mesh.verts
     used, inverse = torch.unique(matched, return_inverse=True)
     cand_used = spatial_neighbours(verts_x, n_candidates, queries=centres_x[used])  # (u, m)

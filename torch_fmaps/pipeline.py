@@ -401,9 +401,10 @@ def match(
     p2p = kept.p2p_yx
     t = time.perf_counter()
     if lifted:
-        p2p = lift_map(kept.C_xy, basis_x.evecs, basis_y.evecs, p2p, full_x.verts, proxy_x, proxy_y, full_y.n_verts)
-        timer.lap("lift", t)
+        # the proxies' bases interpolated once, for the lift and the polish
         full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y))
+        p2p = lift_map(kept.C_xy, *full_bases, p2p, full_x.verts, proxy_x, proxy_y)
+        timer.lap("lift", t)
         kept = _polished(kept._replace(p2p_yx=p2p), cfg, full_x, full_bases, timer)
         p2p = kept.p2p_yx
         t = time.perf_counter()
