@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+import trimesh
 
 import torch_fmaps as tf
 from torch_fmaps import multires
@@ -102,6 +103,20 @@ def test_lifted_map_follows_vertex_permutations(mesh_and_proxy):
     assert torch.equal(as_y, base[perm])
     as_x = multires.lift_map(C, lifted_p, lifted, ident, permuted.verts, proxy_p, proxy)
     assert torch.equal(perm[as_x], base)
+
+
+def test_proxy_of_a_flat_faceted_mesh_has_no_needles():
+    """Quadric decimation of flat facets (a midpoint-subdivided sphere) places pairs of vertices at
+    (nearly) one point: needle triangles with cotangent weights of 1e12 times the median, on 8 %
+    of the faces here. The proxy merges them, so its largest weight is an ordinary one."""
+    coarse = bumpy_sphere(3)
+    v, f = trimesh.remesh.subdivide(coarse.verts.numpy(), coarse.faces.numpy())
+    proxy = multires.make_proxy(tf.TriangleMesh(torch.from_numpy(v), torch.from_numpy(f)), 1200)
+    W, _ = tf.cotangent_laplacian(proxy.mesh.verts.numpy(), proxy.mesh.faces.numpy())
+    W = W.tocoo()
+    weights = -W.data[W.row != W.col]  # (cot α + cot β) / 2 per edge
+    assert 1000 <= proxy.mesh.n_verts <= 1201
+    assert weights.max() < 1e3 * np.median(np.abs(weights))
 
 
 def test_multires_match_agrees_with_direct_match():

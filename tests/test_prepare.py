@@ -89,6 +89,36 @@ def test_duplicate_vertices_are_merged_into_the_first():
     assert prepared.notes == ("merged 10 duplicate vertices (same position)",)
 
 
+def _needle_split(mesh: TriangleMesh, face: int, t: float) -> TriangleMesh:
+    """``mesh`` with the edge (a, b) of ``face`` split at ``a + t (b - a)``: the new vertex (last)
+    in place of a in the two faces of the edge, and two needle triangles (last) along it."""
+    faces = mesh.faces.clone()
+    a, b, c = (int(i) for i in faces[face])
+    other = next(i for i, f in enumerate(faces.tolist()) if i != face and a in f and b in f)
+    d = next(int(i) for i in faces[other] if int(i) not in (a, b))
+    m = mesh.n_verts
+    faces[face] = torch.where(faces[face] == a, m, faces[face])
+    faces[other] = torch.where(faces[other] == a, m, faces[other])
+    rows = [faces[face].tolist(), faces[other].tolist()]
+    needles = [[a if i == m else (m if i == b else i) for i in row] for row in rows]  # (a, m, c), (m, a, d)
+    verts = torch.cat([mesh.verts, (mesh.verts[a] + t * (mesh.verts[b] - mesh.verts[a]))[None]])
+    return TriangleMesh(verts, torch.cat([faces, torch.tensor(needles)]), name="needles")
+
+
+def test_the_ends_of_a_near_zero_edge_are_merged():
+    """An edge split a millionth of the way along leaves two needle triangles with cotangent
+    weights of about 1e6 times the median: the new vertex is merged into its near twin, which
+    gives back the mesh before the split; a split at a tenth of the edge is a real vertex and stays."""
+    mesh = bumpy_sphere(2)
+    needles = _needle_split(mesh, 7, 1e-6)
+    prepared = prepare_mesh(needles)
+    assert torch.equal(prepared.mesh.verts, mesh.verts) and torch.equal(prepared.mesh.faces, mesh.faces)
+    assert int(prepared.lift[-1]) == int(mesh.faces[7, 0])  # lifted to the vertex it was merged into
+    assert prepared.notes == ("merged 1 vertex into a neighbour closer than 0.0001 of the median edge (needle triangles)",
+                              "dropped 2 zero-area faces")
+    assert prepare_mesh(_needle_split(mesh, 7, 0.1)).identity
+
+
 def test_duplicate_faces_are_dropped():
     mesh = bumpy_sphere(2)
     damaged = duplicate_faces(mesh, 3)

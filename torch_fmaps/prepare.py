@@ -5,7 +5,10 @@ vertices and zero-area faces. A functional map needs one connected surface with 
 Laplacian, so :func:`prepare_mesh` repairs the mesh in this order, each step with a note that
 gives the counts:
 
-1. duplicate vertices (the same position) are merged into the first of them;
+1. duplicate vertices (the same position) are merged into the first of them, and so are the two
+   ends of an edge shorter than :data:`SHORT_EDGE_REL` times the median edge (quadric decimation
+   of flat facets leaves such pairs: needle triangles whose cotangent weights reach 1e13 times the
+   median and leave the eigen-solve unconverged);
 2. faces that repeat a vertex, or have (near) zero area, are dropped (they carry no area, and
    their cotangent weights are undefined);
 3. non-manifold edges (shared by more than two faces): exact duplicate faces are dropped first,
@@ -52,6 +55,11 @@ MIN_VERTS = 4
 #: TOSCA_fullres meshes measure 0.04-0.08, the 1 % holes of ``synthetic.damage`` 0.2-0.6; a
 #: longer boundary (up to a disc of ~8 % of the area) is a partial shape rather than a hole.
 HOLE_FILL_MAX_PERIMETER = 1.0
+#: Edges shorter than this times the median edge length are collapsed (their ends merged). The
+#: shortest edge of the 124 benchmark meshes (TOSCA_r, TOSCA_r_nonisometric, TOSCA_fullres) is
+#: 2.2e-3 of its mesh's median, of the 48 held-out synthetic humans 6.9e-4; the needles that
+#: quadric decimation leaves on flat facets are 0-1.3e-4 (mostly exactly 0).
+SHORT_EDGE_REL = 1e-4
 
 
 class MeshRepairWarning(UserWarning):
@@ -114,6 +122,25 @@ def _merge_duplicate_verts(verts: np.ndarray) -> tuple[np.ndarray, int]:
     rep = np.empty(verts.shape[0], dtype=np.int64)
     rep[order] = order[np.flatnonzero(starts)][np.cumsum(starts) - 1]
     return rep, int(verts.shape[0] - starts.sum())
+
+
+def _merge_short_edges(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(n,)`` representative (the lowest index of its cluster) of each vertex, where clusters are
+    joined by edges of ``faces`` shorter than :data:`SHORT_EDGE_REL` times the median edge; and how
+    many vertices merged. Only edge-connected vertices merge (two sheets that nearly touch stay apart)."""
+    n = verts.shape[0]
+    real = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])
+    edges = np.concatenate([faces[real][:, [0, 1]], faces[real][:, [1, 2]], faces[real][:, [2, 0]]])
+    length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
+    short = edges[length < SHORT_EDGE_REL * np.median(length)] if length.size else edges[:0]
+    if short.shape[0] == 0:
+        return np.arange(n), 0
+    graph = sp.coo_matrix((np.ones(short.shape[0]), (short[:, 0], short[:, 1])), shape=(n, n))
+    _, label = sp.csgraph.connected_components(graph, directed=False)
+    first = np.full(int(label.max()) + 1, n)
+    np.minimum.at(first, label, np.arange(n))
+    rep = first[label]
+    return rep, int((rep != np.arange(n)).sum())
 
 
 def _degenerate_faces(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -260,6 +287,11 @@ def prepare_mesh(
     if n_merged:
         faces = rep[faces]
         notes.append(f"merged {_plural(n_merged, 'duplicate vertex', 'duplicate vertices')} (same position)")
+    short_rep, n_short = _merge_short_edges(verts, faces)
+    if n_short:
+        rep, faces = short_rep[rep], short_rep[faces]
+        notes.append(f"merged {_plural(n_short, 'vertex', 'vertices')} into a neighbour closer than "
+                     f"{SHORT_EDGE_REL:g} of the median edge (needle triangles)")
 
     degenerate = _degenerate_faces(verts, faces)
     if degenerate.any():
