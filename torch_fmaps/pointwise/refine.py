@@ -307,10 +307,10 @@ def polish(
                        f"n_x = {basis_x.n}.")
     phi_x, pinv_y = basis_x.evecs[:, :k], basis_y.pinv[:k]
     dtype = search_dtype or phi_x.dtype
-    query = basis_y.evecs[:, :k].to(dtype)
+    query, phi_x_search = basis_y.evecs[:, :k].to(dtype), phi_x.to(dtype)  # the embedding, as ZoomOut's, in the search dtype
     C_xy = pinv_y @ phi_x[p2p_yx]
     for _ in range(n_iter):
-        new = nearest_among(query, (phi_x @ C_xy.T).to(dtype), neighbours_x[p2p_yx])
+        new = nearest_among(query, phi_x_search @ C_xy.T.to(dtype), neighbours_x[p2p_yx])
         if torch.equal(new, p2p_yx):
             break
         p2p_yx = new
