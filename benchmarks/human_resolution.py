@@ -2,6 +2,7 @@
 
     python benchmarks/human_resolution.py                      # 12 pairs, the default descriptor
     python benchmarks/human_resolution.py --pairs 4 --high 45000,50000 --json runs/hr.json
+    python benchmarks/human_resolution.py --pairs 3 --groups r-r,full-full --facets --denoise off   # flat facets
 
 TOSCA_fullres (``benchmarks/resolution.py``) has three pairs a class, and its cross-resolution
 ground truth goes through the TOSCA_r remeshing. Here both resolutions come from one Anny body, so
@@ -53,6 +54,10 @@ def main() -> None:
     p.add_argument("--damage", default="",
                    help="comma-separated synthetic.damage kinds applied in turn to each full-resolution shape "
                         "(as mixed-source scans come: e.g. component,fins,scan_holes)")
+    p.add_argument("--facets", action="store_true",
+                   help="the full-resolution shapes are the 5k ones midpoint-subdivided once (flat facets, 4x the "
+                        "vertices: 19k-22k; as an up-sampled low-poly mesh comes), instead of fresh 20k-50k bodies")
+    p.add_argument("--denoise", default=None, help="MatchConfig.denoise (default: the library's)")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
     p.add_argument("--zoomout-polish", type=int, default=None, help="MatchConfig.zoomout_polish (default: the library's)")
     p.add_argument("--json", default=None, help="also write the per-match records here (after each match)")
@@ -63,14 +68,16 @@ def main() -> None:
     high = tuple(int(v) for v in args.high.split(","))
     kinds = [k for k in args.damage.split(",") if k]
 
+    import trimesh
     from tqdm.auto import tqdm
+    from torch_fmaps.mesh import TriangleMesh
     from torch_fmaps.pipeline import MatchConfig, match
     from torch_fmaps.synthetic import PairConfig
     from torch_fmaps.synthetic.damage import DAMAGE_KINDS, damage
     from torch_fmaps.synthetic.human import human_ground_truth, make_human_shapes
     from train.unsupervised import validation_points
 
-    config = MatchConfig(**{name: value for name, value in (("max_verts", args.max_verts),
+    config = MatchConfig(**{name: value for name, value in (("max_verts", args.max_verts), ("denoise", args.denoise),
                                                             ("zoomout_polish", args.zoomout_polish)) if value is not None})
     if not set(kinds) <= set(DAMAGE_KINDS):
         p.error(f"--damage kinds come from {', '.join(DAMAGE_KINDS)}")
@@ -78,6 +85,8 @@ def main() -> None:
     def mesh(shape, res: str, name: str, damage_seed: int):
         """The shape as a mesh; a full-resolution one damaged (vertex indices kept, so is the ground truth)."""
         out = _mesh(shape, name)
+        if args.facets and res == "full":  # midpoint subdivision keeps the vertices first, the ground truth with them
+            out = TriangleMesh(*(torch.from_numpy(a) for a in trimesh.remesh.subdivide(shape.verts, shape.faces)), name=name)
         for i, kind in enumerate(kinds if res == "full" else []):
             out = damage(out, kind, seed=damage_seed + i)
         return out
@@ -86,7 +95,10 @@ def main() -> None:
     records = []
     bar = tqdm(total=args.pairs * len(groups), desc="matches", unit="match")
     for seed in range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + args.pairs):
-        shapes = {res: make_human_shapes(seed, 2, cfg)[1] for res, cfg in configs.items()}
+        shapes = {res: make_human_shapes(seed, 2, cfg)[1] for res, cfg in configs.items()
+                  if res == "r" or not args.facets}
+        if args.facets:
+            shapes["full"] = shapes["r"]  # subdivided in mesh()
         for group in groups:
             res_x, res_y = group.split("-")
             x, y = shapes[res_x][0], shapes[res_y][1]
@@ -97,7 +109,7 @@ def main() -> None:
             t = time.perf_counter()
             result = match(mesh_x, mesh_y, config=config, descriptor=args.descriptor,
                            gt=(torch.from_numpy(p2p_yx)[gt_y], gt_y))
-            records.append(dict(seed=seed, group=group, n_x=len(x.verts), n_y=len(y.verts),
+            records.append(dict(seed=seed, group=group, n_x=mesh_x.n_verts, n_y=mesh_y.n_verts,
                                 error_x100=100 * float(result.errors.strict.double().mean()),
                                 seconds=time.perf_counter() - t - result.timings.get("evaluate", 0.0),
                                 picked=result.picked))
@@ -118,7 +130,9 @@ def main() -> None:
                      f"{min(r['n_y'] for r in rs)}-{max(r['n_y'] for r in rs)}", err, err / base,
                      f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
     print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
-          f"{args.descriptor}, max_verts {config.max_verts}, polish {config.zoomout_polish}, full resolution damaged: {', '.join(kinds) or 'no'}; strict error x100 on {SYNTHETIC_POINTS} vertices of y")
+          f"{args.descriptor}, max_verts {config.max_verts}, polish {config.zoomout_polish}, denoise {config.denoise}, "
+          f"full resolution {'the 5k shapes subdivided' if args.facets else 'fresh'}, damaged: {', '.join(kinds) or 'no'}; "
+          f"strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
     print(f"peak RSS {peak_rss_mb():.0f} MB")
 

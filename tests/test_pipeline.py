@@ -56,8 +56,8 @@ def test_pipeline_without_zoomout_and_orientation(permuted_pair):
 
 def test_zoomout_samples_of_y_are_matched_to_every_vertex_of_x_up_to_the_target_count(permuted_pair):
     """The ZoomOut draw: farthest-point samples of y, all of x while x has at most
-    ``zoomout_targets`` vertices (else that many samples of x), nothing when both are small; the
-    pipeline still recovers the permutation with samples; bad counts are refused."""
+    ``zoomout_targets`` vertices, 1 % more allowed (else that many samples of x), nothing when
+    both are small; the pipeline still recovers the permutation with samples; bad counts are refused."""
     from torch_fmaps.pipeline import _zoomout_samples
 
     mesh_x, mesh_y, perm = permuted_pair
@@ -65,12 +65,14 @@ def test_zoomout_samples_of_y_are_matched_to_every_vertex_of_x_up_to_the_target_
     cfg = replace(SMALL, zoomout_samples=100)
     sub_x, sub_y = _zoomout_samples(cfg, (mesh_x, mesh_y))
     assert sub_x is None and sub_y.shape == (100,) and sub_y.unique().numel() == 100
-    sub_x, _ = _zoomout_samples(replace(cfg, zoomout_targets=n - 1), (mesh_x, mesh_y))
-    assert sub_x.shape == (n - 1,)
+    sub_x, _ = _zoomout_samples(replace(cfg, zoomout_targets=n - 3), (mesh_x, mesh_y))
+    assert sub_x is None  # a few above the target (as a proxy of that budget comes out): all of x
+    sub_x, _ = _zoomout_samples(replace(cfg, zoomout_targets=n // 2), (mesh_x, mesh_y))
+    assert sub_x.shape == (n // 2,)
     assert _zoomout_samples(replace(cfg, zoomout_targets=0), (mesh_x, mesh_y))[0] is None
     assert _zoomout_samples(replace(cfg, zoomout_samples=n), (mesh_x, mesh_y)) is None
-    sub_x, sub_y = _zoomout_samples(replace(cfg, zoomout_samples=n, zoomout_targets=n - 1), (mesh_x, mesh_y))
-    assert sub_x.shape == (n - 1,) and sub_y is None  # every vertex of y, samples of x
+    sub_x, sub_y = _zoomout_samples(replace(cfg, zoomout_samples=n, zoomout_targets=n // 2), (mesh_x, mesh_y))
+    assert sub_x.shape == (n // 2,) and sub_y is None  # every vertex of y, samples of x
     assert torch.equal(match(mesh_x, mesh_y, config=cfg, descriptor="wks").p2p_yx, perm)
     for bad in ({"zoomout_targets": -1}, {"zoomout_samples": 1.5}):
         with pytest.raises(tf.ShapeError, match="must be a non-negative integer"):

@@ -69,7 +69,8 @@ class MatchConfig:
         zoomout_samples: vertices of y sampled for the ZoomOut iterations (farthest points;
             0 = all vertices of both shapes).
         zoomout_targets: the samples of y are matched to every vertex of x when x has at most
-            this many, else to this many farthest-point samples of x; 0 = every vertex always.
+            this many (1 % more allowed: a proxy overshoots its budget by a few vertices), else
+            to this many farthest-point samples of x; 0 = every vertex always.
             10000 is also the default budget ``max_verts``, so with both defaults every vertex of
             x (or of its proxy) is searched; the two are separate settings. Matching
             samples to samples quantises each correspondence to the sample spacing (about 3

@@ -223,18 +223,24 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
     return _CandidateMap(C_init, None, None, None)
 
 
+#: x is searched whole by ZoomOut up to this factor above ``MatchConfig.zoomout_targets``.
+TARGETS_SLACK = 1.01
+
+
 def _zoomout_samples(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh]) -> tuple | None:
     """The vertices ZoomOut iterates on, ``(sub_x (s_x,), sub_y (s_y,))`` (``None``: every vertex
     of that shape), or ``None`` for all of both; one draw per pair (the candidates of the safeguard share it).
 
     ``cfg.zoomout_samples`` farthest-point samples of y are matched to every vertex of x, or to
-    ``cfg.zoomout_targets`` farthest-point samples of x when it has more.
+    ``cfg.zoomout_targets`` farthest-point samples of x when it has more than
+    :data:`TARGETS_SLACK` times that many (a proxy of the same budget comes out with a few more
+    vertices, 10000-10006 on TOSCA_fullres, and sampling 10000 of its 10003 took 0.28 s).
     """
     mesh_x, mesh_y = meshes
     if not (cfg.refines and cfg.zoomout_samples):
         return None
     sample_y = mesh_y.n_verts > cfg.zoomout_samples
-    sample_x = cfg.zoomout_targets != 0 and mesh_x.n_verts > cfg.zoomout_targets
+    sample_x = cfg.zoomout_targets != 0 and mesh_x.n_verts > TARGETS_SLACK * cfg.zoomout_targets
     if not (sample_x or sample_y):
         return None
     return (farthest_point_sampling(mesh_x.verts, cfg.zoomout_targets) if sample_x else None,
