@@ -80,7 +80,12 @@ class SurfaceProjection(NamedTuple):
         """``(n, d)`` values at the closest points from per-proxy-vertex ``values (n_p, d)``."""
         corners = faces[self.face]  # (n, 3)
         bary = self.bary.to(values.dtype)
-        return (bary[:, :, None] * values[corners]).sum(dim=1)
+        # corner by corner: an (n, 3, d) gather and product would peak at 7 times the output
+        # (1.5 GB for 150 eigenvectors on 210k vertices); this holds the output and one corner
+        out = values[corners[:, 0]] * bary[:, :1]
+        for i in (1, 2):
+            out.addcmul_(values[corners[:, i]], bary[:, i : i + 1])
+        return out
 
     def nearest_corner(self, faces: torch.Tensor) -> torch.Tensor:
         """``(n,)`` the proxy vertex of largest barycentric weight for each query point."""
