@@ -382,6 +382,18 @@ def test_polish_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair
         polish(start, basis_x, basis_y, neighbours_x[:10], k=K, n_iter=1)
 
 
+def test_polish_fits_a_much_finer_y_through_x_rows_with_the_same_map():
+    """y with more than twice x's vertices: the fit sums y's rows into x's (the cheaper order),
+    and agrees with p2p_to_fmap's gather; the polished map is a vertex of x for every vertex of y."""
+    coarse, fine = bumpy_sphere(2), bumpy_sphere(3)  # 162 and 642 vertices: y > 2 x
+    basis_x, basis_y = SpectralBasis.from_mesh(coarse, 12), SpectralBasis.from_mesh(fine, 12)
+    p2p = nearest_neighbour(fine.verts, coarse.verts)
+    C, polished = polish(p2p, basis_x, basis_y, spatial_neighbours(coarse.verts, 6), k=12, n_iter=0)
+    assert torch.allclose(C, p2p_to_fmap(p2p, basis_x, basis_y, k_x=12, k_y=12), rtol=0, atol=1e-12)
+    _, polished = polish(p2p, basis_x, basis_y, spatial_neighbours(coarse.verts, 6), k=12, n_iter=3)
+    assert polished.shape == (fine.n_verts,) and int(polished.max()) < coarse.n_verts
+
+
 def test_soft_map_rows_are_distributions_and_dense_columns_meet_the_area_marginal(iso_pair):
     _, _, basis_x, basis_y, perm = iso_pair
     C = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=3)
