@@ -2,7 +2,7 @@
 
     python benchmarks/human_resolution.py                      # 12 pairs, the default descriptor
     python benchmarks/human_resolution.py --pairs 4 --high 45000,50000 --json runs/hr.json
-    python benchmarks/human_resolution.py --pairs 3 --groups r-r,full-full --facets --denoise off   # flat facets
+    python benchmarks/human_resolution.py --pairs 6 --groups r-r,full-r,r-full,full-full --facets subdivided --denoise off
 
 TOSCA_fullres (``benchmarks/resolution.py``) has three pairs a class, and its cross-resolution
 ground truth goes through the TOSCA_r remeshing. Here both resolutions come from one Anny body, so
@@ -54,9 +54,11 @@ def main() -> None:
     p.add_argument("--damage", default="",
                    help="comma-separated synthetic.damage kinds applied in turn to each full-resolution shape "
                         "(as mixed-source scans come: e.g. component,fins,scan_holes)")
-    p.add_argument("--facets", action="store_true",
-                   help="the full-resolution shapes are the 5k ones midpoint-subdivided once (flat facets, 4x the "
-                        "vertices: 19k-22k; as an up-sampled low-poly mesh comes), instead of fresh 20k-50k bodies")
+    p.add_argument("--facets", choices=("subdivided", "decimated"), default=None,
+                   help="the full-resolution shapes are the 5k ones with flat facets instead of fresh 20k-50k bodies: "
+                        "midpoint-subdivided once ('subdivided': 4x the vertices, 19k-22k; as an up-sampled low-poly "
+                        "mesh comes), or subdivided and decimated back to twice the vertices ('decimated': 9k-11k, "
+                        "needle triangles on the facets; the ground truth through the nearest vertex)")
     p.add_argument("--denoise", default=None, help="MatchConfig.denoise (default: the library's)")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
     p.add_argument("--zoomout-polish", type=int, default=None, help="MatchConfig.zoomout_polish (default: the library's)")
@@ -68,7 +70,9 @@ def main() -> None:
     high = tuple(int(v) for v in args.high.split(","))
     kinds = [k for k in args.damage.split(",") if k]
 
+    import fast_simplification
     import trimesh
+    from scipy.spatial import cKDTree
     from tqdm.auto import tqdm
     from torch_fmaps.mesh import TriangleMesh
     from torch_fmaps.pipeline import MatchConfig, match
@@ -83,13 +87,19 @@ def main() -> None:
         p.error(f"--damage kinds come from {', '.join(DAMAGE_KINDS)}")
 
     def mesh(shape, res: str, name: str, damage_seed: int):
-        """The shape as a mesh; a full-resolution one damaged (vertex indices kept, so is the ground truth)."""
-        out = _mesh(shape, name)
+        """The shape as a mesh, and the mesh vertex standing for each shape vertex ``(n,)``; a
+        full-resolution one damaged (vertex indices kept, so is the ground truth)."""
+        out, index = _mesh(shape, name), np.arange(len(shape.verts))
         if args.facets and res == "full":  # midpoint subdivision keeps the vertices first, the ground truth with them
-            out = TriangleMesh(*(torch.from_numpy(a) for a in trimesh.remesh.subdivide(shape.verts, shape.faces)), name=name)
+            verts, faces = trimesh.remesh.subdivide(shape.verts, shape.faces)
+            if args.facets == "decimated":
+                verts, faces = fast_simplification.simplify(verts, faces.astype(np.int32), target_count=2 * len(shape.faces))
+                verts, faces = np.asarray(verts, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+                index = cKDTree(verts).query(shape.verts)[1]
+            out = TriangleMesh(torch.from_numpy(verts), torch.from_numpy(faces), name=name)
         for i, kind in enumerate(kinds if res == "full" else []):
             out = damage(out, kind, seed=damage_seed + i)
-        return out
+        return out, torch.from_numpy(index)
 
     configs = {res: replace(PairConfig(), kinds=("human",), human_n_verts=n) for res, n in (("r", LOW), ("full", high))}
     records = []
@@ -104,11 +114,11 @@ def main() -> None:
             x, y = shapes[res_x][0], shapes[res_y][1]
             p2p_yx = human_ground_truth(x, y)[0]
             gt_y = validation_points(len(y.verts), SYNTHETIC_POINTS, seed)
-            mesh_x = mesh(x, res_x, f"human{seed}_x_{res_x}", 100 * seed)
-            mesh_y = mesh(y, res_y, f"human{seed}_y_{res_y}", 100 * seed + 50)
+            mesh_x, index_x = mesh(x, res_x, f"human{seed}_x_{res_x}", 100 * seed)
+            mesh_y, index_y = mesh(y, res_y, f"human{seed}_y_{res_y}", 100 * seed + 50)
             t = time.perf_counter()
             result = match(mesh_x, mesh_y, config=config, descriptor=args.descriptor,
-                           gt=(torch.from_numpy(p2p_yx)[gt_y], gt_y))
+                           gt=(index_x[torch.from_numpy(p2p_yx)[gt_y]], index_y[gt_y]))
             records.append(dict(seed=seed, group=group, n_x=mesh_x.n_verts, n_y=mesh_y.n_verts,
                                 error_x100=100 * float(result.errors.strict.double().mean()),
                                 seconds=time.perf_counter() - t - result.timings.get("evaluate", 0.0),
@@ -131,7 +141,7 @@ def main() -> None:
                      f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
     print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
           f"{args.descriptor}, max_verts {config.max_verts}, polish {config.zoomout_polish}, denoise {config.denoise}, "
-          f"full resolution {'the 5k shapes subdivided' if args.facets else 'fresh'}, damaged: {', '.join(kinds) or 'no'}; "
+          f"full resolution {'the 5k shapes ' + args.facets if args.facets else 'fresh'}, damaged: {', '.join(kinds) or 'no'}; "
           f"strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
     print(f"peak RSS {peak_rss_mb():.0f} MB")
