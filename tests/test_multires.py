@@ -119,6 +119,24 @@ def test_proxy_of_a_flat_faceted_mesh_has_no_needles():
     assert weights.max() < 1e3 * np.median(np.abs(weights))
 
 
+def test_a_failed_simplification_matches_at_full_resolution(monkeypatch):
+    """No usable proxy (the decimation kept too little, say): the mesh is matched as given, with
+    one warning naming the problem, and the map is the direct one."""
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
+    mesh_y = tf.TriangleMesh(mesh_x.verts @ random_rotation(1).T, mesh_x.faces, name="y").permuted(perm)
+
+    def failing(mesh, n_target):
+        raise multires.MultiresError(f"{mesh.name}: simplification to {n_target} vertices kept only 3;")
+
+    monkeypatch.setattr(multires, "simplify", failing)
+    with pytest.warns(multires.ProxyWarning, match="kept only 3; Matched at full resolution instead") as caught:
+        result = match(mesh_x, mesh_y, config=replace(SMALL, max_verts=500), descriptor="wks")
+    assert sum(issubclass(w.category, multires.ProxyWarning) for w in caught) == 2  # one per mesh
+    assert "simplify" not in result.timings
+    assert torch.equal(result.p2p_yx, match(mesh_x, mesh_y, config=replace(SMALL, max_verts=0), descriptor="wks").p2p_yx)
+
+
 def test_multires_match_agrees_with_direct_match():
     """A rotated, permuted copy: the direct path is exact; simplified to 900 vertices, lifted and
     polished, the map keeps one entry per original vertex and is exact as well."""

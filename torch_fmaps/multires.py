@@ -19,6 +19,7 @@ interpolated bases (:func:`torch_fmaps.pointwise.refine.polish`), each iteration
 from __future__ import annotations
 
 import threading
+import warnings
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -28,7 +29,7 @@ import torch
 from .errors import MeshError, TorchFmapsError
 from .mesh import TriangleMesh
 from .pointwise.nearest import nearest_among, spatial_neighbours
-from .prepare import prepare_mesh
+from .prepare import MeshRepairWarning, prepare_mesh
 from .spectral import SpectralBasis
 
 if TYPE_CHECKING:
@@ -211,11 +212,24 @@ def simplify(mesh: TriangleMesh, n_target: int) -> TriangleMesh:
     return proxy
 
 
+class ProxyWarning(MeshRepairWarning):
+    """A mesh above the budget had no usable proxy and is matched at full resolution."""
+
+
 def make_proxy(mesh: TriangleMesh, max_verts: int) -> Proxy | None:
-    """A :class:`Proxy` of ``max_verts`` vertices when ``mesh`` has more (``None`` otherwise or when 0)."""
+    """A :class:`Proxy` of ``max_verts`` vertices when ``mesh`` has more (``None`` otherwise or when 0).
+
+    When the simplification gives no usable proxy (:func:`simplify` raises), the mesh is matched
+    at full resolution instead, slower but not refused, with a :class:`ProxyWarning`.
+    """
     if max_verts == 0 or mesh.n_verts <= max_verts:
         return None
-    proxy = simplify(mesh, max_verts)
+    try:
+        proxy = simplify(mesh, max_verts)
+    except MultiresError as exc:
+        warnings.warn(f"{exc} Matched at full resolution instead ({mesh.n_verts} vertices; slower).",
+                      ProxyWarning, stacklevel=2)
+        return None
     return Proxy(proxy, project_to_surface(mesh.verts, proxy))
 
 
