@@ -382,16 +382,20 @@ def test_polish_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair
         polish(start, basis_x, basis_y, neighbours_x[:10], k=K, n_iter=1)
 
 
-def test_polish_fits_a_much_finer_y_through_x_rows_with_the_same_map():
-    """y with more than twice x's vertices: the fit sums y's rows into x's (the cheaper order),
-    and agrees with p2p_to_fmap's gather; the polished map is a vertex of x for every vertex of y."""
-    coarse, fine = bumpy_sphere(2), bumpy_sphere(3)  # 162 and 642 vertices: y > 2 x
-    basis_x, basis_y = SpectralBasis.from_mesh(coarse, 12), SpectralBasis.from_mesh(fine, 12)
-    p2p = nearest_neighbour(fine.verts, coarse.verts)
-    C, polished = polish(p2p, basis_x, basis_y, spatial_neighbours(coarse.verts, 6), k=12, n_iter=0)
-    assert torch.allclose(C, p2p_to_fmap(p2p, basis_x, basis_y, k_x=12, k_y=12), rtol=0, atol=1e-12)
-    _, polished = polish(p2p, basis_x, basis_y, spatial_neighbours(coarse.verts, 6), k=12, n_iter=3)
-    assert polished.shape == (fine.n_verts,) and int(polished.max()) < coarse.n_verts
+def test_fmap_of_a_much_finer_y_sums_its_rows_into_x_with_the_same_result():
+    """y with more than twice x's vertices: p2p_to_fmap (and so ZoomOut's and the polish's fits)
+    sums y's rows into x's, the cheaper order; it equals the definition Φ_yᵀ A_y Π_yx Φ_x written
+    with an explicit permutation-like matrix, in either direction of the pair."""
+    coarse, fine = bumpy_sphere(2), bumpy_sphere(3)  # 162 and 642 vertices
+    b_coarse, b_fine = SpectralBasis.from_mesh(coarse, 12), SpectralBasis.from_mesh(fine, 12)
+    for (mx, bx), (my, by) in (((coarse, b_coarse), (fine, b_fine)), ((fine, b_fine), (coarse, b_coarse))):
+        p2p = nearest_neighbour(my.verts, mx.verts)
+        Pi = torch.zeros(my.n_verts, mx.n_verts, dtype=torch.float64)
+        Pi[torch.arange(my.n_verts), p2p] = 1.0
+        expected = by.evecs.T @ (by.mass[:, None] * (Pi @ bx.evecs))
+        assert torch.allclose(p2p_to_fmap(p2p, bx, by), expected, rtol=0, atol=1e-12)
+    C, polished = polish(p2p, b_fine, b_coarse, spatial_neighbours(fine.verts, 6), k=12, n_iter=0)
+    assert torch.allclose(C, expected, rtol=0, atol=1e-12) and torch.equal(polished, p2p)
 
 
 def test_soft_map_rows_are_distributions_and_dense_columns_meet_the_area_marginal(iso_pair):

@@ -44,7 +44,7 @@ import torch
 
 from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
-from .geometry import face_components, face_cross, face_edges
+from .geometry import face_components, face_cross, face_edges, unique_edges
 from .holes import fill_holes
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
@@ -129,8 +129,8 @@ def _merge_short_edges(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     joined by edges of ``faces`` shorter than :data:`SHORT_EDGE_REL` times the median edge; and how
     many vertices merged. Only edge-connected vertices merge (two sheets that nearly touch stay apart)."""
     n = verts.shape[0]
-    real = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])
-    edges = np.concatenate([faces[real][:, [0, 1]], faces[real][:, [1, 2]], faces[real][:, [2, 0]]])
+    edges, _ = unique_edges(faces)
+    edges = edges[edges[:, 0] != edges[:, 1]]  # a face repeating a vertex has no such edge
     length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
     short = edges[length < SHORT_EDGE_REL * np.median(length)] if length.size else edges[:0]
     if short.shape[0] == 0:

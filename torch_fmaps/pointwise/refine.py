@@ -22,7 +22,7 @@ import torch
 
 from ..errors import MapError
 from ..spectral import SpectralBasis
-from .convert import _check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap
+from .convert import _check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap, pullback_fmap
 from .nearest import nearest_among
 
 
@@ -143,7 +143,7 @@ def _fit_fmap_full(phi_x: torch.Tensor, basis_y: SpectralBasis):
     pinv_y = basis_y.pinv  # (K, n_y)
 
     def fit(p2p_yx: torch.Tensor, k_x: int, k_y: int) -> torch.Tensor:
-        return pinv_y[:k_y] @ phi_x[p2p_yx, :k_x]
+        return pullback_fmap(pinv_y[:k_y], phi_x[:, :k_x], p2p_yx)
 
     return fit
 
@@ -308,25 +308,12 @@ def polish(
     phi_x, pinv_y = basis_x.evecs[:, :k], basis_y.pinv[:k]
     dtype = search_dtype or phi_x.dtype
     query, phi_x_search = basis_y.evecs[:, :k].to(dtype), phi_x.to(dtype)  # the embedding, as ZoomOut's, in the search dtype
-    C_xy = _fit_on_every_vertex(pinv_y, phi_x, p2p_yx)
+    C_xy = pullback_fmap(pinv_y, phi_x, p2p_yx)
     for _ in range(n_iter):
         new = nearest_among(query, phi_x_search @ C_xy.T.to(dtype), neighbours_x[p2p_yx])
         if torch.equal(new, p2p_yx):
             break
         p2p_yx = new
-        C_xy = _fit_on_every_vertex(pinv_y, phi_x, p2p_yx)
+        C_xy = pullback_fmap(pinv_y, phi_x, p2p_yx)
     return RefinedMap(C_xy, p2p_yx)
 
-
-def _fit_on_every_vertex(pinv_y: torch.Tensor, phi_x: torch.Tensor, p2p_yx: torch.Tensor) -> torch.Tensor:
-    """``(k, k)`` ``C_xy = Φ_y⁺ Π_yx Φ_x`` from ``pinv_y (k, n_y)``, ``phi_x (n_x, k)`` and ``p2p_yx (n_y,)``.
-
-    When y has more than twice x's vertices, ``Πᵀ Φ_y⁺ᵀ`` is summed into x's rows first (an
-    ``n_y k`` scatter, then an ``n_x k²`` product instead of ``n_y k²``: a 210k-vertex y against a
-    5k x, 3.7 -> 0.1 s for 11 fits); otherwise x's rows are gathered, as in :func:`p2p_to_fmap`.
-    """
-    n_x, n_y = phi_x.shape[0], pinv_y.shape[1]
-    if n_y > 2 * n_x:
-        pulled = pinv_y.new_zeros(n_x, pinv_y.shape[0]).index_add_(0, p2p_yx, pinv_y.T)  # (n_x, k) = Πᵀ Φ_y⁺ᵀ
-        return pulled.T @ phi_x
-    return pinv_y @ phi_x[p2p_yx]
