@@ -129,6 +129,21 @@ def test_cli_info_says_what_match_would_repair(tmp_path, capsys):
     assert "match repairs: 15 non-manifold edges: dropped 5 duplicate faces" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("kind, components", [("component", "components: 2;"),
+                                              ("hole", "components: 1 (+")])
+def test_cli_info_prints_the_spectrum_match_solves_on(tmp_path, capsys, kind, components):
+    """A hole leaves unreferenced vertices, which have no mass: ``info`` used to fail computing the
+    input's spectrum. It now prints that of the repaired mesh: one surface, so one zero eigenvalue
+    (the input with a detached sphere has two)."""
+    path = write_damaged(tmp_path, bumpy_sphere(3), kind)
+    assert main(["info", str(path), "--k", "5"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert components in lines[1]
+    at = next(i for i, line in enumerate(lines) if "eigenvalues (of the repaired mesh" in line)
+    evals = np.array(lines[at + 1].split(), dtype=float)
+    assert abs(evals[0]) < 1e-8 < evals[1]
+
+
 # ------------------------------------------------------------ TOSCA_r
 #: A pair the pipeline matches well (clean errors 1.3-1.5 strict x100 for WKS, the model and the
 #: default): a flip on either side would swamp the effect of the damage being measured.

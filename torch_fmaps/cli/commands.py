@@ -43,31 +43,44 @@ def print_result(result: "MatchResult", margin: float, label: str = "") -> None:
 def cmd_info(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ..config import MatchConfig
     from ..denoise import ROUGHNESS_THRESHOLD, roughness
+    from ..geometry import face_components
     from ..mesh import TriangleMesh
     from ..prepare import prepare_mesh
     from ..spectral import SpectralBasis
 
     mesh = TriangleMesh.load(args.mesh)
     _, edge_faces = mesh.edges_unique()
-    labels = mesh.connected_components()
+    faces = mesh.faces.numpy()
+    # counted as match counts them: faces joined through shared edges; unreferenced vertices apart
+    n_components = np.unique(face_components(faces)).size if faces.size else 0
+    unreferenced = mesh.n_verts - np.unique(faces).size
     print(f"{mesh.name}: {mesh.n_verts} vertices, {mesh.n_faces} faces, area {mesh.area:.6g}")
-    print(f"  components: {np.unique(labels).size}; boundary edges: {int((edge_faces == 1).sum())}; "
-          f"non-manifold edges: {int((edge_faces > 2).sum())}")
+    print(f"  components: {n_components}" + (f" (+{unreferenced} unreferenced vertices)" if unreferenced else "")
+          + f"; boundary edges: {int((edge_faces == 1).sum())}; non-manifold edges: {int((edge_faces > 2).sum())}")
     prepared = prepare_mesh(mesh)
     notes = prepared.notes
     print(f"  match repairs: {'; '.join(notes) if notes else 'none needed'}")
+    budget = MatchConfig().max_verts
+    if prepared.mesh.n_verts > budget:
+        print(f"  resolution: above match's budget of {budget} vertices (--max-verts): it solves on a "
+              f"simplified proxy of about {budget} and lifts the map to every vertex")
     rough = roughness(prepared.mesh.verts.numpy(), prepared.mesh.faces.numpy())
     print(f"  roughness: {rough:.3f} ({'above' if rough > ROUGHNESS_THRESHOLD else 'at most'} "
           f"{ROUGHNESS_THRESHOLD}: match {'smooths' if rough > ROUGHNESS_THRESHOLD else 'keeps'} its positions "
           "for the solve by default)")
+    # the spectrum of what match solves on: an unrepaired mesh may have no Laplacian at all
+    # (unreferenced vertices have no mass) or one zero eigenvalue per component
+    spectral = prepared.mesh
     t0 = time.perf_counter()
-    basis = SpectralBasis.from_mesh(mesh, k=args.k, laplacian=args.laplacian, cache_dir=args.cache)
+    basis = SpectralBasis.from_mesh(spectral, k=args.k, laplacian=args.laplacian, cache_dir=args.cache)
     seconds = time.perf_counter() - t0
     evals = basis.evals.numpy()
-    print(f"  first {basis.k} eigenvalues ({args.laplacian} Laplacian, {seconds:.2f} s):")
+    of = f"of the repaired mesh, {spectral.n_verts} vertices, " if notes else ""
+    print(f"  first {basis.k} eigenvalues ({of}{args.laplacian} Laplacian, {seconds:.2f} s):")
     print("   " + " ".join(f"{x:.5g}" for x in evals[: min(10, basis.k)]) + (" ..." if basis.k > 10 else ""))
-    print(f"  area-normalised λ_k·area/(4π) at k={basis.k - 1}: {evals[-1] * mesh.area / (4 * np.pi):.4g} "
+    print(f"  area-normalised λ_k·area/(4π) at k={basis.k - 1}: {evals[-1] * spectral.area / (4 * np.pi):.4g} "
           "(Weyl's law predicts about k)")
     return 0
 
