@@ -3,6 +3,7 @@
     python benchmarks/human_resolution.py                      # 12 pairs, the default descriptor
     python benchmarks/human_resolution.py --pairs 4 --high 45000,50000 --json runs/hr.json
     python benchmarks/human_resolution.py --pairs 6 --groups r-r,full-r,r-full,full-full --facets subdivided --denoise off
+    python benchmarks/human_resolution.py --pairs 12 --high 1500,2000 --groups r-r,full-r,r-full,full-full   # coarse "full"
 
 TOSCA_fullres (``benchmarks/resolution.py``) has three pairs a class, and its cross-resolution
 ground truth goes through the TOSCA_r remeshing. Here both resolutions come from one Anny body, so
@@ -61,7 +62,10 @@ def main() -> None:
                         "needle triangles on the facets; the ground truth through the nearest vertex)")
     p.add_argument("--denoise", default=None, help="MatchConfig.denoise (default: the library's)")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
+    p.add_argument("--min-verts", type=int, default=None, help="MatchConfig.min_verts (default: the library's)")
     p.add_argument("--zoomout-polish", type=int, default=None, help="MatchConfig.zoomout_polish (default: the library's)")
+    p.add_argument("--k", type=int, default=None, help="MatchConfig.k (default: the library's)")
+    p.add_argument("--k-final", type=int, default=None, help="MatchConfig.k_final (default: the library's)")
     p.add_argument("--json", default=None, help="also write the per-match records here (after each match)")
     args = p.parse_args()
     groups = args.groups.split(",")
@@ -81,8 +85,10 @@ def main() -> None:
     from torch_fmaps.synthetic.human import human_ground_truth, make_human_shapes
     from train.unsupervised import validation_points
 
-    config = MatchConfig(**{name: value for name, value in (("max_verts", args.max_verts), ("denoise", args.denoise),
-                                                            ("zoomout_polish", args.zoomout_polish)) if value is not None})
+    config = MatchConfig(**{name: value for name, value in (("max_verts", args.max_verts), ("min_verts", args.min_verts),
+                                                            ("denoise", args.denoise),
+                                                            ("zoomout_polish", args.zoomout_polish), ("k", args.k),
+                                                            ("k_final", args.k_final)) if value is not None})
     if not set(kinds) <= set(DAMAGE_KINDS):
         p.error(f"--damage kinds come from {', '.join(DAMAGE_KINDS)}")
 
@@ -140,7 +146,7 @@ def main() -> None:
                      f"{min(r['n_y'] for r in rs)}-{max(r['n_y'] for r in rs)}", err, err / base,
                      f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
     print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
-          f"{args.descriptor}, max_verts {config.max_verts}, polish {config.zoomout_polish}, denoise {config.denoise}, "
+          f"{args.descriptor}, max_verts {config.max_verts}, min_verts {config.min_verts}, polish {config.zoomout_polish}, denoise {config.denoise}, "
           f"full resolution {'the 5k shapes ' + args.facets if args.facets else 'fresh'}, damaged: {', '.join(kinds) or 'no'}; "
           f"strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)

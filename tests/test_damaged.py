@@ -126,7 +126,9 @@ def test_cli_matches_damaged_meshes_with_one_warning_line_each(tmp_path, capsys)
 def test_cli_info_says_what_match_would_repair(tmp_path, capsys):
     path = write_damaged(tmp_path, bumpy_sphere(3), "duplicate_faces")
     assert main(["info", str(path), "--k", "5"]) == 0
-    assert "match repairs: 15 non-manifold edges: dropped 5 duplicate faces" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "match repairs: 15 non-manifold edges: dropped 5 duplicate faces" in out
+    assert "below 4000 vertices (--min-verts): match solves on a subdivided copy of 2562 vertices" in out
 
 
 @pytest.mark.parametrize("kind, components", [("component", "components: 2;"),

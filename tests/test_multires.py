@@ -15,7 +15,8 @@ from torch_fmaps.pipeline import MatchConfig, match
 
 from conftest import bumpy_sphere, random_rotation
 
-SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)
+# the decimation path on small meshes: min_verts=0 keeps them from being subdivided
+SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0, min_verts=0)
 
 
 @pytest.fixture(scope="module")
@@ -154,6 +155,39 @@ def test_multires_match_agrees_with_direct_match():
     # the polish runs on the original vertices after the lift (a polish of the proxies' map, lifted,
     # left 1 vertex in 2562 off): the exact map again
     assert torch.equal(lifted.p2p_yx, perm)
+
+
+def test_subdivision_keeps_the_surface_and_the_vertex_order():
+    """Midpoint subdivision: the input's vertices first and unchanged, every new one at an edge's
+    midpoint, 4x the faces a round, the same area; rounds stop below ``max_verts``."""
+    mesh = bumpy_sphere(2)  # 162 vertices, 480 edges
+    fine = multires.subdivide(mesh, 600)
+    assert fine.n_verts == 162 + 480 and fine.n_faces == 4 * mesh.n_faces
+    assert torch.equal(fine.verts[:162], mesh.verts)
+    assert abs(fine.area - mesh.area) < 1e-12 * mesh.area
+    edges = torch.from_numpy(mesh.edges_unique()[0])
+    midpoints = 0.5 * (mesh.verts[edges[:, 0]] + mesh.verts[edges[:, 1]])
+    d = torch.cdist(fine.verts[162:], midpoints).min(dim=1).values
+    assert float(d.max()) < 1e-6  # cdist rounding
+    assert multires.subdivide(mesh, 2000).n_verts == 2562  # two rounds
+    assert multires.subdivide(mesh, 2000, max_verts=2000).n_verts == 642  # a third would overshoot
+    assert multires.subdivide(mesh, 100) is mesh
+
+
+def test_a_coarse_mesh_is_matched_on_a_subdivided_proxy():
+    """Below ``min_verts`` both meshes are solved on subdivided copies and the map comes back on
+    their own vertices: a rotated, permuted copy is still matched exactly, and the map has one
+    entry per vertex of y."""
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(0))
+    mesh_y = tf.TriangleMesh(mesh_x.verts @ random_rotation(1).T, mesh_x.faces).permuted(perm)
+    result = match(mesh_x, mesh_y, config=replace(SMALL, min_verts=2000), descriptor="wks")
+    assert {"subdivide", "lift"} <= set(result.timings) and "simplify" not in result.timings
+    assert torch.equal(result.p2p_yx, perm)
+    # a given basis fixes the discretisation: that mesh is not subdivided
+    basis = tf.SpectralBasis.from_mesh(mesh_x.normalised(), k=40)
+    given = match(mesh_x, mesh_x, config=replace(SMALL, min_verts=2000), descriptor="wks", basis_x=basis, basis_y=basis)
+    assert "subdivide" not in given.timings
 
 
 @pytest.mark.parametrize("budget", [-1, 50, 2.5, True])

@@ -118,7 +118,7 @@ def test_cli_match_end_to_end(tmp_path, permuted_pair, capsys):
     lines = out.read_text().splitlines()
     assert [int(s) for s in lines] == perm.tolist()
     printed = capsys.readouterr().out
-    assert "mean geodesic error x100: 0.00" in printed and "timings: basis" in printed
+    assert "mean geodesic error x100: 0.00" in printed and "timings: subdivide" in printed  # 642 vertices: refined
     assert "safeguard: picked " in printed  # the default runs both candidates and says which it kept
     assert png.stat().st_size > 10_000
 

@@ -59,7 +59,9 @@ def test_side_by_side_stages_give_the_same_maps(two_threads):
     assert side_by_side.picked == serial.picked
     assert torch.equal(side_by_side.p2p_yx, serial.p2p_yx)
     assert torch.equal(side_by_side.p2p_yx_init, serial.p2p_yx_init)
-    assert torch.allclose(side_by_side.C_xy, serial.C_xy, rtol=0, atol=1e-12)
+    # 642-vertex meshes are solved on subdivided proxies (min_verts): the fits on the original
+    # vertices sum in another order with another thread count, 1.8e-12 apart
+    assert torch.allclose(side_by_side.C_xy, serial.C_xy, rtol=0, atol=1e-10)
 
 
 def test_a_models_deferred_zoomout_gives_the_same_maps(two_threads):

@@ -121,6 +121,14 @@ class MatchConfig:
             x against TOSCA_r y gave 1.13 times the TOSCA_r-pair error at 10000 against 1.20 at
             8000 and 1.13 at 12000, and the reverse 1.00 / 1.04 / 0.99; a 52.6k pair then took
             9.8 s cold in the CLI (8.9 s at 8000, 12.8 s at 12000).
+        min_verts: a mesh with fewer vertices is matched on a midpoint-subdivided copy (the same
+            surface, each round about 4x the vertices; :func:`~torch_fmaps.multires.subdivide`),
+            refined towards this many while it stays within ``max_verts``, and the map is lifted
+            back to its own vertices; 0 = never. A coarse mesh's eigenfunctions are those of its
+            few vertices: against 5k meshes, 1.6k-2k-vertex held-out synthetic humans (6 pairs)
+            gave 1.77 / 1.73 strict error ×100 (coarse x / coarse y) as given and 1.26 / 1.14
+            subdivided, the 5k pairs 1.11. With the defaults, meshes below 2500 vertices are
+            refined and 5k meshes are matched as given. A mesh whose basis is given is not.
         solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
             channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
             TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
@@ -158,6 +166,7 @@ class MatchConfig:
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 10000
+    min_verts: int = 4000
     denoise: DenoisePolicy = "auto"
     concurrent_stages: bool = True
 

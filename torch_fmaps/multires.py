@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from .errors import MeshError, TorchFmapsError
+from .geometry import unique_edges
 from .mesh import TriangleMesh
 from .pointwise.nearest import nearest_among, spatial_neighbours
 from .prepare import MeshRepairWarning, prepare_mesh
@@ -53,10 +54,12 @@ def _kd_tree(points: np.ndarray) -> "cKDTree":
     return cKDTree(points)
 
 
-def check_budget(max_verts: int, k_basis: int) -> None:
-    """Raise :class:`MultiresError` unless ``max_verts`` is 0 (off) or leaves room for ``k_basis``."""
-    if not isinstance(max_verts, (int, np.integer)) or isinstance(max_verts, bool):
-        raise MultiresError(f"max_verts must be an integer (0 = never simplify), got {max_verts!r}.")
+def check_budget(max_verts: int, k_basis: int, min_verts: int = 0) -> None:
+    """Raise :class:`MultiresError` unless ``max_verts`` is 0 (off) or leaves room for ``k_basis``,
+    and ``min_verts`` is a non-negative vertex count (0: off)."""
+    for name, value in (("max_verts", max_verts), ("min_verts", min_verts)):
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
+            raise MultiresError(f"{name} must be a non-negative integer (0 = off), got {value!r}.")
     if max_verts != 0 and max_verts < max(4 * k_basis, 500):
         raise MultiresError(f"max_verts = {max_verts} is too small a simplification budget for a basis of "
                             f"{k_basis} eigenpairs; use 0 (never simplify) or at least "
@@ -216,14 +219,37 @@ class ProxyWarning(MeshRepairWarning):
     """A mesh above the budget had no usable proxy and is matched at full resolution."""
 
 
-def make_proxy(mesh: TriangleMesh, max_verts: int) -> Proxy | None:
-    """A :class:`Proxy` of ``max_verts`` vertices when ``mesh`` has more (``None`` otherwise or when 0).
+def subdivide(mesh: TriangleMesh, min_verts: int, max_verts: int = 0) -> TriangleMesh:
+    """``mesh`` midpoint-subdivided until it has at least ``min_verts`` vertices, or until another
+    round would take it above ``max_verts`` (0: no limit).
 
-    When the simplification gives no usable proxy (:func:`simplify` raises), the mesh is matched
-    at full resolution instead, slower but not refused, with a :class:`ProxyWarning`.
+    Each round splits every triangle into four at its edge midpoints (about 4x the vertices), so
+    the surface is exactly the same, only finer; the input's vertices come first, in order.
+    """
+    import trimesh.remesh
+
+    verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
+    while verts.shape[0] < min_verts and faces.size:
+        n_next = verts.shape[0] + unique_edges(faces)[0].shape[0]  # a new vertex on every edge
+        if max_verts and n_next > max_verts:
+            break
+        verts, faces = trimesh.remesh.subdivide(verts, faces)
+    if verts.shape[0] == mesh.n_verts:
+        return mesh
+    return TriangleMesh(torch.from_numpy(np.asarray(verts)), torch.from_numpy(np.asarray(faces)), name=mesh.name)
+
+
+def make_proxy(mesh: TriangleMesh, max_verts: int, min_verts: int = 0) -> Proxy | None:
+    """The :class:`Proxy` the spectral part solves on, or ``None`` to solve on ``mesh`` itself.
+
+    A mesh with more than ``max_verts`` vertices is simplified to that many; one with fewer than
+    ``min_verts`` is subdivided (:func:`subdivide`) towards that many while it stays within
+    ``max_verts`` (0 turns either off). When the simplification gives no usable proxy
+    (:func:`simplify` raises), the mesh is matched as it is instead, with a :class:`ProxyWarning`.
     """
     if max_verts == 0 or mesh.n_verts <= max_verts:
-        return None
+        proxy = subdivide(mesh, min_verts, max_verts) if min_verts else mesh
+        return None if proxy is mesh else Proxy(proxy, project_to_surface(mesh.verts, proxy))
     try:
         proxy = simplify(mesh, max_verts)
     except MultiresError as exc:

@@ -327,7 +327,7 @@ def match(
     cfg = config
     k_basis = max(cfg.k, cfg.k_final if cfg.zoomout else cfg.k)
     # settings checked before any work
-    check_budget(cfg.max_verts, k_basis)
+    check_budget(cfg.max_verts, k_basis, cfg.min_verts)
     candidates = _candidates(descriptor, cfg)
     # Repair what the spectral solve cannot take (extra components, non-manifold edges, duplicate
     # vertices, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.
@@ -353,13 +353,16 @@ def match(
     basis_y = None if basis_y is None else basis_y.scaled(s_y)
     timer = _Timer()
     t = time.perf_counter()
-    # Above the budget the spectral part runs on simplified proxies (given bases do not fit them).
+    # Above the budget the spectral part runs on simplified proxies (given bases do not fit them),
+    # below cfg.min_verts on subdivided ones (unless a basis is given: it fixes the discretisation).
     full_x, full_y = mesh_x, mesh_y
-    proxy_x, proxy_y = both(lambda m: make_proxy(m, cfg.max_verts), mesh_x, mesh_y, threads=threads)
+    proxy_x, proxy_y = both(lambda mb: make_proxy(mb[0], cfg.max_verts, cfg.min_verts if mb[1] is None else 0),
+                            (mesh_x, basis_x), (mesh_y, basis_y), threads=threads)
     if proxy_x is not None or proxy_y is not None:
         mesh_x, basis_x = (mesh_x, basis_x) if proxy_x is None else (proxy_x.mesh, None)
         mesh_y, basis_y = (mesh_y, basis_y) if proxy_y is None else (proxy_y.mesh, None)
-        t = timer.lap("simplify", t)
+        finer = all(p is None or p.mesh.n_verts > m.n_verts for p, m in ((proxy_x, full_x), (proxy_y, full_y)))
+        t = timer.lap("subdivide" if finer else "simplify", t)
     basis_x, basis_y = _bases((mesh_x, mesh_y), (basis_x, basis_y), k_basis, cfg.laplacian, cache_dir,
                                threads=threads)
     t = timer.lap("basis", t)

@@ -47,6 +47,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     from ..denoise import ROUGHNESS_THRESHOLD, roughness
     from ..geometry import face_components
     from ..mesh import TriangleMesh
+    from ..multires import subdivide
     from ..prepare import prepare_mesh
     from ..spectral import SpectralBasis
 
@@ -62,10 +63,14 @@ def cmd_info(args: argparse.Namespace) -> int:
     prepared = prepare_mesh(mesh)
     notes = prepared.notes
     print(f"  match repairs: {'; '.join(notes) if notes else 'none needed'}")
-    budget = MatchConfig().max_verts
+    defaults = MatchConfig()
+    budget = defaults.max_verts
     if prepared.mesh.n_verts > budget:
         print(f"  resolution: above match's budget of {budget} vertices (--max-verts): it solves on a "
               f"simplified proxy of about {budget} and lifts the map to every vertex")
+    elif (finer := subdivide(prepared.mesh, defaults.min_verts, budget)) is not prepared.mesh:
+        print(f"  resolution: below {defaults.min_verts} vertices (--min-verts): match solves on a subdivided "
+              f"copy of {finer.n_verts} vertices (the same surface) and lifts the map to these vertices")
     rough = roughness(prepared.mesh.verts.numpy(), prepared.mesh.faces.numpy())
     print(f"  roughness: {rough:.3f} ({'above' if rough > ROUGHNESS_THRESHOLD else 'at most'} "
           f"{ROUGHNESS_THRESHOLD}: match {'smooths' if rough > ROUGHNESS_THRESHOLD else 'keeps'} its positions "

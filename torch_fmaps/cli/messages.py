@@ -8,7 +8,7 @@ import warnings
 
 #: Python keywords that library messages name, and the flags that set them here.
 FLAGS = {"components": "--components", "nonmanifold": "--nonmanifold", "holes": "--holes",
-         "laplacian": "--laplacian", "max_verts": "--max-verts", "k_final": "--k-final", "k": "--k",
+         "laplacian": "--laplacian", "max_verts": "--max-verts", "min_verts": "--min-verts", "k_final": "--k-final", "k": "--k",
          "descriptor": "--descriptor", "denoise": "--denoise"}
 
 

@@ -60,7 +60,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_targets=d.zoomout_targets if args.zoomout_targets is None else args.zoomout_targets,
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
                    zoomout_polish=d.zoomout_polish if args.zoomout_polish is None else args.zoomout_polish,
-                   unit_area=not args.keep_relative_scale, max_verts=args.max_verts, components=args.components,
+                   unit_area=not args.keep_relative_scale, max_verts=args.max_verts, min_verts=args.min_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian,
                    denoise=args.denoise)
 
