@@ -125,10 +125,11 @@ class MatchConfig:
             surface, each round about 4x the vertices; :func:`~torch_fmaps.multires.subdivide`),
             refined towards this many while it stays within ``max_verts``, and the map is lifted
             back to its own vertices; 0 = never. A coarse mesh's eigenfunctions are those of its
-            few vertices: against 5k meshes, 1.6k-2k-vertex held-out synthetic humans (6 pairs)
-            gave 1.77 / 1.73 strict error ×100 (coarse x / coarse y) as given and 1.26 / 1.14
-            subdivided, the 5k pairs 1.11. With the defaults, meshes below 2500 vertices are
-            refined and 5k meshes are matched as given. A mesh whose basis is given is not.
+            few vertices: against 5k bodies, 1.5k-2k-vertex held-out synthetic humans (12 pairs,
+            benchmarks/human_resolution.py) gave 1.64 / 1.64 strict error ×100 (coarse x / coarse
+            y) as given and 1.30 / 1.06 subdivided, the 5k pairs 1.05. With the defaults, meshes
+            below 2500 vertices are refined and 5k meshes are matched as given. A mesh whose basis
+            is given is not.
         solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
             channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
             TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.

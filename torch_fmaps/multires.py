@@ -1,8 +1,9 @@
 """Multi-resolution matching: solve on simplified proxies, lift the map to every original vertex.
 
 Above a vertex budget a mesh is simplified by quadric decimation (``fast-simplification``) to a
-*proxy* for the spectral part of the pipeline (basis, descriptors, solve, ZoomOut). Decimation
-moves vertices, so every original vertex keeps its **closest point on the proxy surface**
+*proxy* for the spectral part of the pipeline (basis, descriptors, solve, ZoomOut); below a floor
+it is midpoint-subdivided instead (:func:`subdivide`: the same surface, finer, so that its
+eigenfunctions are resolved as a finer mesh's are). Decimation moves vertices, so every original vertex keeps its **closest point on the proxy surface**
 (:class:`SurfaceProjection`: a proxy triangle and barycentric weights), found with a KD-tree over
 the proxy's face centroids and an exact point–triangle projection on a few candidate faces
 (``O(n log n)``, never ``n × n``).

@@ -36,8 +36,9 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")
     p.add_argument("--min-verts", type=int, default=d.min_verts,
-                   help="smaller meshes are matched on a subdivided copy of at least this many vertices (the same "
-                        f"surface, finer) and the map lifted back to their own vertices; 0 = never (default {d.min_verts})")
+                   help="smaller meshes are matched on a subdivided copy (the same surface, finer), refined towards "
+                        "this many vertices while within --max-verts, and the map lifted back to their own vertices; "
+                        f"0 = never (default {d.min_verts})")
     p.add_argument("--denoise", choices=DENOISE_POLICIES, default=d.denoise,
                    help="vertex noise: match a rough mesh (noise-like roughness) on a smoothed copy of its "
                         f"positions, every mesh, or none; the map is on the same vertices (default {d.denoise})")
