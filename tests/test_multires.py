@@ -165,6 +165,13 @@ def test_subdivision_keeps_the_surface_and_the_vertex_order():
     assert fine.n_verts == 162 + 480 and fine.n_faces == 4 * mesh.n_faces
     assert torch.equal(fine.verts[:162], mesh.verts)
     assert abs(fine.area - mesh.area) < 1e-12 * mesh.area
+    assert (fine.edges_unique()[1] == 2).all()  # closed and manifold, as the input
+
+    def volume(m):  # signed: the winding is kept
+        v, f = m.verts, m.faces
+        return float(torch.linalg.det(torch.stack([v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]], dim=1)).sum()) / 6
+
+    assert abs(volume(fine) - volume(mesh)) < 1e-12 * abs(volume(mesh))
     edges = torch.from_numpy(mesh.edges_unique()[0])
     midpoints = 0.5 * (mesh.verts[edges[:, 0]] + mesh.verts[edges[:, 1]])
     d = torch.cdist(fine.verts[162:], midpoints).min(dim=1).values

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from .errors import MeshError, TorchFmapsError
-from .geometry import unique_edges
+from .geometry import face_edges, unique_edges
 from .mesh import TriangleMesh
 from .pointwise.nearest import nearest_among, spatial_neighbours
 from .prepare import MeshRepairWarning, prepare_mesh
@@ -220,6 +220,18 @@ class ProxyWarning(MeshRepairWarning):
     """A mesh above the budget had no usable proxy and is matched at full resolution."""
 
 
+def _midpoint_round(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One round of midpoint subdivision: a vertex at the middle of every edge (after the
+    input's), every triangle split into its three corner triangles and the middle one, wound as it was."""
+    edges, edge_id, _ = face_edges(faces)
+    mid_a, mid_b, mid_c = (verts.shape[0] + edge_id).T  # the midpoints of the sides opposite a, b, c
+    a, b, c = faces.T
+    verts = np.concatenate([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]])])
+    faces = np.concatenate([np.stack(t, axis=1) for t in
+                            ((a, mid_c, mid_b), (mid_c, b, mid_a), (mid_b, mid_a, c), (mid_a, mid_b, mid_c))])
+    return verts, faces
+
+
 def subdivide(mesh: TriangleMesh, min_verts: int, max_verts: int = 0) -> TriangleMesh:
     """``mesh`` midpoint-subdivided until it has at least ``min_verts`` vertices, or until another
     round would take it above ``max_verts`` (0: no limit).
@@ -227,17 +239,14 @@ def subdivide(mesh: TriangleMesh, min_verts: int, max_verts: int = 0) -> Triangl
     Each round splits every triangle into four at its edge midpoints (about 4x the vertices), so
     the surface is exactly the same, only finer; the input's vertices come first, in order.
     """
-    import trimesh.remesh
-
     verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
     while verts.shape[0] < min_verts and faces.size:
-        n_next = verts.shape[0] + unique_edges(faces)[0].shape[0]  # a new vertex on every edge
-        if max_verts and n_next > max_verts:
+        if max_verts and verts.shape[0] + unique_edges(faces)[0].shape[0] > max_verts:
             break
-        verts, faces = trimesh.remesh.subdivide(verts, faces)
+        verts, faces = _midpoint_round(verts, faces)
     if verts.shape[0] == mesh.n_verts:
         return mesh
-    return TriangleMesh(torch.from_numpy(np.asarray(verts)), torch.from_numpy(np.asarray(faces)), name=mesh.name)
+    return TriangleMesh(torch.from_numpy(verts), torch.from_numpy(faces), name=mesh.name)
 
 
 def make_proxy(mesh: TriangleMesh, max_verts: int, min_verts: int = 0) -> Proxy | None:
