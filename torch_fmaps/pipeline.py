@@ -356,8 +356,12 @@ def match(
     # Above the budget the spectral part runs on simplified proxies (given bases do not fit them),
     # below cfg.min_verts on subdivided ones (unless a basis is given: it fixes the discretisation).
     full_x, full_y = mesh_x, mesh_y
-    proxy_x, proxy_y = both(lambda mb: make_proxy(mb[0], cfg.max_verts, cfg.min_verts if mb[1] is None else 0),
-                            (mesh_x, basis_x), (mesh_y, basis_y), threads=threads)
+
+    def proxy_of(mesh_and_basis: tuple[TriangleMesh, SpectralBasis | None]):
+        mesh, basis = mesh_and_basis
+        return make_proxy(mesh, cfg.max_verts, cfg.min_verts if basis is None else 0)
+
+    proxy_x, proxy_y = both(proxy_of, (mesh_x, basis_x), (mesh_y, basis_y), threads=threads)
     if proxy_x is not None or proxy_y is not None:
         mesh_x, basis_x = (mesh_x, basis_x) if proxy_x is None else (proxy_x.mesh, None)
         mesh_y, basis_y = (mesh_y, basis_y) if proxy_y is None else (proxy_y.mesh, None)
