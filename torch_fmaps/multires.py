@@ -3,10 +3,11 @@
 Above a vertex budget a mesh is simplified by quadric decimation (``fast-simplification``) to a
 *proxy* for the spectral part of the pipeline (basis, descriptors, solve, ZoomOut); below a floor
 it is midpoint-subdivided instead (:func:`subdivide`: the same surface, finer, so that its
-eigenfunctions are resolved as a finer mesh's are). Decimation moves vertices, so every original vertex keeps its **closest point on the proxy surface**
-(:class:`SurfaceProjection`: a proxy triangle and barycentric weights), found with a KD-tree over
-the proxy's face centroids and an exact point–triangle projection on a few candidate faces
-(``O(n log n)``, never ``n × n``).
+eigenfunctions are resolved as a finer mesh's are). Decimation moves vertices, so every original
+vertex keeps its **closest point on the proxy surface** (:class:`SurfaceProjection`: a proxy
+triangle and barycentric weights), found with a KD-tree over the proxy's face centroids and an
+exact point–triangle projection on a few candidate faces (``O(n log n)``, never ``n × n``); on a
+subdivided proxy that point is the vertex itself.
 
 Lifting (:func:`lift_map`): the proxy eigenvectors are interpolated barycentrically to the
 original vertices of both shapes (:func:`lifted_basis`, with the original lumped mass), and each original vertex of y is matched to the original vertex
@@ -28,7 +29,7 @@ import numpy as np
 import torch
 
 from .errors import MeshError, TorchFmapsError
-from .geometry import face_edges, unique_edges
+from .geometry import face_edges
 from .mesh import TriangleMesh
 from .pointwise.nearest import nearest_among, spatial_neighbours
 from .prepare import MeshRepairWarning, prepare_mesh
@@ -220,30 +221,24 @@ class ProxyWarning(MeshRepairWarning):
     """A mesh above the budget had no usable proxy and is matched at full resolution."""
 
 
-def _midpoint_round(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One round of midpoint subdivision: a vertex at the middle of every edge (after the
-    input's), every triangle split into its three corner triangles and the middle one, wound as it was."""
-    edges, edge_id, _ = face_edges(faces)
-    mid_a, mid_b, mid_c = (verts.shape[0] + edge_id).T  # the midpoints of the sides opposite a, b, c
-    a, b, c = faces.T
-    verts = np.concatenate([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]])])
-    faces = np.concatenate([np.stack(t, axis=1) for t in
-                            ((a, mid_c, mid_b), (mid_c, b, mid_a), (mid_b, mid_a, c), (mid_a, mid_b, mid_c))])
-    return verts, faces
-
-
 def subdivide(mesh: TriangleMesh, min_verts: int, max_verts: int = 0) -> TriangleMesh:
     """``mesh`` midpoint-subdivided until it has at least ``min_verts`` vertices, or until another
     round would take it above ``max_verts`` (0: no limit).
 
-    Each round splits every triangle into four at its edge midpoints (about 4x the vertices), so
-    the surface is exactly the same, only finer; the input's vertices come first, in order.
+    Each round puts a vertex at the middle of every edge (after the vertices it had) and splits
+    every triangle into its three corner triangles and the middle one, wound as it was: about 4x
+    the vertices, the same surface, only finer; the input's vertices come first, in order.
     """
     verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
     while verts.shape[0] < min_verts and faces.size:
-        if max_verts and verts.shape[0] + unique_edges(faces)[0].shape[0] > max_verts:
+        edges, edge_id, _ = face_edges(faces)
+        if max_verts and verts.shape[0] + edges.shape[0] > max_verts:
             break
-        verts, faces = _midpoint_round(verts, faces)
+        mid_a, mid_b, mid_c = (verts.shape[0] + edge_id).T  # the midpoints of the sides opposite a, b, c
+        a, b, c = faces.T
+        verts = np.concatenate([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]])])
+        faces = np.concatenate([np.stack(t, axis=1) for t in
+                                ((a, mid_c, mid_b), (mid_c, b, mid_a), (mid_b, mid_a, c), (mid_a, mid_b, mid_c))])
     if verts.shape[0] == mesh.n_verts:
         return mesh
     return TriangleMesh(torch.from_numpy(verts), torch.from_numpy(faces), name=mesh.name)
