@@ -23,7 +23,9 @@ one against the generator's mirror ground truth); the limb-swap rate is the shar
 vertices of y (side label ±1) mapped to the other side. ``--synthetic-damaged N``: the first N of
 those pairs with both sides damaged (one hole, scan holes, noise, or noise and scan holes, sizes
 drawn from the seed; ``torch_fmaps.synthetic.augment``), filled as ``match`` fills them.
-``--descriptors auto`` adds ``match``'s default (model and WKS, the safeguard keeps one).
+``--synthetic-people N``: N pairs of the same seeds made of two people (each shape's phenotype moved
+by ``N(0, PEOPLE_NOISE)`` from the subject's, ``PairConfig.human_noise``), as real benchmarks pair
+different people. ``--descriptors auto`` adds ``match``'s default (model and WKS, the safeguard keeps one).
 
 Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
 reused by later runs, so a new model costs only its own half.
@@ -49,6 +51,9 @@ from _common import print_table, shard  # noqa: E402
 TOSCA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "TOSCA_r"
 #: First seed of the held-out synthetic humans (training and validation seeds are below 200 000).
 SYNTHETIC_HUMAN_SEED = 5_000_000
+#: Phenotype noise of ``--synthetic-people`` (each shape's, so a pair differs by about 0.42 a
+#: parameter: another weight, build, height and often gender).
+PEOPLE_NOISE = 0.3
 #: Vertices of y whose geodesic error is measured on a synthetic pair.
 SYNTHETIC_POINTS = 1000
 HUMAN_CLASSES = ("david", "michael", "victoria")
@@ -168,16 +173,17 @@ def tosca_jobs(dataset, pairs):
     return [(f"{x}-{y}", make(x, y)) for x, y in pairs]
 
 
-def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False):
+def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False, human_noise: float = 0.0):
     """The first ``n`` held-out synthetic human pairs; ``damaged``: the same pairs with both sides
     damaged as in training augmentation (``synthetic.augment``, ``p = 1``, drawn from the seed) and
-    prepared as ``match`` prepares them, the error measured on the prepared y."""
+    prepared as ``match`` prepares them, the error measured on the prepared y; ``human_noise``: the
+    pairs of those seeds made of two people (``PairConfig.human_noise``)."""
     from torch_fmaps.synthetic import PairConfig
     from torch_fmaps.synthetic.augment import DamageAugment
     from torch_fmaps.synthetic.dataset import SyntheticPairDataset
     from train.unsupervised import validation_points
 
-    config = replace(PairConfig(), kinds=("human",), human_n_verts=(4500, 5500))
+    config = replace(PairConfig(), kinds=("human",), human_n_verts=(4500, 5500), human_noise=human_noise)
     seeds = range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + n)
     dataset = SyntheticPairDataset(seeds, config, cache_dir=None if cache_dir is None else Path(cache_dir) / "synthetic",
                                    damage=DamageAugment(p=1.0) if damaged else None)
@@ -191,7 +197,7 @@ def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False):
             return item["x"], item["y"], (item["p2p_yx"][gt_y], gt_y), sym, sides
         return build
 
-    suffix = "-damaged" if damaged else ""
+    suffix = ("-damaged" if damaged else "") + (f"-people{human_noise:g}" if human_noise else "")
     return [(f"human{seed}{suffix}", make(i)) for i, seed in enumerate(seeds)]
 
 
@@ -220,6 +226,8 @@ def main() -> None:
                         help="also evaluate N held-out synthetic human pairs (the anny family)")
     parser.add_argument("--synthetic-damaged", type=int, default=0, metavar="N",
                         help="also evaluate the first N of those pairs damaged (holes, noise; filled as match does)")
+    parser.add_argument("--synthetic-people", type=int, default=0, metavar="N",
+                        help=f"also evaluate N held-out pairs of two people (phenotypes moved by N(0, {PEOPLE_NOISE}))")
     parser.add_argument("--cache", default=None, help="spectral/geodesic cache directory")
     parser.add_argument("--out", default="out")
     parser.add_argument("--results", default=None, help="per-pair results store (default OUT/learned_results.pt)")
@@ -283,6 +291,10 @@ def main() -> None:
                          lambda n: "human"))
     if args.synthetic_damaged:
         sections.append(("damaged synthetic humans", synthetic_human_jobs(args.synthetic_damaged, args.cache, True),
+                         lambda n: "human"))
+    if args.synthetic_people:
+        sections.append(("synthetic pairs of two people",
+                         synthetic_human_jobs(args.synthetic_people, args.cache, human_noise=PEOPLE_NOISE),
                          lambda n: "human"))
 
     for title, jobs, group in sections:

@@ -82,6 +82,8 @@ def test_unknown_family_is_refused():
         PairConfig(kinds=("humans",))
     with pytest.raises(ValueError, match="human_n_verts"):
         PairConfig(human_n_verts=(5000, 3000))
+    with pytest.raises(ValueError, match="human_noise"):
+        PairConfig(human_noise=-0.1)
 
 
 def test_config_key_of_creature_configurations_is_unchanged():
@@ -89,6 +91,8 @@ def test_config_key_of_creature_configurations_is_unchanged():
     of the key at its default (this is the key of ``PairConfig()`` since cache v3)."""
     assert PairConfig().key() == "b54d5d033a3a"
     assert PairConfig(human_n_verts=(3000, 6000)).key() != PairConfig().key()
+    assert PairConfig(human_noise=0.0).key() == PairConfig().key()
+    assert PairConfig(human_noise=0.2).key() != PairConfig().key()
 
 
 def test_human_generator_version_keys_only_configurations_with_humans(monkeypatch):
@@ -277,6 +281,15 @@ def test_phenotype_noise_changes_the_body_not_the_mapping_quality():
     assert not torch.allclose(noisy.y.verts, clean.y.verts)
     g = noisy.geodesic_distortion(n_samples=30)
     assert g.correlation > 0.9
+    # human_noise adds to noise for the human family only: the same two people
+    two_people = make_pair(5, replace(HUMAN, human_noise=0.15))
+    assert torch.equal(two_people.x.verts, noisy.x.verts) and torch.equal(two_people.y.verts, noisy.y.verts)
+
+
+def test_human_noise_leaves_the_creatures_as_they_were():
+    config = PairConfig(kinds=("freeform",), n_verts=800)
+    plain, with_noise = make_pair(3, config), make_pair(3, replace(config, human_noise=0.3))
+    assert torch.equal(plain.x.verts, with_noise.x.verts) and torch.equal(plain.y.verts, with_noise.y.verts)
 
 
 @pytest.mark.anny

@@ -72,7 +72,8 @@ def _seeds(spec: list[int]) -> range:
 def pair_config(dc: dict[str, Any]) -> PairConfig:
     """The synthetic-pair settings of a ``data`` section: ``n_verts`` and, optionally, the
     vertex-count ``n_verts_jitter``, the family cycle ``kinds`` (a family listed twice is drawn
-    twice as often) and the ``[lo, hi]`` vertex counts ``human_n_verts`` of the human family."""
+    twice as often), the ``[lo, hi]`` vertex counts ``human_n_verts`` of the human family and its
+    phenotype noise ``human_noise`` (two people of related build in a pair)."""
     pc = replace(PairConfig(), n_verts=int(dc["n_verts"]))
     if "n_verts_jitter" in dc:
         pc = replace(pc, n_verts_jitter=float(dc["n_verts_jitter"]))
@@ -81,6 +82,8 @@ def pair_config(dc: dict[str, Any]) -> PairConfig:
     if "human_n_verts" in dc:
         lo, hi = dc["human_n_verts"]
         pc = replace(pc, human_n_verts=(int(lo), int(hi)))
+    if "human_noise" in dc:
+        pc = replace(pc, human_noise=float(dc["human_noise"]))
     return pc
 
 

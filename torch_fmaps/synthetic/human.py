@@ -15,8 +15,9 @@ edge); each shape's own pose then moves its vertices with the body. The Anny poi
 bones give each vertex a body side (:func:`side_labels`).
 
 Random streams: ``default_rng([seed, 1])`` draws the phenotype, ``default_rng([seed, 2 + s])``
-shape ``s``'s vertex count, pose and remeshing. ``PairConfig.noise`` perturbs each shape's
-phenotype by ``N(0, noise)`` (a non-isometric pair: one person, another weight or build).
+shape ``s``'s vertex count, pose and remeshing. ``PairConfig.noise + PairConfig.human_noise``
+perturbs each shape's phenotype by ``N(0, noise + human_noise)`` (a non-isometric pair: two people
+of related build).
 
 Frames: ``+y`` up, ``+z`` forward and the body's left at ``+x`` (the creatures' convention),
 scaled so that the body has unit surface area in the canonical pose.
@@ -117,8 +118,9 @@ def _shape(body: AnnyBody, phenotype: dict[str, float], canonical: np.ndarray, c
     pose_rng, mesh_rng, noise_rng = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(3))
     scale = 1.0 / np.sqrt(surface_area(canonical, body.faces))
     height = float(np.ptp(canonical[:, 2]))
-    if config.noise > 0:
-        phenotype = {k: float(np.clip(v + noise_rng.normal(0.0, config.noise), 0.0, 1.0))
+    sigma = config.noise + config.human_noise
+    if sigma > 0:
+        phenotype = {k: float(np.clip(v + noise_rng.normal(0.0, sigma), 0.0, 1.0))
                      for k, v in phenotype.items()}
         canonical = body.pose(phenotype, _canonical_rotvecs(body)[None])[0]
     _, posed = draw_pose(body, phenotype, pose_rng, height, config.pose_strength)

@@ -59,6 +59,10 @@ class PairConfig:
         skin_smoothness: skinning-weight temperature, in part radii.
         human_n_verts: ``(lo, hi)`` vertex counts of ``"human"`` shapes, drawn log-uniformly
             (``n_verts`` and its jitter apply to the creatures).
+        human_noise: phenotype noise of ``"human"`` shapes only, added to ``noise``: each shape's
+            phenotype parameters move by ``N(0, noise + human_noise)`` from the subject's, so the
+            two shapes of a pair are two people of related build (0.3: another weight, build and
+            height), while the creatures stay near-isometric.
     """
 
     n_verts: int = 5000
@@ -70,6 +74,7 @@ class PairConfig:
     relax_iterations: int = 3
     skin_smoothness: float = 0.5
     human_n_verts: tuple[int, int] = (3000, 15000)
+    human_noise: float = 0.0
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.kinds if k not in FAMILIES]
@@ -79,6 +84,9 @@ class PairConfig:
         if not 100 <= lo <= hi:
             raise ValueError(f"PairConfig.human_n_verts must be (lo, hi) with 100 <= lo <= hi, "
                              f"got {self.human_n_verts!r}")
+        if not self.noise >= 0 or not self.human_noise >= 0:
+            raise ValueError(f"PairConfig.noise and human_noise must be >= 0, got {self.noise!r} and "
+                             f"{self.human_noise!r}")
 
     def key(self) -> str:
         """Short content hash of the configuration (cache directory names).
@@ -97,7 +105,7 @@ class PairConfig:
 
 
 #: :class:`PairConfig` fields that its :meth:`~PairConfig.key` omits at their default value.
-_KEY_LATER_FIELDS = ("human_n_verts",)
+_KEY_LATER_FIELDS = ("human_n_verts", "human_noise")
 
 
 @dataclass(frozen=True, eq=False)
