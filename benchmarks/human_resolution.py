@@ -4,6 +4,8 @@
     python benchmarks/human_resolution.py --pairs 4 --high 45000,50000 --json runs/hr.json
     python benchmarks/human_resolution.py --pairs 6 --groups r-r,full-r,r-full,full-full --facets subdivided --denoise off
     python benchmarks/human_resolution.py --pairs 12 --high 1500,2000 --groups r-r,full-r,r-full,full-full   # coarse "full"
+    python benchmarks/human_resolution.py --people --full-relax 0 --high 20000,60000 --damage component,fins,scan_holes \
+        --groups r-r,full-r,r-full,full-full                       # as mixed-source sets come
 
 TOSCA_fullres (``benchmarks/resolution.py``) has three pairs a class, and its cross-resolution
 ground truth goes through the TOSCA_r remeshing. Here both resolutions come from one Anny body, so
@@ -34,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import peak_rss_mb, print_table  # noqa: E402
-from learned import SYNTHETIC_HUMAN_SEED, SYNTHETIC_POINTS  # noqa: E402
+from learned import PEOPLE_NOISE, SYNTHETIC_HUMAN_SEED, SYNTHETIC_POINTS  # noqa: E402
 
 GROUPS = ("r-r", "full-r", "r-full", "full-full")
 LOW = (4500, 5500)
@@ -60,6 +62,11 @@ def main() -> None:
                         "midpoint-subdivided once ('subdivided': 4x the vertices, 19k-22k; as an up-sampled low-poly "
                         "mesh comes), or subdivided and decimated back to twice the vertices ('decimated': 9k-11k, "
                         "needle triangles on the facets; the ground truth through the nearest vertex)")
+    p.add_argument("--people", action="store_true",
+                   help=f"pairs of two people (phenotypes moved by N(0, {PEOPLE_NOISE}), as learned.py --synthetic-people)")
+    p.add_argument("--full-relax", type=int, default=None, metavar="R",
+                   help="relaxation rounds of the full-resolution remeshing (default 3; 0: quadric decimation's "
+                        "anisotropic triangles, as artist and decimated meshes come)")
     p.add_argument("--denoise", default=None, help="MatchConfig.denoise (default: the library's)")
     p.add_argument("--max-verts", type=int, default=None, help="MatchConfig.max_verts (default: the library's)")
     p.add_argument("--min-verts", type=int, default=None, help="MatchConfig.min_verts (default: the library's)")
@@ -107,7 +114,10 @@ def main() -> None:
             out = damage(out, kind, seed=damage_seed + i)
         return out, torch.from_numpy(index)
 
-    configs = {res: replace(PairConfig(), kinds=("human",), human_n_verts=n) for res, n in (("r", LOW), ("full", high))}
+    base_config = replace(PairConfig(), kinds=("human",), human_noise=PEOPLE_NOISE if args.people else 0.0)
+    configs = {"r": replace(base_config, human_n_verts=LOW), "full": replace(base_config, human_n_verts=high)}
+    if args.full_relax is not None:
+        configs["full"] = replace(configs["full"], relax_iterations=args.full_relax)
     records = []
     bar = tqdm(total=args.pairs * len(groups), desc="matches", unit="match")
     for seed in range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + args.pairs):
@@ -147,7 +157,8 @@ def main() -> None:
                      f"{lower}/{len(rs)}", np.mean([r["seconds"] for r in rs])])
     print(f"\n{len(seeds)} held-out synthetic human pairs (seeds {seeds[0]}-{seeds[-1]}), descriptor "
           f"{args.descriptor}, max_verts {config.max_verts}, min_verts {config.min_verts}, polish {config.zoomout_polish}, denoise {config.denoise}, "
-          f"full resolution {'the 5k shapes ' + args.facets if args.facets else 'fresh'}, damaged: {', '.join(kinds) or 'no'}; "
+          f"full resolution {'the 5k shapes ' + args.facets if args.facets else 'fresh'}, damaged: {', '.join(kinds) or 'no'}, "
+          f"{'two people' if args.people else 'one person'}, full-resolution relaxation {configs['full'].relax_iterations}; "
           f"strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
     print(f"peak RSS {peak_rss_mb():.0f} MB")

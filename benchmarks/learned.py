@@ -7,6 +7,7 @@
     python benchmarks/learned.py --humans-plus 40      # all 147 human-class pairs + 40 of the others
     python benchmarks/learned.py --class-fraction 0.25  # a quarter of every class, human classes first
     python benchmarks/learned.py --pairs 0 --synthetic-damaged 12 --descriptors wks,learned,auto
+    python benchmarks/learned.py --data /nonexistent --synthetic-people 12 --human-shared-mesh --human-verts 6500,7300
 
 Both descriptors go through the same `torch_fmaps.match` (same layer weights, orientation term, k
 and ZoomOut); only the per-vertex channels differ: `pipeline.wks_descriptor(100)` against the model
@@ -25,7 +26,10 @@ those pairs with both sides damaged (one hole, scan holes, noise, or noise and s
 drawn from the seed; ``torch_fmaps.synthetic.augment``), filled as ``match`` fills them.
 ``--synthetic-people N``: N pairs of the same seeds made of two people (each shape's phenotype moved
 by ``N(0, PEOPLE_NOISE)`` from the subject's, ``PairConfig.human_noise``), as real benchmarks pair
-different people. ``--descriptors auto`` adds ``match``'s default (model and WKS, the safeguard keeps one).
+different people. ``--human-relax 0`` keeps quadric decimation's anisotropic triangles (artist and
+decimated meshes), ``--human-shared-mesh`` gives both sides of a pair one connectivity (as
+registrations to a template have), ``--human-verts LO,HI`` sets the vertex counts; each applies to
+every synthetic section and is named in the pairs' names. ``--descriptors auto`` adds ``match``'s default (model and WKS, the safeguard keeps one).
 
 Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
 reused by later runs, so a new model costs only its own half.
@@ -173,17 +177,34 @@ def tosca_jobs(dataset, pairs):
     return [(f"{x}-{y}", make(x, y)) for x, y in pairs]
 
 
-def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False, human_noise: float = 0.0):
+#: Tags of the ``PairConfig`` fields a synthetic human pair's name records when changed.
+MESHING_TAGS = {"human_noise": "people", "relax_iterations": "relax", "human_shared_mesh": "shared",
+                "human_n_verts": "verts"}
+
+
+def _tag_value(value) -> str:
+    if isinstance(value, bool):
+        return ""
+    if isinstance(value, tuple):
+        return "-".join(map(str, value))
+    return f"{value:g}"
+
+
+def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False, **meshing):
     """The first ``n`` held-out synthetic human pairs; ``damaged``: the same pairs with both sides
     damaged as in training augmentation (``synthetic.augment``, ``p = 1``, drawn from the seed) and
-    prepared as ``match`` prepares them, the error measured on the prepared y; ``human_noise``: the
-    pairs of those seeds made of two people (``PairConfig.human_noise``)."""
+    prepared as ``match`` prepares them, the error measured on the prepared y; ``meshing``:
+    :class:`~torch_fmaps.synthetic.PairConfig` fields to change (``human_noise``: pairs of two
+    people; ``relax_iterations`` 0: the anisotropic triangles of quadric decimation;
+    ``human_shared_mesh``: one connectivity for both sides; ``human_n_verts``), each named in the
+    pairs' names when it differs from the benchmark's default."""
     from torch_fmaps.synthetic import PairConfig
     from torch_fmaps.synthetic.augment import DamageAugment
     from torch_fmaps.synthetic.dataset import SyntheticPairDataset
     from train.unsupervised import validation_points
 
-    config = replace(PairConfig(), kinds=("human",), human_n_verts=(4500, 5500), human_noise=human_noise)
+    default = replace(PairConfig(), kinds=("human",), human_n_verts=(4500, 5500))
+    config = replace(default, **meshing)
     seeds = range(SYNTHETIC_HUMAN_SEED, SYNTHETIC_HUMAN_SEED + n)
     dataset = SyntheticPairDataset(seeds, config, cache_dir=None if cache_dir is None else Path(cache_dir) / "synthetic",
                                    damage=DamageAugment(p=1.0) if damaged else None)
@@ -197,7 +218,9 @@ def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False, h
             return item["x"], item["y"], (item["p2p_yx"][gt_y], gt_y), sym, sides
         return build
 
-    suffix = ("-damaged" if damaged else "") + (f"-people{human_noise:g}" if human_noise else "")
+    suffix = ("-damaged" if damaged else "") + "".join(
+        f"-{tag}{_tag_value(getattr(config, name))}" for name, tag in MESHING_TAGS.items()
+        if getattr(config, name) != getattr(default, name))
     return [(f"human{seed}{suffix}", make(i)) for i, seed in enumerate(seeds)]
 
 
@@ -228,6 +251,13 @@ def main() -> None:
                         help="also evaluate the first N of those pairs damaged (holes, noise; filled as match does)")
     parser.add_argument("--synthetic-people", type=int, default=0, metavar="N",
                         help=f"also evaluate N held-out pairs of two people (phenotypes moved by N(0, {PEOPLE_NOISE}))")
+    parser.add_argument("--human-relax", type=int, default=None, metavar="R",
+                        help="relaxation rounds of the synthetic humans' remeshing (default 3; 0: the "
+                             "anisotropic triangles of quadric decimation, as artist and decimated meshes come)")
+    parser.add_argument("--human-shared-mesh", action="store_true",
+                        help="one connectivity for both sides of a synthetic human pair (as registrations have)")
+    parser.add_argument("--human-verts", default=None, metavar="LO,HI",
+                        help="vertex counts of the synthetic humans (default 4500,5500)")
     parser.add_argument("--cache", default=None, help="spectral/geodesic cache directory")
     parser.add_argument("--out", default="out")
     parser.add_argument("--results", default=None, help="per-pair results store (default OUT/learned_results.pt)")
@@ -286,15 +316,22 @@ def main() -> None:
             print("no TOSCA_r pair selected (--classes?)")
     else:
         print(f"{args.data} not found: no TOSCA_r")
+    meshing = {}
+    if args.human_relax is not None:
+        meshing["relax_iterations"] = args.human_relax
+    if args.human_shared_mesh:
+        meshing["human_shared_mesh"] = True
+    if args.human_verts:
+        meshing["human_n_verts"] = tuple(int(v) for v in args.human_verts.split(","))
     if args.synthetic_humans:
-        sections.append(("synthetic humans", synthetic_human_jobs(args.synthetic_humans, args.cache),
+        sections.append(("synthetic humans", synthetic_human_jobs(args.synthetic_humans, args.cache, **meshing),
                          lambda n: "human"))
     if args.synthetic_damaged:
-        sections.append(("damaged synthetic humans", synthetic_human_jobs(args.synthetic_damaged, args.cache, True),
-                         lambda n: "human"))
+        sections.append(("damaged synthetic humans",
+                         synthetic_human_jobs(args.synthetic_damaged, args.cache, True, **meshing), lambda n: "human"))
     if args.synthetic_people:
         sections.append(("synthetic pairs of two people",
-                         synthetic_human_jobs(args.synthetic_people, args.cache, human_noise=PEOPLE_NOISE),
+                         synthetic_human_jobs(args.synthetic_people, args.cache, human_noise=PEOPLE_NOISE, **meshing),
                          lambda n: "human"))
 
     for title, jobs, group in sections:

@@ -286,6 +286,18 @@ def test_phenotype_noise_changes_the_body_not_the_mapping_quality():
     assert torch.equal(two_people.x.verts, noisy.x.verts) and torch.equal(two_people.y.verts, noisy.y.verts)
 
 
+@pytest.mark.anny
+def test_shared_mesh_gives_one_connectivity_and_identity_ground_truth(human_pair):
+    pytest.importorskip("anny")
+    shared = make_pair(4, replace(HUMAN, human_shared_mesh=True))
+    assert torch.equal(shared.x.faces, shared.y.faces)
+    assert shared.x.n_verts != human_pair.x.n_verts or not torch.equal(shared.x.faces, human_pair.x.faces)
+    # one person in two poses: every vertex of y is the same body point as x's vertex of that index
+    assert torch.mean((shared.p2p_yx == torch.arange(shared.y.n_verts)).double()) > 0.99
+    assert not torch.allclose(shared.x.verts, shared.y.verts)  # two poses
+    assert HUMAN.key() != replace(HUMAN, human_shared_mesh=True).key()
+
+
 def test_human_noise_leaves_the_creatures_as_they_were():
     config = PairConfig(kinds=("freeform",), n_verts=800)
     plain, with_noise = make_pair(3, config), make_pair(3, replace(config, human_noise=0.3))

@@ -17,7 +17,8 @@ bones give each vertex a body side (:func:`side_labels`).
 Random streams: ``default_rng([seed, 1])`` draws the phenotype, ``default_rng([seed, 2 + s])``
 shape ``s``'s vertex count, pose and remeshing. ``PairConfig.noise + PairConfig.human_noise``
 perturbs each shape's phenotype by ``N(0, noise + human_noise)`` (a non-isometric pair: two people
-of related build).
+of related build). ``PairConfig.human_shared_mesh`` gives every shape of a seed one remeshing (as
+registrations to a template share one connectivity).
 
 Frames: ``+y`` up, ``+z`` forward and the body's left at ``+x`` (the creatures' convention),
 scaled so that the body has unit surface area in the canonical pose.
@@ -111,9 +112,24 @@ def _canonical_rotvecs(body: AnnyBody) -> np.ndarray:
     return pose_rotvecs(angles, angles, body.bone_labels, body.axes)
 
 
+def _remesh(body: AnnyBody, body_rest: np.ndarray, n: int, config: PairConfig, rng: np.random.Generator
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(faces, face, bary)`` of a remeshing of ``body_rest`` ``(n_body, 3)`` to ``n`` vertices
+    (:func:`.mesh_remesh.remesh_mesh`, redrawn on a failed decimation)."""
+    for attempt in range(REMESH_ATTEMPTS):
+        try:
+            return remesh_mesh(body_rest, body.faces, n, rng, relax_iterations=config.relax_iterations)
+        except NotASphereError:
+            if attempt == REMESH_ATTEMPTS - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
 def _shape(body: AnnyBody, phenotype: dict[str, float], canonical: np.ndarray, config: PairConfig,
-           rng: np.random.Generator) -> HumanShape:
-    """One shape; ``canonical`` ``(n_body, 3)`` is the body in the canonical pose (Anny frame)."""
+           rng: np.random.Generator, mesh: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+           ) -> HumanShape:
+    """One shape; ``canonical`` ``(n_body, 3)`` is the body in the canonical pose (Anny frame);
+    ``mesh``: ``(faces, face, bary)`` to use instead of a remeshing of the shape's own."""
     n = _n_verts(config, rng)
     pose_rng, mesh_rng, noise_rng = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(3))
     scale = 1.0 / np.sqrt(surface_area(canonical, body.faces))
@@ -126,14 +142,7 @@ def _shape(body: AnnyBody, phenotype: dict[str, float], canonical: np.ndarray, c
     _, posed = draw_pose(body, phenotype, pose_rng, height, config.pose_strength)
     to_library = ANNY_TO_LIBRARY.T * scale
     body_rest, body_posed = canonical @ to_library, posed @ to_library
-    for attempt in range(REMESH_ATTEMPTS):
-        try:
-            faces, face, bary = remesh_mesh(body_rest, body.faces, n, mesh_rng,
-                                            relax_iterations=config.relax_iterations)
-            break
-        except NotASphereError:
-            if attempt == REMESH_ATTEMPTS - 1:
-                raise
+    faces, face, bary = _remesh(body, body_rest, n, config, mesh_rng) if mesh is None else mesh
     rest = _surface_points(body_rest, body.faces, face, bary)
     verts = _surface_points(body_posed, body.faces, face, bary)
     return HumanShape(rest, verts, faces, edge_length_change(rest, verts, faces), face=face, bary=bary,
@@ -144,12 +153,19 @@ def make_human_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairCon
                       ) -> tuple[HumanSubject, list[HumanShape]]:
     """One random body and ``n_shapes`` independently posed and remeshed shapes of it.
 
-    Deterministic in ``seed`` (and the configuration). Loads anny on the first call.
+    With ``config.human_shared_mesh`` every shape has one connectivity, a remeshing of the
+    subject's body drawn from ``default_rng([seed, 0])``. Deterministic in ``seed`` (and the
+    configuration). Loads anny on the first call.
     """
     body = anny_body()
     phenotype = random_phenotype(np.random.default_rng([seed, 1]))
     canonical = body.pose(phenotype, _canonical_rotvecs(body)[None])[0]
-    shapes = [_shape(body, phenotype, canonical, config, np.random.default_rng([seed, 2 + s]))
+    mesh = None
+    if config.human_shared_mesh:
+        mesh_rng = np.random.default_rng([seed, 0])
+        rest = canonical @ ANNY_TO_LIBRARY.T / np.sqrt(surface_area(canonical, body.faces))
+        mesh = _remesh(body, rest, _n_verts(config, mesh_rng), config, mesh_rng)
+    shapes = [_shape(body, phenotype, canonical, config, np.random.default_rng([seed, 2 + s]), mesh)
               for s in range(n_shapes)]
     return HumanSubject(phenotype), shapes
 

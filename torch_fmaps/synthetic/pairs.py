@@ -63,6 +63,9 @@ class PairConfig:
             phenotype parameters move by ``N(0, noise + human_noise)`` from the subject's, so the
             two shapes of a pair are two people of related build (0.3: another weight, build and
             height), while the creatures stay near-isometric.
+        human_shared_mesh: give the shapes of a ``"human"`` pair one connectivity (a remeshing
+            of the subject's body, ``human_n_verts`` vertices), as registrations to one template
+            share theirs; the ground truth is still found by closest points.
     """
 
     n_verts: int = 5000
@@ -75,6 +78,7 @@ class PairConfig:
     skin_smoothness: float = 0.5
     human_n_verts: tuple[int, int] = (3000, 15000)
     human_noise: float = 0.0
+    human_shared_mesh: bool = False
 
     def __post_init__(self) -> None:
         unknown = [k for k in self.kinds if k not in FAMILIES]
@@ -105,7 +109,7 @@ class PairConfig:
 
 
 #: :class:`PairConfig` fields that its :meth:`~PairConfig.key` omits at their default value.
-_KEY_LATER_FIELDS = ("human_n_verts", "human_noise")
+_KEY_LATER_FIELDS = ("human_n_verts", "human_noise", "human_shared_mesh")
 
 
 @dataclass(frozen=True, eq=False)
