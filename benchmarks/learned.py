@@ -42,7 +42,7 @@ import hashlib
 import io
 import re
 import sys
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -124,7 +124,8 @@ def run_pairs(jobs, descriptor, config, cache, store: dict, results: dict, resul
         store[name] = {"strict": res.errors.strict.float(), "init": res.errors_init.strict.float(),
                        "sym": None if res.errors.symmetric is None else res.errors.symmetric.float(),
                        "seconds": res.timings["total"] - res.timings.get("evaluate", 0.0),
-                       "swap": None if sides is None else side_swap_rate(res.p2p_yx, *sides)}
+                       "swap": None if sides is None else side_swap_rate(res.p2p_yx, *sides),
+                       "picked": res.picked, "scores": {name: asdict(sc) for name, sc in res.candidates.items()}}
         save_results(results_path, results)  # after every pair: an interrupted run loses nothing
 
 
@@ -354,6 +355,10 @@ def main() -> None:
             for row, v in zip(rows, swaps.values()):
                 row.append(100 * float(np.mean(v)))
         print_table(headers, rows)
+        picks = [e.get("picked") for e in stores.get("auto", {}).values()]
+        if picks and all(picks):  # stores written before picks were recorded have none
+            print("auto kept " + ", ".join(f"{name}'s map on {picks.count(name)}" for name in sorted(set(picks)))
+                  + f" of {len(picks)} pairs")
         if title == "TOSCA_r":
             compare_tables(names, stores, group)
             humans = [n for n in names if group(n) in HUMAN_CLASSES]
