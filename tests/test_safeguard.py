@@ -111,8 +111,10 @@ def test_bad_input_is_refused(symmetric_pair):
         MatchConfig(safeguard_margin=-0.01)
 
 
-def _scores(score: float) -> MapScores:
-    return MapScores(orientation=score, orientation_raw=score, laplacian=0.0, coverage=1.0, score=score)
+def _scores(score: float, orientation: float | None = None) -> MapScores:
+    orientation = score if orientation is None else orientation
+    return MapScores(orientation=orientation, orientation_raw=orientation, laplacian=(orientation - score) / 2,
+                     coverage=1.0, score=score)
 
 
 def test_the_first_candidate_is_kept_unless_another_scores_higher_by_the_margin():
@@ -124,6 +126,17 @@ def test_the_first_candidate_is_kept_unless_another_scores_higher_by_the_margin(
     assert pick_best([first, _scores(0.70 + 0.02)], margin=0.02) == 0  # the margin itself is a tie
     assert pick_best([_scores(0.02), first]) == 1  # a mirror map as the primary is replaced
     assert pick_best([first, _scores(0.75), _scores(0.75)]) == 1  # the earliest of equal best ones
+
+
+def test_a_candidate_better_on_the_laplacian_term_alone_does_not_replace_the_first():
+    """The safeguard replaces the primary's mirror or limb-swapped maps, which lower its orientation;
+    a higher score with no higher orientation (a smaller Laplacian residual only) keeps the primary."""
+    first = _scores(0.61, orientation=0.777)  # the two-people pair that kept WKS's worse map
+    assert pick_best([first, _scores(0.647, orientation=0.761)]) == 0
+    assert pick_best([first, _scores(0.647, orientation=0.777)]) == 0  # equal orientation: still the first
+    assert pick_best([first, _scores(0.647, orientation=0.79)]) == 1
+    assert pick_best([first, _scores(0.647, orientation=0.761), _scores(0.64, orientation=0.9)]) == 2
+    assert pick_best([_scores(0.02), _scores(0.70)]) == 1  # a mirror map as the primary is still replaced
 
 
 SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)

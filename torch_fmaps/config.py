@@ -107,8 +107,9 @@ class MatchConfig:
             score their maps before ZoomOut and refine only the one kept (one ZoomOut instead of
             one per candidate); ``False`` scores the refined maps.
         safeguard_margin: the first candidate (the shipped model under ``"auto"``) is kept unless
-            another scores higher by more than this (:data:`SAFEGUARD_MARGIN`); 0 keeps the
-            highest score.
+            another scores higher by more than this (:data:`SAFEGUARD_MARGIN`) and has the higher
+            orientation (:func:`~torch_fmaps.safeguard.pick_best`); 0 keeps the highest score
+            under that condition.
         unit_area: scale each shape to unit surface area before matching (the default), so the
             map does not depend on either shape's units; ``False`` scales both by x's factor,
             keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS

@@ -308,13 +308,13 @@ def match(
         config: pipeline settings (:class:`MatchConfig`).
         descriptor: ``"auto"`` (default): the shipped descriptor model and WKS both run, on
             the same bases, and the model's map is kept unless WKS's scores higher without ground
-            truth by more than ``config.safeguard_margin`` (:mod:`torch_fmaps.safeguard`; it sees
-            mirror maps); ``"learned"``: the shipped model;
+            truth by more than ``config.safeguard_margin``, with a higher orientation
+            (:mod:`torch_fmaps.safeguard`; it sees mirror maps); ``"learned"``: the shipped model;
             ``"wks"`` or ``None``: WKS (``config.n_descriptors`` energies); or per-vertex channels
             ``(mesh, basis) -> (n, P)`` (called on the unit-area mesh and its basis); or a trained
             :class:`~torch_fmaps.nn.model.DescriptorModel`; or a mapping ``{name: descriptor}``
             of candidates for the safeguard, tried in order (the first is kept unless another
-            scores higher by the margin).
+            scores higher by the margin, with a higher orientation).
         basis_x, basis_y: precomputed bases (of the meshes as given) with at least
             ``max(k, k_final)`` eigenpairs; not used for a mesh that needs repair.
         gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
@@ -372,7 +372,8 @@ def match(
     t = timer.lap("basis", t)
 
     # The safeguard: with several candidates, keep the first unless another's map scores better
-    # without ground truth by the margin (orientation-aware, so a mirror map loses; torch_fmaps.safeguard).
+    # without ground truth by the margin and keeps the orientation better (a mirror map loses;
+    # torch_fmaps.safeguard.pick_best).
     scorer = MapScorer(mesh_x, mesh_y, basis_x, basis_y) if len(candidates) > 1 else None
     meshes, bases = (mesh_x, mesh_y), (basis_x, basis_y)
     early = scorer is not None and cfg.safeguard_before_refine

@@ -18,9 +18,10 @@ The score of a map is ``orientation - w_isometry * laplacian`` (:class:`MapScore
 Measured with ``benchmarks/safeguard.py`` (records of ``benchmarks/safeguard_collect.py``).
 :class:`MapScorer` scores maps of one pair, sharing the per-pair work between candidates, and
 :func:`pick_best` keeps the first candidate (the primary, e.g. the learned model) unless another
-scores higher by more than a margin (:data:`~torch_fmaps.config.SAFEGUARD_MARGIN`): two good
-maps of one pair differ in score by thousandths, a map and its mirror image by about the whole
-orientation term (near 1 against near 0).
+scores higher by more than a margin (:data:`~torch_fmaps.config.SAFEGUARD_MARGIN`) and has the
+higher orientation: two good maps of one pair differ in score by thousandths, a map and its
+mirror image by about the whole orientation term (near 1 against near 0), and a lower Laplacian
+residual alone is no sign of a mirror.
 """
 
 from __future__ import annotations
@@ -147,14 +148,23 @@ class MapScorer:
 
 
 def pick_best(scores: list[MapScores], margin: float = SAFEGUARD_MARGIN) -> int:
-    """Index of the candidate to keep: the first (the primary), unless the highest
-    :attr:`MapScores.score` beats the first's by more than ``margin``; then the highest (the
-    earliest of equal ones). ``margin=0`` keeps the highest score."""
+    """Index of the candidate to keep: the first (the primary), unless others beat its
+    :attr:`MapScores.score` by more than ``margin`` *and* its :attr:`MapScores.orientation`;
+    then the highest scoring of those (the earliest of equal ones). ``margin=0`` keeps the
+    highest score under the same orientation condition.
+
+    Why the condition: the safeguard is there for the primary's mirror and limb-swapped maps,
+    which lower its orientation. A candidate that scores higher on the Laplacian term alone is
+    no sign of such a failure, and on pairs of two people, whose correct maps are not isometries,
+    that term misled it (``benchmarks/learned.py --synthetic-people 12 --human-shared-mesh``: one
+    WKS map of 9.06 kept over the model's 3.92, with orientation 0.761 against 0.777). On
+    TOSCA_r the condition holds on every one of the 6 pairs that keep WKS's map.
+    """
     if not scores:
         raise ShapeError("pick_best needs at least one candidate's scores.")
     if margin < 0:
         raise ShapeError(f"pick_best: margin must be >= 0, got {margin}.")
-    best = max(s.score for s in scores)
-    if best <= scores[0].score + margin:
-        return 0
-    return next(i for i, s in enumerate(scores) if s.score == best)
+    first = scores[0]
+    eligible = [i for i, s in enumerate(scores)
+                if s.score > first.score + margin and s.orientation > first.orientation]
+    return max(eligible, key=lambda i: (scores[i].score, -i), default=0)

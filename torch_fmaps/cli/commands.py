@@ -29,7 +29,7 @@ def print_result(result: "MatchResult", margin: float, label: str = "") -> None:
         first = next(iter(result.candidates))
         print(f"{label}safeguard: picked {result.picked} (score = orientation agreement - "
               f"{DEFAULT_W_ISOMETRY:g} x Laplacian residual; {first} is kept unless another scores "
-              f"{margin:g} more): {scores}; a mirror map has orientation near 0")
+              f"{margin:g} more with a higher orientation): {scores}; a mirror map has orientation near 0")
     stages = ", ".join(f"{name} {sec:.2f} s" for name, sec in result.timings.items())
     print(f"{label}timings: {stages}")
     if result.errors is not None:
