@@ -108,6 +108,16 @@ def test_synth_parser_takes_families():
     add_synth_parser(parser.add_subparsers())
     assert parser.parse_args(["synth", "--family", "human", "out"]).kinds == "human"
     assert parser.parse_args(["synth", "--kinds", "human,quadruped", "out"]).kinds == "human,quadruped"
+    assert parser.parse_args(["synth", "--family", "human", "--shared-mesh", "out"]).shared_mesh
+    assert not parser.parse_args(["synth", "out"]).shared_mesh
+
+
+def test_export_records_the_shared_mesh_option(tmp_path):
+    from torch_fmaps.synthetic.export import export_dataset
+
+    out = export_dataset(tmp_path / "ff", 1, seed=3, n_verts=600, kinds=("freeform",), shared_mesh=True,
+                         sheet=False, progress=False)
+    assert json.loads((out / "synthetic.json").read_text())["config"]["human_shared_mesh"] is True
 
 
 def test_midpoint_subdivision_keeps_the_surface_closed():
@@ -320,6 +330,11 @@ def test_export_writes_human_classes_with_mirrored_ground_truth(tmp_path):
     assert meta["kind"] == "human" and set(meta["phenotype"]) == {"gender", "age", "muscle", "weight",
                                                                   "height", "proportions"}
     np.testing.assert_array_equal(pair.gt_x.numpy(), np.arange(pair.mesh_x.n_verts))  # x is shape 0
+    shared = ShapeDataset(export_dataset(tmp_path / "shared", 1, seed=3, config=replace(HUMAN, human_shared_mesh=True),
+                                         sheet=False, progress=False))
+    pair_shared = shared.pair(*shared.pairs[0])
+    assert torch.equal(pair_shared.mesh_x.faces, pair_shared.mesh_y.faces)
+    assert torch.mean((pair_shared.gt_x == pair_shared.gt_y).double()) > 0.99  # one connectivity, one body
     # on shape 0 the mirrored ground truth is a map of x to itself that swaps the sides: moved
     # almost everywhere, and an involution up to the rounding of two nearest-vertex steps
     sym = pair.sym_gt_x.numpy()

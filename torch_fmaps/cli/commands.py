@@ -172,6 +172,6 @@ def cmd_synth(args: argparse.Namespace) -> int:
     kinds = None if args.kinds is None else tuple(k.strip() for k in args.kinds.split(","))
     export_dataset(out, args.n, seed=args.seed, n_verts=args.n_verts, poses=args.poses,
                    pose_strength=args.pose_strength, noise=args.noise, anisotropic=args.anisotropic,
-                   kinds=kinds, workers=args.workers, sheet=not args.no_sheet)
+                   kinds=kinds, shared_mesh=args.shared_mesh, workers=args.workers, sheet=not args.no_sheet)
     print(f"wrote {args.n} creatures x {args.poses} shapes to {out}")
     return 0

@@ -97,6 +97,8 @@ def add_synth_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                    help="non-isometric noise: 0 none, 0.05 mild, 0.2 strong (default 0)")
     p.add_argument("--anisotropic", action="store_true",
                    help="harder variant: anisotropic triangles (no relaxation after decimation)")
+    p.add_argument("--shared-mesh", action="store_true",
+                   help="human family: one connectivity for the shapes of a body (as registrations have)")
     p.add_argument("--kinds", "--family", dest="kinds", default=None,
                    help="comma-separated families cycled over the seeds: humanoid, quadruped, freeform, "
                         "human (Anny bodies: pip install -e \".[humans]\"); default the three creatures")

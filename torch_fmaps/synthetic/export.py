@@ -86,7 +86,7 @@ def _export_job(args: tuple[str, int, PairConfig, int]) -> dict[str, Any]:
 def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: int = 5000, *,
                    poses: int = 2, pose_strength: float = 1.0, noise: float = 0.0,
                    anisotropic: bool = False, kinds: tuple[str, ...] | None = None,
-                   config: PairConfig | None = None, workers: int = 1,
+                   shared_mesh: bool = False, config: PairConfig | None = None, workers: int = 1,
                    sheet: bool = True, progress: bool = True) -> Path:
     """Write ``n`` synthetic creatures (seeds ``seed .. seed + n - 1``) in the TOSCA_r layout.
 
@@ -100,8 +100,10 @@ def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: i
         anisotropic: keep the anisotropic triangles of decimation (``relax_iterations=0``).
         kinds: families, cycled over the seeds (default: the three creature families; add
             ``"human"`` for Anny bodies, which needs ``pip install -e ".[humans]"``).
+        shared_mesh: give the shapes of each Anny class one connectivity
+            (``PairConfig.human_shared_mesh``, as registrations to a template have).
         config: a full configuration; overrides ``n_verts``, ``pose_strength``, ``noise``,
-            ``anisotropic`` and ``kinds``.
+            ``anisotropic``, ``kinds`` and ``shared_mesh``.
         workers: processes generating creatures in parallel.
         sheet: also write ``contact_sheet.png`` (the first shape of up to 16 creatures).
         progress: show a tqdm progress bar.
@@ -119,6 +121,8 @@ def export_dataset(out_dir: str | os.PathLike, n: int, seed: int = 0, n_verts: i
             config = replace(config, kinds=tuple(kinds))
         if anisotropic:
             config = replace(config, relax_iterations=0)
+        if shared_mesh:
+            config = replace(config, human_shared_mesh=True)
     out = Path(out_dir)
     jobs = [(str(out), s, config, poses) for s in range(seed, seed + n)]
     bar = dict(total=n, desc="synth", unit="creature", disable=not progress)
