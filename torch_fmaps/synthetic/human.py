@@ -17,8 +17,8 @@ bones give each vertex a body side (:func:`side_labels`).
 Random streams: ``default_rng([seed, 1])`` draws the phenotype, ``default_rng([seed, 2 + s])``
 shape ``s``'s vertex count, pose and remeshing. ``PairConfig.noise + PairConfig.human_noise``
 perturbs each shape's phenotype by ``N(0, noise + human_noise)`` (a non-isometric pair: two people
-of related build). ``PairConfig.human_shared_mesh`` gives every shape of a seed one remeshing (as
-registrations to a template share one connectivity).
+of related build). ``PairConfig.human_shared_mesh`` gives every shape of a seed one remeshing,
+drawn from ``default_rng([seed, 0])`` (as registrations to a template share one connectivity).
 
 Frames: ``+y`` up, ``+z`` forward and the body's left at ``+x`` (the creatures' convention),
 scaled so that the body has unit surface area in the canonical pose.
@@ -116,13 +116,12 @@ def _remesh(body: AnnyBody, body_rest: np.ndarray, n: int, config: PairConfig, r
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(faces, face, bary)`` of a remeshing of ``body_rest`` ``(n_body, 3)`` to ``n`` vertices
     (:func:`.mesh_remesh.remesh_mesh`, redrawn on a failed decimation)."""
-    for attempt in range(REMESH_ATTEMPTS):
+    for _ in range(REMESH_ATTEMPTS - 1):
         try:
             return remesh_mesh(body_rest, body.faces, n, rng, relax_iterations=config.relax_iterations)
         except NotASphereError:
-            if attempt == REMESH_ATTEMPTS - 1:
-                raise
-    raise AssertionError("unreachable")
+            pass
+    return remesh_mesh(body_rest, body.faces, n, rng, relax_iterations=config.relax_iterations)  # or raise
 
 
 def _shape(body: AnnyBody, phenotype: dict[str, float], canonical: np.ndarray, config: PairConfig,
