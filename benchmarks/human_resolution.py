@@ -4,7 +4,7 @@
     python benchmarks/human_resolution.py --pairs 4 --high 45000,50000 --json runs/hr.json
     python benchmarks/human_resolution.py --pairs 6 --groups r-r,full-r,r-full,full-full --facets subdivided --denoise off
     python benchmarks/human_resolution.py --pairs 12 --high 1500,2000 --groups r-r,full-r,r-full,full-full   # coarse "full"
-    python benchmarks/human_resolution.py --people --full-relax 0 --high 20000,60000 --damage component,fins,scan_holes \
+    python benchmarks/human_resolution.py --people --full-relax 0 --damage component,fins,scan_holes \
         --groups r-r,full-r,r-full,full-full                       # as mixed-source sets come
 
 TOSCA_fullres (``benchmarks/resolution.py``) has three pairs a class, and its cross-resolution
@@ -63,7 +63,8 @@ def main() -> None:
                         "mesh comes), or subdivided and decimated back to twice the vertices ('decimated': 9k-11k, "
                         "needle triangles on the facets; the ground truth through the nearest vertex)")
     p.add_argument("--people", action="store_true",
-                   help=f"pairs of two people (phenotypes moved by N(0, {PEOPLE_NOISE}), as learned.py --synthetic-people)")
+                   help=f"pairs of two people (phenotypes moved by N(0, {PEOPLE_NOISE}), as in learned.py "
+                        "--synthetic-people)")
     p.add_argument("--full-relax", type=int, default=None, metavar="R",
                    help="relaxation rounds of the full-resolution remeshing (default 3; 0: quadric decimation's "
                         "anisotropic triangles, as artist and decimated meshes come)")

@@ -29,7 +29,8 @@ by ``N(0, PEOPLE_NOISE)`` from the subject's, ``PairConfig.human_noise``), as re
 different people. ``--human-relax 0`` keeps quadric decimation's anisotropic triangles (artist and
 decimated meshes), ``--human-shared-mesh`` gives both sides of a pair one connectivity (as
 registrations to a template have), ``--human-verts LO,HI`` sets the vertex counts; each applies to
-every synthetic section and is named in the pairs' names. ``--descriptors auto`` adds ``match``'s default (model and WKS, the safeguard keeps one).
+every synthetic section and is named in the pairs' names. ``--descriptors auto`` adds ``match``'s
+default (model and WKS, the safeguard keeps one; its pick and both scores are stored per pair).
 
 Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
 reused by later runs, so a new model costs only its own half.

@@ -9,7 +9,7 @@ it picks the candidate with the lower error, the mean error of the picked maps a
 candidate alone and against the oracle (the better one of each pair), and the scoring time.
 With ``--margins`` it scores with ``match``'s own criterion only and prints, per class and margin,
 the mean error of the maps that :func:`torch_fmaps.safeguard.pick_best` keeps (the model's unless
-WKS's scores higher by more than the margin) and how often it keeps WKS's.
+WKS's scores higher by more than the margin, with a higher orientation) and how often it keeps WKS's.
 """
 
 from __future__ import annotations
