@@ -112,6 +112,11 @@ def _canonical_rotvecs(body: AnnyBody) -> np.ndarray:
     return pose_rotvecs(angles, angles, body.bone_labels, body.axes)
 
 
+def _to_library(canonical: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(3, 3)``: Anny's frame to the library's, scaled so that ``canonical`` has unit area."""
+    return ANNY_TO_LIBRARY.T / np.sqrt(surface_area(canonical, faces))
+
+
 def _remesh(body: AnnyBody, body_rest: np.ndarray, n: int, config: PairConfig, rng: np.random.Generator
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(faces, face, bary)`` of a remeshing of ``body_rest`` ``(n_body, 3)`` to ``n`` vertices
@@ -131,7 +136,7 @@ def _shape(body: AnnyBody, phenotype: dict[str, float], canonical: np.ndarray, c
     ``mesh``: ``(faces, face, bary)`` to use instead of a remeshing of the shape's own."""
     n = _n_verts(config, rng)
     pose_rng, mesh_rng, noise_rng = (np.random.default_rng(s) for s in rng.bit_generator.seed_seq.spawn(3))
-    scale = 1.0 / np.sqrt(surface_area(canonical, body.faces))
+    to_library = _to_library(canonical, body.faces)  # the subject's scale, before the noise
     height = float(np.ptp(canonical[:, 2]))
     sigma = config.noise + config.human_noise
     if sigma > 0:
@@ -139,7 +144,6 @@ def _shape(body: AnnyBody, phenotype: dict[str, float], canonical: np.ndarray, c
                      for k, v in phenotype.items()}
         canonical = body.pose(phenotype, _canonical_rotvecs(body)[None])[0]
     _, posed = draw_pose(body, phenotype, pose_rng, height, config.pose_strength)
-    to_library = ANNY_TO_LIBRARY.T * scale
     body_rest, body_posed = canonical @ to_library, posed @ to_library
     faces, face, bary = _remesh(body, body_rest, n, config, mesh_rng) if mesh is None else mesh
     rest = _surface_points(body_rest, body.faces, face, bary)
@@ -162,8 +166,8 @@ def make_human_shapes(seed: int, n_shapes: int = 2, config: PairConfig = PairCon
     mesh = None
     if config.human_shared_mesh:
         mesh_rng = np.random.default_rng([seed, 0])
-        rest = canonical @ ANNY_TO_LIBRARY.T / np.sqrt(surface_area(canonical, body.faces))
-        mesh = _remesh(body, rest, _n_verts(config, mesh_rng), config, mesh_rng)
+        mesh = _remesh(body, canonical @ _to_library(canonical, body.faces), _n_verts(config, mesh_rng), config,
+                       mesh_rng)
     shapes = [_shape(body, phenotype, canonical, config, np.random.default_rng([seed, 2 + s]), mesh)
               for s in range(n_shapes)]
     return HumanSubject(phenotype), shapes
