@@ -126,7 +126,8 @@ def run_pairs(jobs, descriptor, config, cache, store: dict, results: dict, resul
                        "sym": None if res.errors.symmetric is None else res.errors.symmetric.float(),
                        "seconds": res.timings["total"] - res.timings.get("evaluate", 0.0),
                        "swap": None if sides is None else side_swap_rate(res.p2p_yx, *sides),
-                       "picked": res.picked, "scores": {name: asdict(sc) for name, sc in res.candidates.items()}}
+                       "picked": res.picked, "scores": {name: asdict(sc) for name, sc in res.candidates.items()},
+                       "zoomout_kept": res.zoomout_kept, "distortion": res.distortion}
         save_results(results_path, results)  # after every pair: an interrupted run loses nothing
 
 
@@ -360,6 +361,10 @@ def main() -> None:
         if picks and all(picks):  # stores written before picks were recorded have none
             print("auto kept " + ", ".join(f"{name}'s map on {picks.count(name)}" for name in sorted(set(picks)))
                   + f" of {len(picks)} pairs")
+        guarded = {label: sum(e.get("zoomout_kept") is False for e in st.values()) for label, st in stores.items()}
+        if any(guarded.values()):  # stores written before the guard have no zoomout_kept
+            print("the guard kept the map before ZoomOut on " + ", ".join(f"{n} ({label})" for label, n in guarded.items())
+                  + f" of {len(names)} pairs")
         if title == "TOSCA_r":
             compare_tables(names, stores, group)
             humans = [n for n in names if group(n) in HUMAN_CLASSES]

@@ -42,6 +42,14 @@ def check_denoise(policy: str) -> None:
 #: 1.966 -> 1.982, the dropped WKS picks all ties (WKS ahead by at most 0.0031).
 SAFEGUARD_MARGIN = 0.02
 
+#: How much lower the geodesic distortion of the map before ZoomOut must be than after it for the
+#: map before to be kept (:mod:`torch_fmaps.distortion`; distortion is a fraction of the mean
+#: distance). Chosen on 24 held-out synthetic pairs of two people far apart (Anny, phenotypes
+#: N(0, 1) apart, seeds 8300000-8300023, the shipped model): 5.16 after ZoomOut -> 4.47 (the best
+#: of the two maps on every pair: 4.32); 0.005 gave 4.53, 0.02 4.48. It kept ZoomOut's map on
+#: every one of 32 TOSCA_r and 12 closer synthetic pairs, where ZoomOut always helps.
+ZOOMOUT_GUARD = 0.01
+
 
 @dataclass(frozen=True)
 class MatchConfig:
@@ -85,6 +93,10 @@ class MatchConfig:
             → 1.055 clean and 1.787 → 1.746 damaged (12 pairs each), 0.24 s on a 5k pair. With
             a proxy (``max_verts``) it runs after the lift, on the original vertices.
         polish_neighbours: candidates per vertex in the polish.
+        zoomout_guard: keep the map from before ZoomOut when its geodesic distortion is lower
+            than ZoomOut's by more than this (:data:`ZOOMOUT_GUARD`; ``None``: always keep
+            ZoomOut's). ZoomOut assumes a near-isometry and moves whole parts between shapes far
+            from one (TOSCA_r_nonisometric, gorilla against person: 8.33 before, 11.17 after).
         zoomout_dtype: dtype of ZoomOut's nearest-neighbour searches (its fits stay float64).
             ``"float32"``: ZoomOut 0.77 → 0.55 s on TOSCA_r cat0 → cat1 (one thread, the same
             map), the same error on each of 24 TOSCA_r pairs matched by the shipped model; with
@@ -158,6 +170,7 @@ class MatchConfig:
     zoomout_dtype: Literal["float32", "float64"] = "float32"
     zoomout_polish: int = 10
     polish_neighbours: int = 16
+    zoomout_guard: float | None = ZOOMOUT_GUARD
     laplacian: Literal["cotan", "robust"] = "cotan"
     components: ComponentsPolicy = "largest"
     nonmanifold: NonmanifoldPolicy = "repair"
@@ -195,6 +208,9 @@ class MatchConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ShapeError(f"{name} must be a non-negative integer (0 = {zero}), got {value!r}.")
+        if self.zoomout_guard is not None and not self.zoomout_guard >= 0:
+            raise ShapeError(f"zoomout_guard must be >= 0 or None (always keep ZoomOut's map), "
+                             f"got {self.zoomout_guard!r}.")
         if not isinstance(self.polish_neighbours, int) or self.polish_neighbours < 1:
             raise ShapeError(f"polish_neighbours must be a positive integer, got {self.polish_neighbours!r}.")
         if self.solver.dtype is not None:

@@ -2,8 +2,9 @@
 
 :func:`match` is the axiomatic pipeline of Nogneng & Ovsjanikov (2017) with the refinements the
 literature relies on (orientation-preserving operators, ZoomOut), or the learned one when a
-descriptor model is given; the kept map's final size is then iterated on every vertex with local
-searches (:func:`~torch_fmaps.pointwise.refine.polish`). Every stage is timed; with ground truth the geodesic error is computed.
+descriptor model is given. ZoomOut's map is kept unless the map from before it is clearly less
+distorted (:mod:`torch_fmaps.distortion`: ZoomOut assumes a near-isometry), and the kept map's
+size is then iterated on every vertex with local searches (:func:`~torch_fmaps.pointwise.refine.polish`). Every stage is timed; with ground truth the geodesic error is computed.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Callable, Mapping, NamedTuple, Union
 import torch
 
 from .denoise import denoised
+from .distortion import DistortionScorer
 from .descriptors import wks
 from .errors import ShapeError
 from .fmap.functional import commutative_fmap
@@ -26,7 +28,7 @@ from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes
 from .multires import check_budget, lift_map, lift_nearest, lifted_basis, make_proxy
-from .pointwise import farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
+from .pointwise import farthest_point_sampling, fmap_to_p2p, nearest_neighbour, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best
@@ -66,6 +68,11 @@ class MatchResult:
             scores higher by more than ``MatchConfig.safeguard_margin``.
         prepared: the meshes the solve saw (:class:`~torch_fmaps.prepare.PreparedMesh` of x and
             y, with their repair notes); ``C_xy`` and ``C_xy_init`` are in their bases.
+        distortion: the geodesic distortion of the kept candidate's map ``{"initial": before
+            ZoomOut, "zoomout": after}`` (:mod:`torch_fmaps.distortion`; empty when
+            ``MatchConfig.zoomout_guard`` is ``None`` or there is no ZoomOut).
+        zoomout_kept: whether ZoomOut's map was kept; ``False`` when the guard kept the map from
+            before (then ``C_xy`` is ``C_xy_init``) or there is no ZoomOut.
     """
 
     p2p_yx: torch.Tensor
@@ -78,6 +85,8 @@ class MatchResult:
     picked: str = ""
     candidates: dict[str, MapScores] = field(default_factory=dict)
     prepared: tuple[PreparedMesh, PreparedMesh] | None = None
+    distortion: dict[str, float] = field(default_factory=dict)
+    zoomout_kept: bool = False
     _p2p_yx_init: torch.Tensor | None = field(default=None, init=False, repr=False)
 
     @property
@@ -272,6 +281,24 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
     return initial._replace(C_xy=refined.C_xy, p2p_yx=refined.p2p_yx)
 
 
+def _guarded(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
+             bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> tuple[_CandidateMap, dict[str, float]]:
+    """``kept`` (refined), or its map from before ZoomOut when that one's geodesic distortion is
+    lower by more than ``cfg.zoomout_guard``; and both distortions. The initial map is converted
+    on the sampled vertices of y only, and on every vertex only when it is kept."""
+    t = time.perf_counter()
+    scorer = DistortionScorer(*meshes)
+    k = kept.C_xy_init.shape[-1]
+    phi_x, phi_y = bases[0].evecs[:, :k], bases[1].evecs[scorer.samples, :k]
+    initial = nearest_neighbour(phi_y, phi_x @ kept.C_xy_init.to(phi_x.dtype).T)
+    distortion = {"initial": scorer.distortion(initial), "zoomout": scorer.distortion(kept.p2p_yx[scorer.samples])}
+    timer.lap("guard", t)
+    if distortion["initial"] < distortion["zoomout"] - cfg.zoomout_guard:
+        kept = kept.with_initial_p2p(bases, timer)
+        kept = kept._replace(C_xy=kept.C_xy_init, p2p_yx=kept.p2p_yx_init)
+    return kept, distortion
+
+
 def _polished(kept: _CandidateMap, cfg: MatchConfig, mesh_x: TriangleMesh,
               bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
     """The kept map after ``cfg.zoomout_polish`` polish iterations (itself when there are none);
@@ -408,6 +435,10 @@ def match(
     picked = names[pick_best([scores[n] for n in names], cfg.safeguard_margin)] if scores else next(iter(maps))
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
+    distortion: dict[str, float] = {}
+    if cfg.refines and cfg.zoomout_guard is not None:
+        maps[picked], distortion = _guarded(maps[picked], cfg, meshes, bases, timer)
+    zoomout_kept = cfg.refines and maps[picked].C_xy is not maps[picked].C_xy_init
     lifted = proxy_x is not None or proxy_y is not None
     # with a proxy the polish runs after the lift, on the original vertices (the proxies' bases
     # interpolated to them): finer than polishing the proxies' map and lifting it, at the same cost
@@ -431,7 +462,8 @@ def match(
         return input_map(p2p_init, prep_x, prep_y)
 
     result = MatchResult(input_map(p2p, prep_x, prep_y), kept.C_xy, kept.C_xy_init, initial_point_map,
-                         picked=picked, candidates=scores, prepared=(prep_x, prep_y))
+                         picked=picked, candidates=scores, prepared=(prep_x, prep_y), distortion=distortion,
+                         zoomout_kept=zoomout_kept)
     if gt is not None:
         # on prepared x (one surface: geodesics are defined), input ground truth lifted to it
         gt_x, gt_y = prep_x.lifted(gt[0]), gt[1]
@@ -456,6 +488,7 @@ class PairEvaluation:
         match_seconds: the pipeline's time, without the evaluation.
         eval_seconds: the ground-truth geodesic evaluation's time.
         picked: the descriptor whose map was kept.
+        zoomout_kept: whether ZoomOut's map was kept (:attr:`MatchResult.zoomout_kept`).
     """
 
     name_x: str
@@ -466,6 +499,7 @@ class PairEvaluation:
     match_seconds: float
     eval_seconds: float
     picked: str
+    zoomout_kept: bool = True
 
 
 def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = MatchConfig(),
@@ -476,7 +510,7 @@ def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = Ma
                 sym_gt_x=pair.sym_gt_x, cache_dir=cache_dir)
     evaluate = res.timings.get("evaluate", 0.0)
     return PairEvaluation(name_x, name_y, res.errors.strict, res.errors_init.strict, res.errors.symmetric,
-                          res.timings["total"] - evaluate, evaluate, res.picked)
+                          res.timings["total"] - evaluate, evaluate, res.picked, res.zoomout_kept)
 
 
 @dataclass

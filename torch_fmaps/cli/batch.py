@@ -157,11 +157,15 @@ def evaluate_dataset(args: argparse.Namespace) -> int:
     print(f"PCK AUC: {pck_auc(thresholds, fractions):.4f}")
     print(f"time per pair: matching {np.mean(ev.seconds):.2f} s, ground-truth geodesic evaluation "
           f"{np.mean(ev.eval_seconds):.2f} s (in its process); {_throughput(len(pairs), processes, wall)}")
-    rows = [[x, y, r.picked, f"{100 * float(r.strict.mean()):.6f}", f"{100 * float(r.strict_init.mean()):.6f}",
+    guarded = sum(not r.zoomout_kept for r in results)
+    if config.refines and config.zoomout_guard is not None:
+        print(f"zoomout guard: kept the map before ZoomOut on {guarded} of {len(results)} pairs")
+    rows = [[x, y, r.picked, int(r.zoomout_kept), f"{100 * float(r.strict.mean()):.6f}",
+             f"{100 * float(r.strict_init.mean()):.6f}",
              "" if r.symmetric is None else f"{100 * float(r.symmetric.mean()):.6f}",
              f"{r.match_seconds:.3f}", f"{r.eval_seconds:.3f}"] for (x, y), r in zip(pairs, results)]
-    write_table(out / "pairs.tsv", ["x", "y", "picked", "error_x100", "error_init_x100", "symmetric_x100",
-                                    "match_s", "eval_s"], rows)
+    write_table(out / "pairs.tsv", ["x", "y", "picked", "zoomout_kept", "error_x100", "error_init_x100",
+                                    "symmetric_x100", "match_s", "eval_s"], rows)
     plot_pck({"refined": (thresholds, fractions), "layer only": (thr0, frac0)}, out / "pck.png",
              title=f"{Path(args.dataset).name}: {len(pairs)} pairs")
     print(f"wrote {out / 'pck.png'} and {out / 'pairs.tsv'}")

@@ -14,13 +14,14 @@ from .options import DescriptorChoice, FlagError, match_config
 from .outputs import check_distinct, check_output_dir, check_output_file, write_map
 
 if TYPE_CHECKING:
+    from ..config import MatchConfig
     from ..pipeline import MatchResult
 
 
 # ------------------------------------------------------------------ output
-def print_result(result: "MatchResult", margin: float, label: str = "") -> None:
-    """The safeguard's choice (``margin``: the config's ``safeguard_margin``), the stage timings and
-    (with ground truth) the errors, one line each."""
+def print_result(result: "MatchResult", config: "MatchConfig", label: str = "") -> None:
+    """The safeguard's choice, the ZoomOut guard's, the stage timings and (with ground truth) the
+    errors, one line each."""
     from ..safeguard import DEFAULT_W_ISOMETRY
 
     if result.candidates:  # the safeguard ran: say which map it kept and why
@@ -29,7 +30,14 @@ def print_result(result: "MatchResult", margin: float, label: str = "") -> None:
         first = next(iter(result.candidates))
         print(f"{label}safeguard: picked {result.picked} (score = orientation agreement - "
               f"{DEFAULT_W_ISOMETRY:g} x Laplacian residual; {first} is kept unless another scores "
-              f"{margin:g} more with a higher orientation): {scores}; a mirror map has orientation near 0")
+              f"{config.safeguard_margin:g} more with a higher orientation): {scores}; a mirror map has "
+              f"orientation near 0")
+    if result.distortion:  # the ZoomOut guard ran
+        before, after = result.distortion["initial"], result.distortion["zoomout"]
+        kept = ("ZoomOut's map" if result.zoomout_kept else
+                "the map before ZoomOut (the shapes are far from isometric; --zoomout-guard off keeps ZoomOut's)")
+        print(f"{label}zoomout guard: kept {kept}: geodesic distortion {before:.3f} before ZoomOut, {after:.3f} "
+              f"after (the map before is kept when lower by more than {config.zoomout_guard:g})")
     stages = ", ".join(f"{name} {sec:.2f} s" for name, sec in result.timings.items())
     print(f"{label}timings: {stages}")
     if result.errors is not None:
@@ -125,7 +133,7 @@ def cmd_match(args: argparse.Namespace) -> int:
                    cache_dir=args.cache)
     write_map(args.out, result.p2p_yx)
     print(f"wrote {args.out}: {mesh_y.n_verts} lines, vertex of {mesh_x.name} for each vertex of {mesh_y.name}")
-    print_result(result, config.safeguard_margin)
+    print_result(result, config)
     if args.png:
         plot_correspondence(mesh_x, mesh_y, result.p2p_yx, args.png, up=args.up)
         print(f"wrote {args.png}")
@@ -149,7 +157,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"{time.perf_counter() - t0:.2f} s", flush=True)
     gt = (pair.p2p_yx, torch.arange(pair.y.n_verts))
     result = match(pair.x, pair.y, config=config, descriptor=descriptor.spec(), gt=gt, cache_dir=args.cache)
-    print_result(result, config.safeguard_margin)
+    print_result(result, config)
     write_map(out / "map.txt", result.p2p_yx)
     png = out / "demo_match.png"
     err = "" if result.errors is None else f": error x100 {result.errors.strict_x100:.2f}"

@@ -38,7 +38,8 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
         given = [flag for flag, value in (("--k-final", args.k_final), ("--zoomout-step", args.zoomout_step),
                                           ("--zoomout-samples", args.zoomout_samples),
                                           ("--zoomout-targets", args.zoomout_targets),
-                                          ("--zoomout-polish", args.zoomout_polish)) if value is not None]
+                                          ("--zoomout-polish", args.zoomout_polish),
+                                          ("--zoomout-guard", args.zoomout_guard)) if value is not None]
         if given:
             raise FlagError(f"{' and '.join(given)} only apply to ZoomOut, which --no-zoomout turns off; "
                             "drop one or the other.")
@@ -60,6 +61,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_targets=d.zoomout_targets if args.zoomout_targets is None else args.zoomout_targets,
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
                    zoomout_polish=d.zoomout_polish if args.zoomout_polish is None else args.zoomout_polish,
+                   zoomout_guard=d.zoomout_guard if args.zoomout_guard is None else None if args.zoomout_guard == "off" else args.zoomout_guard,
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, min_verts=args.min_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian,
                    denoise=args.denoise)

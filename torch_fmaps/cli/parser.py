@@ -14,6 +14,19 @@ from ..config import DENOISE_POLICIES, SAFEGUARD_MARGIN, MatchConfig
 from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
 from ..threads import available_cores
 
+def _guard_margin(text: str) -> float | str:
+    """``--zoomout-guard``: ``"off"`` or a margin >= 0."""
+    if text == "off":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a margin >= 0 or 'off', got {text!r}")
+    return value
+
+
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     d = MatchConfig()
     p.add_argument("--k", type=int, default=d.k, help=f"basis size of the commutativity solve (default {d.k})")
@@ -32,6 +45,10 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zoomout-polish", type=int, default=None,
                    help="iterations of the final size fitted on every vertex after ZoomOut, each vertex "
                         f"searching near its match; 0 = none (default {d.zoomout_polish})")
+    p.add_argument("--zoomout-guard", type=_guard_margin, default=None, metavar="M|off",
+                   help="keep the map from before ZoomOut when its geodesic distortion is lower than ZoomOut's "
+                        f"by more than M, as between shapes far from isometric (default {d.zoomout_guard}; "
+                        "off: always keep ZoomOut's map)")
     p.add_argument("--max-verts", type=int, default=d.max_verts,
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")
