@@ -102,3 +102,26 @@ def test_guard_settings():
     assert match_config(parse(["match", "x", "y", "--zoomout-guard", "off"])).zoomout_guard is None
     assert match_config(parse(["match", "x", "y", "--zoomout-guard", "0.05"])).zoomout_guard == 0.05
     assert match_config(parse(["match", "x", "y"])).zoomout_guard == tf.MatchConfig().zoomout_guard
+
+
+def test_a_guarded_map_is_lifted_to_every_vertex_of_a_simplified_mesh(monkeypatch):
+    """Above ``max_verts`` the guard compares the proxies' maps; the kept map from before ZoomOut
+    (forced here: the scorer reports it undistorted) is lifted and polished like ZoomOut's."""
+    import torch_fmaps.pipeline as pipeline
+
+    class InitialWins(DistortionScorer):
+        calls = 0
+
+        def distortion(self, images):
+            InitialWins.calls += 1
+            return 0.0 if InitialWins.calls % 2 else 1.0  # the map before ZoomOut is scored first
+
+    monkeypatch.setattr(pipeline, "DistortionScorer", InitialWins)
+    mesh_x = bumpy_sphere(4)  # 2562 vertices, simplified to 1500
+    mesh_y = tf.TriangleMesh(mesh_x.verts @ rotation(1).T, mesh_x.faces)
+    config = tf.MatchConfig(k=K, k_final=30, n_descriptors=K, max_verts=1500, min_verts=0)
+    result = tf.match(mesh_x, mesh_y, config=config, descriptor="wks",
+                      gt=(torch.arange(mesh_x.n_verts), torch.arange(mesh_y.n_verts)))
+    assert not result.zoomout_kept and result.distortion == {"initial": 0.0, "zoomout": 1.0}
+    assert result.C_xy.shape == (K, K) and result.p2p_yx.shape == (mesh_y.n_verts,)
+    assert result.errors.strict_x100 < 5  # the same surface: the initial map is a good one

@@ -121,6 +121,8 @@ def test_fmap_to_p2p_blocking_does_not_change_the_result(iso_pair):
     C = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=20, k_y=20), 0.2, seed=0)
     full = fmap_to_p2p(C, basis_x, basis_y, block_size=basis_y.n)
     assert torch.equal(fmap_to_p2p(C, basis_x, basis_y, block_size=13), full)
+    rows = torch.tensor([7, 0, 7, basis_y.n - 1])  # a few rows, in any order, repeats allowed
+    assert torch.equal(fmap_to_p2p(C, basis_x, basis_y, rows_y=rows), full[rows])
 
 
 def test_non_square_maps_use_the_leading_eigenvectors(iso_pair):

@@ -47,7 +47,8 @@ SAFEGUARD_MARGIN = 0.02
 #: distance). Chosen on 24 held-out synthetic pairs of two people far apart (Anny, phenotypes
 #: N(0, 1) apart, seeds 8300000-8300023, the shipped model): 5.16 after ZoomOut -> 4.47 (the best
 #: of the two maps on every pair: 4.32); 0.005 gave 4.53, 0.02 4.48. It kept ZoomOut's map on
-#: every one of 32 TOSCA_r and 12 closer synthetic pairs, where ZoomOut always helps.
+#: every one of 32 TOSCA_r pairs and 16 synthetic pairs of two closer people (N(0, 0.3)), where
+#: ZoomOut always helped.
 ZOOMOUT_GUARD = 0.01
 
 

@@ -28,7 +28,7 @@ from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes
 from .multires import check_budget, lift_map, lift_nearest, lifted_basis, make_proxy
-from .pointwise import farthest_point_sampling, fmap_to_p2p, nearest_neighbour, polish, spatial_neighbours, zoomout
+from .pointwise import farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best
@@ -289,8 +289,7 @@ def _guarded(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, 
     t = time.perf_counter()
     scorer = DistortionScorer(*meshes)
     k = kept.C_xy_init.shape[-1]
-    phi_x, phi_y = bases[0].evecs[:, :k], bases[1].evecs[scorer.samples, :k]
-    initial = nearest_neighbour(phi_y, phi_x @ kept.C_xy_init.to(phi_x.dtype).T)
+    initial = fmap_to_p2p(kept.C_xy_init, bases[0].truncate(k), bases[1].truncate(k), rows_y=scorer.samples)
     distortion = {"initial": scorer.distortion(initial), "zoomout": scorer.distortion(kept.p2p_yx[scorer.samples])}
     timer.lap("guard", t)
     if distortion["initial"] < distortion["zoomout"] - cfg.zoomout_guard:

@@ -61,10 +61,17 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_targets=d.zoomout_targets if args.zoomout_targets is None else args.zoomout_targets,
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
                    zoomout_polish=d.zoomout_polish if args.zoomout_polish is None else args.zoomout_polish,
-                   zoomout_guard=d.zoomout_guard if args.zoomout_guard is None else None if args.zoomout_guard == "off" else args.zoomout_guard,
+                   zoomout_guard=_zoomout_guard(args.zoomout_guard, d.zoomout_guard),
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, min_verts=args.min_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian,
                    denoise=args.denoise)
+
+
+def _zoomout_guard(flag: float | str | None, default: float | None) -> float | None:
+    """``MatchConfig.zoomout_guard`` of ``--zoomout-guard`` (``None`` when not given, ``"off"``)."""
+    if flag is None:
+        return default
+    return None if flag == "off" else float(flag)
 
 
 @dataclass(frozen=True)

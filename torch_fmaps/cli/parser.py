@@ -14,6 +14,7 @@ from ..config import DENOISE_POLICIES, SAFEGUARD_MARGIN, MatchConfig
 from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
 from ..threads import available_cores
 
+
 def _guard_margin(text: str) -> float | str:
     """``--zoomout-guard``: ``"off"`` or a margin >= 0."""
     if text == "off":

@@ -66,6 +66,7 @@ def fmap_to_p2p(
     *,
     adjoint: bool = False,
     block_size: int | None = None,
+    rows_y: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Point map induced by a functional map, by nearest neighbours in the spectral embedding.
 
@@ -77,12 +78,15 @@ def fmap_to_p2p(
             adjoint of an orthogonal map) instead of ``Φ_y`` against ``Φ_x C_xyᵀ``.
         block_size: query rows per block of the nearest-neighbour search (see
             :func:`nearest_neighbour`).
+        rows_y: ``(s,)`` vertices of y to match, instead of all (the search costs ``s n_x k``).
 
     Returns:
-        ``(n_y,)`` int64 ``p2p_yx``: the vertex of x matched to each vertex of y.
+        ``(n_y,)`` int64 ``p2p_yx``: the vertex of x matched to each vertex of y (``(s,)``: to
+        each of ``rows_y``).
     """
     _check_fmap(C_xy, basis_x, basis_y)
-    return _embedding_p2p(C_xy, basis_x.evecs, basis_y.evecs, adjoint, block_size)
+    phi_y = basis_y.evecs if rows_y is None else basis_y.evecs[rows_y]
+    return _embedding_p2p(C_xy, basis_x.evecs, phi_y, adjoint, block_size)
 
 
 def _embedding_p2p(C_xy: torch.Tensor, phi_x: torch.Tensor, phi_y: torch.Tensor, adjoint: bool,
