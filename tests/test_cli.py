@@ -150,7 +150,7 @@ def test_an_os_error_mid_run_is_one_line(pair_files, tmp_path, capsys, monkeypat
     (["--no-zoomout", "--zoomout-polish", "3"], "--zoomout-polish only apply to ZoomOut"),
     (["--zoomout-polish", "-1"], "--zoomout-polish must be 0 (none) or an iteration count"),
     (["--no-zoomout", "--zoomout-guard", "off"], "--zoomout-guard only apply to ZoomOut"),
-    (["--zoomout-guard", "-0.1"], "--zoomout-guard: expected a margin >= 0 or 'off', got '-0.1'"),
+    (["--zoomout-guard", "-0.1"], "--zoomout-guard must be a margin >= 0 or off, got --zoomout-guard -0.1"),
     (["--k", "200"], "--k-final 150 (its default); give --k-final 200 or more"),
     (["--descriptor", "wks", "--model", "m.pt"], "--model is a learned descriptor; drop --descriptor wks"),
     (["--descriptor", "wks", "--adapt", "3"], "--adapt needs a learned descriptor"),

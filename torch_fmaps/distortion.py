@@ -11,8 +11,9 @@ y keep their distances under a good map, and under ZoomOut's moved parts they do
 :data:`DISTORTION_SAMPLES` farthest-point samples of y with those between their images on x:
 ``mean |d_x(p(i), p(j)) − d_y(i, j)| / mean d_y(i, j)``, 0 for an isometry (at one scale: ``match``
 scales each shape to unit area). Graph distances overestimate geodesics by the edges' zigzag,
-alike on both shapes of a pair, and only two maps of the same pair are compared. The pipeline keeps the map from before ZoomOut when its distortion is
-lower by more than :data:`~torch_fmaps.config.ZOOMOUT_GUARD` (``MatchConfig.zoomout_guard``).
+alike on both shapes of a pair, and only two maps of the same pair are compared. The pipeline
+keeps the map from before ZoomOut when its distortion is lower by more than
+:data:`~torch_fmaps.config.ZOOMOUT_GUARD` (``MatchConfig.zoomout_guard``).
 """
 
 from __future__ import annotations

@@ -4,7 +4,9 @@
 literature relies on (orientation-preserving operators, ZoomOut), or the learned one when a
 descriptor model is given. ZoomOut's map is kept unless the map from before it is clearly less
 distorted (:mod:`torch_fmaps.distortion`: ZoomOut assumes a near-isometry), and the kept map's
-size is then iterated on every vertex with local searches (:func:`~torch_fmaps.pointwise.refine.polish`). Every stage is timed; with ground truth the geodesic error is computed.
+size is then iterated on every vertex with local searches
+(:func:`~torch_fmaps.pointwise.refine.polish`). Every stage is timed; with ground truth the
+geodesic error is computed.
 """
 
 from __future__ import annotations

@@ -71,7 +71,11 @@ def _zoomout_guard(flag: float | str | None, default: float | None) -> float | N
     """``MatchConfig.zoomout_guard`` of ``--zoomout-guard`` (``None`` when not given, ``"off"``)."""
     if flag is None:
         return default
-    return None if flag == "off" else float(flag)
+    if flag == "off":
+        return None
+    if not flag >= 0:
+        raise FlagError(f"--zoomout-guard must be a margin >= 0 or off, got --zoomout-guard {flag}.")
+    return float(flag)
 
 
 @dataclass(frozen=True)

@@ -16,16 +16,13 @@ from ..threads import available_cores
 
 
 def _guard_margin(text: str) -> float | str:
-    """``--zoomout-guard``: ``"off"`` or a margin >= 0."""
+    """``--zoomout-guard``: ``"off"`` or a number (its sign is checked with the other flags)."""
     if text == "off":
         return text
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        value = -1.0
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"expected a margin >= 0 or 'off', got {text!r}")
-    return value
+        raise argparse.ArgumentTypeError(f"expected a margin >= 0 or 'off', got {text!r}") from None
 
 
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
