@@ -139,7 +139,7 @@ def main() -> None:
             records.append(dict(seed=seed, group=group, n_x=mesh_x.n_verts, n_y=mesh_y.n_verts,
                                 error_x100=100 * float(result.errors.strict.double().mean()),
                                 seconds=time.perf_counter() - t - result.timings.get("evaluate", 0.0),
-                                picked=result.picked))
+                                picked=result.picked, zoomout_kept=result.zoomout_kept))
             bar.update()
             if args.json:
                 Path(args.json).write_text(json.dumps(records, indent=1))
@@ -162,6 +162,9 @@ def main() -> None:
           f"{'two people' if args.people else 'one person'}, full-resolution relaxation {configs['full'].relax_iterations}; "
           f"strict error x100 on {SYNTHETIC_POINTS} vertices of y")
     print_table(["group", "pairs", "n_x", "n_y", "error x100", "ratio to r-r", "below r-r", "s / match"], rows)
+    guarded = [f"{r['group']} {r['seed']}" for r in records if not r["zoomout_kept"]]
+    print(f"the ZoomOut guard kept the map before ZoomOut on {len(guarded)} of {len(records)} matches"
+          + (f": {', '.join(guarded)}" if guarded else ""))
     print(f"peak RSS {peak_rss_mb():.0f} MB")
 
 

@@ -48,7 +48,7 @@ from _common import print_table, run_worker  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 GROUPS = ("r-r", "full-full", "full-r", "r-full")
-STAGES = ("simplify", "basis", "descriptors", "solve", "refine", "lift", "total")
+STAGES = ("simplify", "basis", "descriptors", "solve", "refine", "guard", "lift", "total")
 
 
 def _mesh_path(data: Path, name: str, res: str) -> Path:
@@ -74,7 +74,8 @@ def _worker(argv: list[str]) -> None:
     result = match(mesh_x, mesh_y, config=replace(MatchConfig(), max_verts=int(max_verts)), descriptor=spec)
     cpu = time.process_time() - cpu
     np.save(out, result.p2p_yx.numpy())
-    print(json.dumps({"timings": result.timings, "cpu_s": cpu, "peak_rss_mb": peak_rss_mb()}))
+    print(json.dumps({"timings": result.timings, "cpu_s": cpu, "peak_rss_mb": peak_rss_mb(),
+                      "picked": result.picked, "zoomout_kept": result.zoomout_kept}))
 
 
 class GroundTruth:
@@ -275,6 +276,10 @@ def _report(records: list[dict], descriptors: list[str], classes: list[str], max
             rows.append(cells)
         print_table(["class", "pairs", "r-r", "r-r on full x", "full-full", "ratio", "full-r", "ratio",
                      "ratio to r-r on full x", "r-full", "ratio"], rows)
+        guarded = [f"{r['group']} {r['x']}-{r['y']}" for r in ok if r["descriptor"] == desc and r.get("zoomout_kept") is False]
+        if any("zoomout_kept" in r for r in ok):  # older --json files lack it
+            print(f"the ZoomOut guard kept the map before ZoomOut on {len(guarded)} matches"
+                  + (f": {', '.join(guarded)}" if guarded else ""))
         print("(r-r on full x: the r-r map with x moved to its nearest full-resolution vertex and measured on "
               "full-resolution x, as full-r is)")
         rows = []
