@@ -230,6 +230,27 @@ def test_zoomout_with_samples_of_y_matched_to_every_vertex_of_x_recovers_permuta
     assert torch.equal(same.p2p_yx, full.p2p_yx) and torch.allclose(same.C_xy, full.C_xy, atol=1e-12)
 
 
+def test_zoomout_features_recover_the_map_that_the_spectral_search_misses(iso_pair):
+    """Features that tell the vertices apart (x's own coordinates, carried to y's vertices) bring
+    ZoomOut back from an initial map too wrong for the eigenvectors alone; their scale does not
+    matter (they are normalised), and weight 0 is the plain search."""
+    mesh_x, _, basis_x, basis_y, perm = iso_pair
+    features = (mesh_x.verts, mesh_x.verts[perm])
+    C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 1.0, seed=3)
+    plain = zoomout(C0, basis_x, basis_y, k_final=K, step=5)
+    assert (plain.p2p_yx != perm).float().mean() > 0.5
+    assert torch.equal(zoomout(C0, basis_x, basis_y, k_final=K, step=5, features=features).p2p_yx, plain.p2p_yx)
+    guided = zoomout(C0, basis_x, basis_y, k_final=K, step=5, features=features, feature_weight=10.0)
+    assert torch.equal(guided.p2p_yx, perm)
+    scaled = (7.0 * features[0], 7.0 * features[1])
+    assert torch.equal(zoomout(C0, basis_x, basis_y, k_final=K, step=5, features=scaled, feature_weight=10.0).p2p_yx,
+                       perm)
+    with pytest.raises(MapError, match="must be"):
+        zoomout(C0, basis_x, basis_y, k_final=K, features=(features[0][:-1], features[1]), feature_weight=1.0)
+    with pytest.raises(MapError, match="all zero"):
+        zoomout(C0, basis_x, basis_y, k_final=K, features=(0 * features[0], 0 * features[1]), feature_weight=1.0)
+
+
 def test_zoomout_float32_searches_give_the_float64_result(iso_pair, monkeypatch):
     """Searches in float32 (every one of them, the last on all vertices included), fits in float64:
     the same point maps, so the same C_xy, in float64."""
@@ -240,9 +261,9 @@ def test_zoomout_float32_searches_give_the_float64_result(iso_pair, monkeypatch)
     C0 = noisy(p2p_to_fmap(perm, basis_x, basis_y, k_x=10, k_y=10), 0.1, seed=2)
     searched = []
 
-    def recording(C, phi_x, phi_y, adjoint, block_size):
+    def recording(C, phi_x, phi_y, adjoint, block_size, features=None):
         searched.append((phi_x.dtype, phi_x.shape[0]))
-        return embedding_p2p(C, phi_x, phi_y, adjoint, block_size)
+        return embedding_p2p(C, phi_x, phi_y, adjoint, block_size, features)
 
     embedding_p2p = refine._embedding_p2p
     monkeypatch.setattr(refine, "_embedding_p2p", recording)

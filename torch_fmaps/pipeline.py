@@ -170,6 +170,7 @@ class _CandidateMap(NamedTuple):
     p2p_yx_init: torch.Tensor | None  # None until asked for (only the kept map's is converted)
     C_xy: torch.Tensor | None  # None until refined
     p2p_yx: torch.Tensor | None
+    features: tuple[torch.Tensor, torch.Tensor] | None = None  # a model's, for ZoomOut's searches
 
     def with_initial_p2p(self, bases: tuple[SpectralBasis, SpectralBasis], timer: "_Timer") -> "_CandidateMap":
         """Itself with ``p2p_yx_init``, the point map of ``C_xy_init`` (a full-resolution nearest-
@@ -231,7 +232,7 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
         C_init = commutative_fmap(feat_x.to(dtype), feat_y.to(dtype), small_x, small_y, energy=cfg.energy,
                                   solver=cfg.solver, mesh_x=mesh_x, mesh_y=mesh_y).C_xy.to(torch.float64)
     timer.lap("solve", t)
-    return _CandidateMap(C_init, None, None, None)
+    return _CandidateMap(C_init, None, None, None, (feat_x, feat_y) if learned else None)
 
 
 #: x is searched whole by ZoomOut up to this factor above ``MatchConfig.zoomout_targets``.
@@ -278,7 +279,8 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
         return initial._replace(C_xy=initial.C_xy_init, p2p_yx=initial.p2p_yx_init)
     t = time.perf_counter()
     refined = zoomout(initial.C_xy_init, bases[0], bases[1], k_final=cfg.k_final, step=cfg.zoomout_step,
-                      subsample=subsample, search_dtype=getattr(torch, cfg.zoomout_dtype))
+                      subsample=subsample, search_dtype=getattr(torch, cfg.zoomout_dtype),
+                      features=initial.features, feature_weight=cfg.zoomout_features)
     timer.lap("refine", t)
     return initial._replace(C_xy=refined.C_xy, p2p_yx=refined.p2p_yx)
 

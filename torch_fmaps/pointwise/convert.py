@@ -90,14 +90,23 @@ def fmap_to_p2p(
 
 
 def _embedding_p2p(C_xy: torch.Tensor, phi_x: torch.Tensor, phi_y: torch.Tensor, adjoint: bool,
-                   block_size: int | None) -> torch.Tensor:
-    """:func:`fmap_to_p2p` on raw eigenvector rows ``phi_x (n_x', K_x)``, ``phi_y (n_y', K_y)``."""
+                   block_size: int | None, features: tuple[torch.Tensor, torch.Tensor, float] | None = None
+                   ) -> torch.Tensor:
+    """:func:`fmap_to_p2p` on raw eigenvector rows ``phi_x (n_x', K_x)``, ``phi_y (n_y', K_y)``;
+    with ``features = (feat_x (n_x', P), feat_y (n_y', P), w)`` the default search also compares
+    the features, times ``sqrt(w k_y)`` (a unit mean squared norm then weighs ``w`` against the
+    ``k_y`` eigenvectors, whose rows have a mean squared norm of about 1 each on a unit-area shape)."""
     k_y, k_x = C_xy.shape
     C_xy = C_xy.to(phi_x.dtype)
     phi_x, phi_y = phi_x[:, :k_x], phi_y[:, :k_y]
     if adjoint:
         return nearest_neighbour(phi_y @ C_xy, phi_x, block_size=block_size)
-    return nearest_neighbour(phi_y, phi_x @ C_xy.T, block_size=block_size)
+    emb_x = phi_x @ C_xy.T
+    if features is not None:
+        feat_x, feat_y, w = features
+        s = (w * k_y) ** 0.5
+        phi_y, emb_x = torch.cat([phi_y, s * feat_y.to(phi_y.dtype)], 1), torch.cat([emb_x, s * feat_x.to(emb_x.dtype)], 1)
+    return nearest_neighbour(phi_y, emb_x, block_size=block_size)
 
 
 def p2p_to_fmap(

@@ -174,6 +174,8 @@ def zoomout(
     adjoint: bool = False,
     block_size: int | None = None,
     search_dtype: torch.dtype | None = None,
+    features: tuple[torch.Tensor, torch.Tensor] | None = None,
+    feature_weight: float = 0.0,
 ) -> RefinedMap:
     """ZoomOut (Melzi et al. 2019): refine a small functional map by growing the basis.
 
@@ -204,6 +206,12 @@ def zoomout(
             stay in the bases' dtype. ``torch.float32`` makes them cheaper (TOSCA_r cat0 → cat1, 1000
             samples, k 100 → 150, one thread: ZoomOut 0.77 → 0.55 s, the same point map and
             ``C_xy``; the same error on each of 24 TOSCA_r pairs matched by the shipped model).
+        features: ``(feat_x (n_x, P), feat_y (n_y, P))`` descriptors that every point-map search
+            also compares (a learned model's: they tell parts apart where the higher
+            eigenfunctions of two different bodies do not correspond), scaled together to a unit
+            mean squared norm per vertex and weighed by ``feature_weight`` against the
+            eigenvectors (see :func:`~torch_fmaps.pointwise.convert._embedding_p2p`).
+        feature_weight: the features' weight (0: the plain spectral search).
 
     Returns:
         :class:`RefinedMap` with the ``(k_final, k_final)`` map and its ``(n_y,)`` point map.
@@ -230,14 +238,35 @@ def zoomout(
 
     C_xy = C_xy.to(basis_x.dtype)
     search_x, search_y = searched(phi_x), searched(phi_y)
+    feats = _unit_features(features, basis_x.n, basis_y.n) if features is not None and feature_weight > 0 else None
+
+    def on(sub: torch.Tensor | None, side: int):
+        return None if feats is None else (feats[side] if sub is None else feats[side][sub])
+
+    sampled = None if feats is None else (on(sub_x, 0), on(sub_y, 1), feature_weight)
     for k in zoomout_sizes(min(k_x, k_y), k_final, step):
-        p2p = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size)
+        p2p = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size, sampled)
         C_xy = fit(p2p, max(k, k_x), max(k, k_y))
     # the last point map is on every vertex of both shapes
     search_x = search_x if sub_x is None else searched(basis_x.evecs)
     search_y = search_y if sub_y is None else searched(basis_y.evecs)
-    p2p_yx = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size)
+    whole = None if feats is None else (feats[0], feats[1], feature_weight)
+    p2p_yx = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size, whole)
     return RefinedMap(C_xy, p2p_yx)
+
+
+def _unit_features(features: tuple[torch.Tensor, torch.Tensor], n_x: int, n_y: int
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both shapes' features divided by one scale, their mean squared row norm (over both)."""
+    feat_x, feat_y = features
+    if feat_x.ndim != 2 or feat_y.ndim != 2 or feat_x.shape[0] != n_x or feat_y.shape[0] != n_y \
+            or feat_x.shape[1] != feat_y.shape[1]:
+        raise MapError(f"ZoomOut's features must be (n_x, P) and (n_y, P) with n_x = {n_x}, n_y = {n_y}, "
+                       f"got {tuple(feat_x.shape)} and {tuple(feat_y.shape)}.")
+    scale = 0.5 * (feat_x.pow(2).sum(1).mean() + feat_y.pow(2).sum(1).mean())
+    if not torch.isfinite(scale) or scale <= 0:
+        raise MapError("ZoomOut's features are all zero or not finite; pass features=None.")
+    return feat_x / scale.sqrt(), feat_y / scale.sqrt()
 
 
 def zoomout_from_p2p(
