@@ -160,21 +160,6 @@ def test_pipeline_with_a_descriptor_model_and_adaptation(permuted_pair):
     assert all(torch.equal(a, b) for a, b in zip(before, model.parameters()))  # adaptation works on a copy
 
 
-def test_pipeline_with_the_model_features_in_zoomout(permuted_pair):
-    """``zoomout_features`` hands the model's features to ZoomOut, sampled searches included; an
-    isometric copy stays exact, and a negative weight is refused."""
-    from torch_fmaps.nn.model import DescriptorModel, ModelConfig
-
-    mesh_x, mesh_y, perm = permuted_pair
-    torch.manual_seed(0)
-    model = DescriptorModel(ModelConfig(n_wks=16, k_diffusion=30, out_channels=12, width=16, n_blocks=1))
-    cfg = replace(SMALL, zoomout_features=1.0, zoomout_samples=mesh_y.n_verts // 2)
-    result = match(mesh_x, mesh_y, config=cfg, descriptor=model, gt=(perm, torch.arange(mesh_y.n_verts)))
-    assert result.errors.strict_x100 < 1.0
-    with pytest.raises(tf.ShapeError, match="zoomout_features must be a weight >= 0"):
-        MatchConfig(zoomout_features=-1.0)
-
-
 def test_cli_model_option_and_missing_model(tmp_path, permuted_pair, capsys):
     from torch_fmaps.nn.model import DescriptorModel, ModelConfig
 

@@ -245,6 +245,11 @@ def test_zoomout_features_recover_the_map_that_the_spectral_search_misses(iso_pa
     scaled = (7.0 * features[0], 7.0 * features[1])
     assert torch.equal(zoomout(C0, basis_x, basis_y, k_final=K, step=5, features=scaled, feature_weight=10.0).p2p_yx,
                        perm)
+    sub_y = farthest_point_sampling(mesh_x.verts[perm], 200)  # samples of y searched among every vertex of x
+    assert torch.equal(zoomout(C0, basis_x, basis_y, k_final=K, step=5, subsample=(None, sub_y), features=features,
+                               feature_weight=10.0, search_dtype=torch.float32).p2p_yx, perm)
+    with pytest.raises(MapError, match="feature_weight must be >= 0"):
+        zoomout(C0, basis_x, basis_y, k_final=K, features=features, feature_weight=-1.0)
     with pytest.raises(MapError, match="must be"):
         zoomout(C0, basis_x, basis_y, k_final=K, features=(features[0][:-1], features[1]), feature_weight=1.0)
     with pytest.raises(MapError, match="all zero"):

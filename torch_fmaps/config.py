@@ -51,14 +51,6 @@ SAFEGUARD_MARGIN = 0.02
 #: ZoomOut always helped.
 ZOOMOUT_GUARD = 0.01
 
-#: Weight of a descriptor model's features in ZoomOut's point-map searches, against the
-#: eigenvectors (:func:`~torch_fmaps.pointwise.refine.zoomout`; 0: spectral only, the default).
-#: Measured with the default pipeline on 12 synthetic pairs of two people far apart (Anny,
-#: phenotypes N(0, 1) apart, seeds 8400100-8400111): 6.77 at 0, 6.43 at 0.3, 6.24 at 1, 7.32 at 3;
-#: but at N(0, 0.3) (seeds 8400000-8400011) 1.483, 1.479, 1.490, 1.462, and at 1 on
-#: TOSCA_r_nonisometric 8.15 -> 8.22 (the guard then kept ZoomOut's map on 10 more pairs, where
-#: it had still moved parts: 7.52 -> 10.13), so it stays off.
-ZOOMOUT_FEATURES = 0.0
 
 
 @dataclass(frozen=True)
@@ -107,8 +99,6 @@ class MatchConfig:
             than ZoomOut's by more than this (:data:`ZOOMOUT_GUARD`; ``None``: always keep
             ZoomOut's). ZoomOut assumes a near-isometry and moves whole parts between shapes far
             from one (TOSCA_r_nonisometric, gorilla against person: 8.33 before, 11.17 after).
-        zoomout_features: weight of a descriptor model's features in ZoomOut's searches
-            (:data:`ZOOMOUT_FEATURES`, 0: off; WKS candidates never use them).
         zoomout_dtype: dtype of ZoomOut's nearest-neighbour searches (its fits stay float64).
             ``"float32"``: ZoomOut 0.77 → 0.55 s on TOSCA_r cat0 → cat1 (one thread, the same
             map), the same error on each of 24 TOSCA_r pairs matched by the shipped model; with
@@ -183,7 +173,6 @@ class MatchConfig:
     zoomout_polish: int = 10
     polish_neighbours: int = 16
     zoomout_guard: float | None = ZOOMOUT_GUARD
-    zoomout_features: float = ZOOMOUT_FEATURES
     laplacian: Literal["cotan", "robust"] = "cotan"
     components: ComponentsPolicy = "largest"
     nonmanifold: NonmanifoldPolicy = "repair"
@@ -221,8 +210,6 @@ class MatchConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ShapeError(f"{name} must be a non-negative integer (0 = {zero}), got {value!r}.")
-        if not (isinstance(self.zoomout_features, (int, float)) and self.zoomout_features >= 0):
-            raise ShapeError(f"zoomout_features must be a weight >= 0 (0: off), got {self.zoomout_features!r}.")
         if self.zoomout_guard is not None and not self.zoomout_guard >= 0:
             raise ShapeError(f"zoomout_guard must be >= 0 or None (always keep ZoomOut's map), "
                              f"got {self.zoomout_guard!r}.")

@@ -24,7 +24,7 @@ import torch
 from scipy.sparse.csgraph import dijkstra
 
 from .errors import MapError
-from .geometry import unique_edges
+from .geometry import unique_edges, vertex_adjacency
 from .mesh import TriangleMesh
 from .pointwise import farthest_point_sampling
 
@@ -38,9 +38,7 @@ def edge_graph(mesh: TriangleMesh) -> sp.csr_matrix:
     """``(n, n)`` symmetric sparse matrix of the mesh's edge lengths."""
     edges, _ = unique_edges(mesh.faces.numpy())
     verts = mesh.verts.double().numpy()
-    length = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
-    a, b = edges[:, 0], edges[:, 1]
-    return sp.csr_matrix((np.r_[length, length], (np.r_[a, b], np.r_[b, a])), shape=(mesh.n_verts,) * 2)
+    return vertex_adjacency(edges, mesh.n_verts, np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1))
 
 
 def _sample_distances(graph: sp.csr_matrix, points: np.ndarray) -> np.ndarray:

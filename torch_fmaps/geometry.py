@@ -64,10 +64,12 @@ def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return edges, counts
 
 
-def vertex_adjacency(edges: np.ndarray, n: int) -> sp.csr_matrix:
-    """``(n, n)`` symmetric 0/1 adjacency of the undirected ``edges (e, 2)`` (e.g. :func:`unique_edges`)."""
+def vertex_adjacency(edges: np.ndarray, n: int, weights: np.ndarray | None = None) -> sp.csr_matrix:
+    """``(n, n)`` symmetric adjacency of the undirected ``edges (e, 2)`` (e.g. :func:`unique_edges`):
+    0/1, or ``weights (e,)`` (edge lengths: a graph for Dijkstra)."""
     a, b = edges[:, 0], edges[:, 1]
-    return sp.csr_matrix((np.ones(2 * len(edges)), (np.r_[a, b], np.r_[b, a])), shape=(n, n))
+    w = np.ones(len(edges)) if weights is None else weights
+    return sp.csr_matrix((np.r_[w, w], (np.r_[a, b], np.r_[b, a])), shape=(n, n))
 
 
 def random_rotation(rng: np.random.Generator, axis: int | None = None) -> np.ndarray:

@@ -170,7 +170,6 @@ class _CandidateMap(NamedTuple):
     p2p_yx_init: torch.Tensor | None  # None until asked for (only the kept map's is converted)
     C_xy: torch.Tensor | None  # None until refined
     p2p_yx: torch.Tensor | None
-    features: tuple[torch.Tensor, torch.Tensor] | None = None  # a model's, for ZoomOut's searches
 
     def with_initial_p2p(self, bases: tuple[SpectralBasis, SpectralBasis], timer: "_Timer") -> "_CandidateMap":
         """Itself with ``p2p_yx_init``, the point map of ``C_xy_init`` (a full-resolution nearest-
@@ -232,7 +231,7 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
         C_init = commutative_fmap(feat_x.to(dtype), feat_y.to(dtype), small_x, small_y, energy=cfg.energy,
                                   solver=cfg.solver, mesh_x=mesh_x, mesh_y=mesh_y).C_xy.to(torch.float64)
     timer.lap("solve", t)
-    return _CandidateMap(C_init, None, None, None, (feat_x, feat_y) if learned else None)
+    return _CandidateMap(C_init, None, None, None)
 
 
 #: x is searched whole by ZoomOut up to this factor above ``MatchConfig.zoomout_targets``.
@@ -279,8 +278,7 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
         return initial._replace(C_xy=initial.C_xy_init, p2p_yx=initial.p2p_yx_init)
     t = time.perf_counter()
     refined = zoomout(initial.C_xy_init, bases[0], bases[1], k_final=cfg.k_final, step=cfg.zoomout_step,
-                      subsample=subsample, search_dtype=getattr(torch, cfg.zoomout_dtype),
-                      features=initial.features, feature_weight=cfg.zoomout_features)
+                      subsample=subsample, search_dtype=getattr(torch, cfg.zoomout_dtype))
     timer.lap("refine", t)
     return initial._replace(C_xy=refined.C_xy, p2p_yx=refined.p2p_yx)
 
@@ -292,8 +290,7 @@ def _guarded(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, 
     on the sampled vertices of y only, and on every vertex only when it is kept."""
     t = time.perf_counter()
     scorer = DistortionScorer(*meshes)
-    k = kept.C_xy_init.shape[-1]
-    initial = fmap_to_p2p(kept.C_xy_init, bases[0].truncate(k), bases[1].truncate(k), rows_y=scorer.samples)
+    initial = fmap_to_p2p(kept.C_xy_init, *bases, rows_y=scorer.samples)  # its leading k eigenvectors
     distortion = {"initial": scorer.distortion(initial), "zoomout": scorer.distortion(kept.p2p_yx[scorer.samples])}
     timer.lap("guard", t)
     if distortion["initial"] < distortion["zoomout"] - cfg.zoomout_guard:
@@ -502,7 +499,7 @@ class PairEvaluation:
     match_seconds: float
     eval_seconds: float
     picked: str
-    zoomout_kept: bool = True
+    zoomout_kept: bool
 
 
 def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = MatchConfig(),

@@ -238,19 +238,20 @@ def zoomout(
 
     C_xy = C_xy.to(basis_x.dtype)
     search_x, search_y = searched(phi_x), searched(phi_y)
-    feats = _unit_features(features, basis_x.n, basis_y.n) if features is not None and feature_weight > 0 else None
-
-    def on(sub: torch.Tensor | None, side: int):
-        return None if feats is None else (feats[side] if sub is None else feats[side][sub])
-
-    sampled = None if feats is None else (on(sub_x, 0), on(sub_y, 1), feature_weight)
+    if feature_weight < 0:
+        raise MapError(f"feature_weight must be >= 0 (0: the spectral search only), got {feature_weight}.")
+    whole = sampled = None  # the features on every vertex, and on the samples
+    if features is not None and feature_weight > 0:
+        feat_x, feat_y = (searched(f) for f in _unit_features(features, basis_x.n, basis_y.n))
+        whole = (feat_x, feat_y, feature_weight)
+        sampled = (feat_x if sub_x is None else feat_x[sub_x], feat_y if sub_y is None else feat_y[sub_y],
+                   feature_weight)
     for k in zoomout_sizes(min(k_x, k_y), k_final, step):
         p2p = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size, sampled)
         C_xy = fit(p2p, max(k, k_x), max(k, k_y))
     # the last point map is on every vertex of both shapes
     search_x = search_x if sub_x is None else searched(basis_x.evecs)
     search_y = search_y if sub_y is None else searched(basis_y.evecs)
-    whole = None if feats is None else (feats[0], feats[1], feature_weight)
     p2p_yx = _embedding_p2p(C_xy, search_x, search_y, adjoint, block_size, whole)
     return RefinedMap(C_xy, p2p_yx)
 
