@@ -27,6 +27,7 @@ from torch_fmaps.pointwise import (
     zoomout_from_p2p,
     zoomout_sizes,
 )
+from torch_fmaps.pointwise.convert import pullback_fmap, repulled_fmap
 
 from conftest import bumpy_sphere, random_rotation
 
@@ -408,6 +409,22 @@ def test_polish_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair
     assert torch.equal(once, start)
     with pytest.raises(MapError, match="neighbours_x"):
         polish(start, basis_x, basis_y, neighbours_x[:10], k=K, n_iter=1)
+
+
+def test_refit_of_the_moved_matches_equals_the_fit_from_scratch(iso_pair):
+    """The polish's fit by the columns of the matches that moved (a few, or more than the refit
+    share, or none) equals the fit of the new map from scratch, also after many updates."""
+    _, _, basis_x, basis_y, perm = iso_pair
+    pinv_y, phi_x = basis_y.pinv[:K], basis_x.evecs[:, :K]
+    g = torch.Generator().manual_seed(7)
+    old, C = perm, pullback_fmap(pinv_y, phi_x, perm)
+    for share in (0.05, 0.3, 0.9, 0.0, 0.1, 0.1, 0.1, 0.1):
+        moved = torch.rand(perm.shape[0], generator=g) < share
+        new = torch.where(moved, torch.randint(0, basis_x.n, perm.shape, generator=g), old)
+        C = repulled_fmap(C, pinv_y, phi_x, old, new)
+        assert torch.allclose(C, pullback_fmap(pinv_y, phi_x, new), rtol=0, atol=1e-12)
+        old = new
+    assert not torch.allclose(C, pullback_fmap(pinv_y, phi_x, perm), atol=1e-3)  # it did move
 
 
 def test_fmap_of_a_much_finer_y_sums_its_rows_into_x_with_the_same_result():

@@ -22,7 +22,8 @@ import torch
 
 from ..errors import MapError
 from ..spectral import SpectralBasis
-from .convert import _check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap, pullback_fmap
+from .convert import (_check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap, pullback_fmap,
+                      repulled_fmap)
 from .nearest import nearest_among
 
 
@@ -343,7 +344,7 @@ def polish(
         new = nearest_among(query, phi_x_search @ C_xy.T.to(dtype), neighbours_x[p2p_yx])
         if torch.equal(new, p2p_yx):
             break
+        C_xy = repulled_fmap(C_xy, pinv_y, phi_x, p2p_yx, new)  # the columns of the moved matches
         p2p_yx = new
-        C_xy = pullback_fmap(pinv_y, phi_x, p2p_yx)
     return RefinedMap(C_xy, p2p_yx)
 
