@@ -36,6 +36,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from .errors import TorchFmapsError
+from .geometry import unique_values
 
 #: Relative intrinsic mollification (of the mean edge length), as geometry-central's heat solver.
 MOLLIFY_FACTOR = 1e-5
@@ -294,8 +295,8 @@ class HeatGeodesicSolver:
     def __init__(self, verts: np.ndarray, faces: np.ndarray, *, t_coef: float = 1.0) -> None:
         tri = intrinsic_delaunay_cover(verts, faces)
         self.n_verts = n = tri.n_verts
-        if np.unique(tri.faces).size < n:
-            raise UnsupportedMeshError(f"{n - np.unique(tri.faces).size} vertices in no face")
+        if unique_values(tri.faces).size < n:
+            raise UnsupportedMeshError(f"{n - unique_values(tri.faces).size} vertices in no face")
         self.n_flips = tri.n_flips
         k = tri.faces.shape[0]
         areas = _face_areas(tri.lengths)

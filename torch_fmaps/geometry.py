@@ -27,6 +27,19 @@ def vertex_normals(verts: np.ndarray, faces: np.ndarray, unit: bool = True) -> n
     return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30) if unit else normals
 
 
+def unique_values(a: np.ndarray) -> np.ndarray:
+    """The distinct values of an integer array, sorted (``np.unique(a)``, flattened), by a sort.
+
+    numpy 2.3+ answers a bare ``np.unique`` by hashing, which on a mesh's int64 keys is about 20x
+    slower than sorting: 101 ms against 4.3 ms for the 314k directed-edge keys of a 52.6k-vertex
+    mesh, and ``match`` asks for many such sets while it checks and repairs a mesh.
+    """
+    flat = np.sort(np.asarray(a).ravel())
+    if flat.size == 0:
+        return flat
+    return flat[np.concatenate([[True], flat[1:] != flat[:-1]])]
+
+
 #: Undirected edge keys are ``min * EDGE_KEY + max`` (vertex indices below 2**31).
 EDGE_KEY = np.int64(1) << 31
 

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .geometry import edge_keys, edge_sides, face_edges, unique_edges, vertex_adjacency
+from .geometry import edge_keys, edge_sides, face_edges, unique_edges, unique_values, vertex_adjacency
 from .spectral.laplacian import cotangent_laplacian
 
 #: Rounds of fairing and splitting at most (each split triples a triangle). A 122-vertex hole
@@ -281,7 +281,7 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
         return verts, faces, []
     on_loop = np.zeros(verts.shape[0], dtype=bool)
     on_loop[np.concatenate(loops)] = True
-    frozen = np.unique(edge_keys(*e[on_loop[e].all(1)].T))  # mesh edges among boundary vertices
+    frozen = unique_values(edge_keys(*e[on_loop[e].all(1)].T))  # mesh edges among boundary vertices
     n_input = verts.shape[0]
     sigma = np.full(n_input, np.nan)
     tris = []  # each lid's triangles
@@ -304,7 +304,7 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
     active = np.arange(len(loops))
     for round_ in range(MAX_REFINE_ROUNDS):
         growing = np.isin(lid_of, active)
-        free = np.unique(tris[growing])
+        free = unique_values(tris[growing])
         free = free[free >= n_input]  # the new vertices of the growing lids (lids share no new vertex)
         if free.size:
             verts = fair(verts, np.concatenate([faces, tris]), free, cotan=round_ > 0)
@@ -312,7 +312,7 @@ def fill_holes(verts: np.ndarray, faces: np.ndarray,
         refined, source, new, new_sigma = split_round(
             verts, sigma, tris[growing], np.union1d(frozen, edge_keys(left, left[:, [1, 2, 0]]).ravel()))
         refined_lid = lid_of[growing][source]
-        active = np.unique(refined_lid[source.size - new.shape[0]:])  # the lids that split
+        active = unique_values(refined_lid[source.size - new.shape[0]:])  # the lids that split
         tris, lid_of = np.concatenate([left, refined]), np.concatenate([lid_of[~growing], refined_lid])
         verts, sigma = np.concatenate([verts, new]), np.concatenate([sigma, new_sigma])
         if not active.size:

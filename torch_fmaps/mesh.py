@@ -23,7 +23,7 @@ import torch
 
 from ._io import atomic_write
 from .errors import MeshError
-from .geometry import unique_edges
+from .geometry import unique_edges, unique_values
 
 ComponentPolicy = Literal["error", "warn", "largest"]
 
@@ -423,7 +423,7 @@ class TriangleMesh:
                             f"(first: {idx}); they get zero mass. Remove them (mesh.largest_component()) "
                             "or pass allow_isolated=True.")
         labels = self.connected_components()[referenced.numpy()]
-        n_comp = int(np.unique(labels).size)
+        n_comp = int(unique_values(labels).size)
         if n_comp > 1:
             sizes = np.sort(np.bincount(labels))[::-1]
             sizes = sizes[sizes > 0]

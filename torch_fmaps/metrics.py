@@ -44,7 +44,7 @@ import torch
 from .cache import cache_root, content_key, read_entry, require, write_entry
 from .errors import TorchFmapsError
 from .geodesics import DEFAULT_BLOCK, heat_solver
-from .geometry import face_cross, vertex_normals
+from .geometry import face_cross, unique_values, vertex_normals
 from .mesh import TriangleMesh
 from .pointwise import check_p2p
 
@@ -204,7 +204,7 @@ class GeodesicCache:
         entry = self._memory.get(key) or self._load_disk(key, mesh.n_verts)
         if entry is None:
             entry = _ShapeRows(np.zeros(0, dtype=np.int64), np.zeros((0, mesh.n_verts), dtype=np.float32))
-        missing = entry.missing(np.unique(sources))
+        missing = entry.missing(unique_values(sources))
         if missing.size:
             dist = heat_geodesic_rows(mesh, torch.from_numpy(missing), t_coef=self.t_coef, dtype=np.float32,
                                       progress=progress)
@@ -232,7 +232,7 @@ class GeodesicCache:
         dst = torch.as_tensor(targets).long().cpu().numpy()
         if src.shape != dst.shape:
             raise EvaluationError(f"distances: sources {src.shape} and targets {dst.shape} must match.")
-        if np.unique(src).size * mesh.n_verts > MAX_CACHED_ENTRIES:
+        if unique_values(src).size * mesh.n_verts > MAX_CACHED_ENTRIES:
             if src.size and (src.min() < 0 or src.max() >= mesh.n_verts):
                 raise EvaluationError(f"{mesh.name}: geodesic sources span [{src.min()}, {src.max()}] "
                                       f"but the mesh has {mesh.n_verts} vertices.")

@@ -44,7 +44,7 @@ import torch
 
 from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
-from .geometry import face_components, face_cross, face_edges, unique_edges
+from .geometry import face_components, face_cross, face_edges, unique_edges, unique_values
 from .holes import fill_holes
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
@@ -202,7 +202,7 @@ def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
         ``(faces, n_flipped)``; the faces themselves when the winding is already consistent.
     """
     directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    if np.unique(directed[:, 0] * n + directed[:, 1]).size == directed.shape[0]:
+    if unique_values(directed[:, 0] * n + directed[:, 1]).size == directed.shape[0]:
         return faces, 0
     undirected = np.sort(directed, axis=1)
     key = undirected[:, 0] * n + undirected[:, 1]
@@ -224,7 +224,7 @@ def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
 
 def _signed_volume(verts: np.ndarray, faces: np.ndarray) -> float:
     """Signed volume enclosed by the faces, about the vertices' centroid (positive: outward)."""
-    v = verts - verts[np.unique(faces)].mean(axis=0)
+    v = verts - verts[unique_values(faces)].mean(axis=0)
     return float(np.einsum("ij,ij->i", v[faces[:, 0]], np.cross(v[faces[:, 1]], v[faces[:, 2]])).sum()) / 6.0
 
 
@@ -281,7 +281,7 @@ def prepare_mesh(
     notes: list[str] = []
 
     rep, n_merged = _merge_duplicate_verts(verts)
-    n_unused = n - int(np.unique(faces).size)
+    n_unused = n - int(unique_values(faces).size)
     if n_unused:
         notes.append(_plural(n_unused, "unreferenced vertex", "unreferenced vertices"))
     if n_merged:
@@ -318,13 +318,13 @@ def prepare_mesh(
                      f"face{'' if drop.sum() == 1 else 's'}")
 
     face_label = face_components(faces)
-    n_comp = int(np.unique(face_label).size)
+    n_comp = int(unique_values(face_label).size)
     if n_comp > 1:
         area = np.bincount(face_label, weights=np.linalg.norm(face_cross(verts, faces), axis=1))
         corners = np.unique(np.stack([np.repeat(face_label, 3), faces.ravel()], axis=1), axis=0)
         sizes = np.bincount(corners[:, 0])  # vertices per component (a pinch vertex in each)
-        order = np.argsort(-area[np.unique(face_label)], kind="stable")
-        comp_ids = np.unique(face_label)[order]
+        order = np.argsort(-area[unique_values(face_label)], kind="stable")
+        comp_ids = unique_values(face_label)[order]
         if components == "error":
             raise _fail(name, f"{n_comp} connected components (vertex counts "
                         f"{sizes[comp_ids][:5].tolist()}{'...' if n_comp > 5 else ''})",

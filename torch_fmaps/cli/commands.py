@@ -53,7 +53,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     from ..config import MatchConfig
     from ..denoise import ROUGHNESS_THRESHOLD, roughness
-    from ..geometry import face_components
+    from ..geometry import face_components, unique_values
     from ..mesh import TriangleMesh
     from ..multires import subdivide
     from ..prepare import prepare_mesh
@@ -63,8 +63,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     _, edge_faces = mesh.edges_unique()
     faces = mesh.faces.numpy()
     # counted as match counts them: faces joined through shared edges; unreferenced vertices apart
-    n_components = np.unique(face_components(faces)).size if faces.size else 0
-    unreferenced = mesh.n_verts - np.unique(faces).size
+    n_components = unique_values(face_components(faces)).size if faces.size else 0
+    unreferenced = mesh.n_verts - unique_values(faces).size
     print(f"{mesh.name}: {mesh.n_verts} vertices, {mesh.n_faces} faces, area {mesh.area:.6g}")
     print(f"  components: {n_components}" + (f" (+{unreferenced} unreferenced vertices)" if unreferenced else "")
           + f"; boundary edges: {int((edge_faces == 1).sum())}; non-manifold edges: {int((edge_faces > 2).sum())}")

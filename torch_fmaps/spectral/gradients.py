@@ -18,7 +18,7 @@ import scipy.sparse as sp
 import torch
 
 from ..cache import cache_root, content_key, read_entry, require, write_entry
-from ..geometry import vertex_normals
+from ..geometry import unique_values, vertex_normals
 from ..mesh import TriangleMesh
 from .basis import SpectralBasis
 
@@ -52,7 +52,7 @@ def gradient_matrices(verts: np.ndarray, faces: np.ndarray, frames: np.ndarray,
     n = verts.shape[0]
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
     # directed one-ring edges, sorted by (i, j): unique int64 keys, ~10x faster than unique(axis=0)
-    key = np.unique(np.concatenate([e[:, 0] * n + e[:, 1], e[:, 1] * n + e[:, 0]]))
+    key = unique_values(np.concatenate([e[:, 0] * n + e[:, 1], e[:, 1] * n + e[:, 0]]))
     i, j = key // n, key % n
     d = verts[j] - verts[i]
     local = np.einsum("eab,eb->ea", frames[i, :2], d)  # (E, 2) edge in the frame of i

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from ..geometry import face_components
+from ..geometry import face_components, unique_values
 from ..mesh import TriangleMesh
 
 DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "noise", "scan_holes", "split_vertices"]
@@ -98,7 +98,7 @@ def remove_patch(mesh: TriangleMesh, fraction: float = 0.01, *, seed: int = 0) -
     f = mesh.faces.numpy()
 
     def n_components(faces: np.ndarray) -> int:
-        return np.unique(face_components(faces)).size
+        return unique_values(face_components(faces)).size
 
     before = n_components(f)
     for centre in rng.permutation(v.shape[0])[:100]:
