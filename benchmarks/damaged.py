@@ -17,7 +17,10 @@ a random vertex (``--hole-fraction``), leaving those vertices unreferenced; ``sc
 12 such patches of 0.1-0.5 % each (a scan's small holes; patches that meet make one); ``noise``
 moves every vertex by Gaussian noise of 0.2 mean edge lengths (a scanner's; nothing to repair, but
 the default smooths it for the solve and warns); ``split_vertices``
-duplicates 10 vertices and rewires a face of each to its copy. Vertex indices are kept, so the clean ground
+duplicates 10 vertices and rewires a face of each to its copy; ``contact`` grows two parts
+together where they nearly touch (a handle between two 1-rings at most 0.1 sqrt(area) apart in 3D
+and at least 0.4 apart along the surface, as a scan merges thighs or a hand on the hip; a pair
+with no such place on a shape is left out of that kind's means). Vertex indices are kept, so the clean ground
 truth applies. Each damaged pair goes through ``torch_fmaps.match`` with the default
 configuration; the table gives the clean and damaged strict geodesic errors ×100, the relative
 change, and the repair warnings ``match`` emitted (one per mesh expected).
@@ -74,6 +77,17 @@ def run(mesh_x, mesh_y, pair, config, descriptor) -> tuple[float, float, int]:
     return res.errors.strict_x100, res.timings["total"] - res.timings.get("evaluate", 0.0), n_warn
 
 
+def damaged_pair(pair, kind: str, s: int, size: dict) -> tuple | None:
+    """Both shapes of ``pair`` damaged by ``kind`` (seeds ``2s`` and ``2s + 1``), or ``None`` where
+    the damage does not apply to one of them (``contact`` on a shape with no two parts near each
+    other); such pairs are left out of that kind's means."""
+    try:
+        return damage(pair.mesh_x, kind, seed=2 * s, **size), damage(pair.mesh_y, kind, seed=2 * s + 1, **size)
+    except ValueError as exc:
+        print(f"{pair.mesh_x.name}-{pair.mesh_y.name} {kind}: not applied ({exc})", flush=True)
+        return None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--pairs", type=int, default=4, help="evenly spaced TOSCA_r test pairs (default 4)")
@@ -107,8 +121,7 @@ def main() -> None:
     for name_x, name_y in pairs:
         pair = dataset.pair(name_x, name_y)
         size = {"hole_fraction": args.hole_fraction}
-        damaged = [{k: (damage(pair.mesh_x, k, seed=2 * s, **size), damage(pair.mesh_y, k, seed=2 * s + 1, **size))
-                    for k in kinds} for s in range(args.damage_seeds)]
+        damaged = [{k: damaged_pair(pair, k, s, size) for k in kinds} for s in range(args.damage_seeds)]
         for desc in args.descriptors:
             for label, changes in variants.items():
                 config = replace(MatchConfig(), **changes)
@@ -118,6 +131,9 @@ def main() -> None:
                     name = f"{name_x}-{name_y}" + (f" seed {s}" if args.damage_seeds > 1 else "")
                     row = [name, desc, label, clean]
                     for kind in kinds:
+                        if damaged[s][kind] is None:  # this damage does not apply to these shapes
+                            row += ["-", "n/a", 0]
+                            continue
                         err, sec, n_warn = run(*damaged[s][kind], pair, config, descriptors[desc])
                         row += [err, f"{100 * (err / clean - 1):+.1f} %", n_warn]
                         summary.setdefault((desc, label, kind), []).append((clean, err))

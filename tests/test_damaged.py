@@ -18,8 +18,8 @@ import torch_fmaps as tf
 from torch_fmaps.cli import main
 from torch_fmaps.pipeline import MatchConfig
 from torch_fmaps.prepare import MeshRepairWarning
-from torch_fmaps.synthetic.damage import (add_detached_sphere, add_fins, add_noise, damage, duplicate_faces,
-                                          remove_patches, split_vertices)
+from torch_fmaps.synthetic.damage import (CONTACT_FAR, add_contact, add_detached_sphere, add_fins, add_noise, damage,
+                                          duplicate_faces, remove_patches, split_vertices)
 
 from conftest import bumpy_sphere
 
@@ -87,6 +87,52 @@ def test_noise_moves_every_vertex_by_its_share_of_the_edge_length():
     assert step.std() == pytest.approx(0.3 * edge, rel=0.05)  # 3 x 2562 draws
     assert abs(step.mean()) < 0.05 * edge
     assert torch.equal(add_noise(mesh, 0.3, seed=4).verts, noisy.verts)
+
+
+def bent_tube(n_u: int = 60, n_v: int = 12, R: float = 1.0, r: float = 0.3, gap: float = 0.15) -> tf.TriangleMesh:
+    """A closed tube bent into a C whose capped ends face each other across ``gap`` radians: near
+    in 3D, far along the surface."""
+    u, v = np.meshgrid(np.linspace(gap / 2, 2 * np.pi - gap / 2, n_u), np.linspace(0, 2 * np.pi, n_v, endpoint=False),
+                       indexing="ij")
+    ring_r = R + r * np.cos(v)
+    verts = np.stack([ring_r * np.cos(u), ring_r * np.sin(u), r * np.sin(v)], -1).reshape(-1, 3)
+    ends = np.array([[R * np.cos(gap / 2), R * np.sin(gap / 2), 0.0], [R * np.cos(gap / 2), -R * np.sin(gap / 2), 0.0]])
+    idx = np.arange(n_u * n_v).reshape(n_u, n_v)
+    a, b, c = idx[:-1], idx[1:], np.roll(idx[:-1], -1, 1)
+    d = np.roll(idx[1:], -1, 1)
+    ring = np.arange(n_v)
+    caps = [np.stack([np.full(n_v, n_u * n_v), idx[0, ring], idx[0, (ring + 1) % n_v]], 1),
+            np.stack([np.full(n_v, n_u * n_v + 1), idx[-1, (ring + 1) % n_v], idx[-1, ring]], 1)]
+    faces = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3), *caps])
+    return tf.TriangleMesh(torch.from_numpy(np.concatenate([verts, ends])), torch.from_numpy(faces))
+
+
+def test_contact_grows_two_far_apart_parts_together_with_one_handle():
+    """Two 1-rings far apart along the surface but near in 3D (the ends of a bent tube) are joined
+    by a band: the vertices stay (two centres unreferenced), every edge has two faces, consistently
+    wound, one handle more (Euler characteristic 2 -> 0); a sphere has no such pair."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from torch_fmaps.distortion import edge_graph
+    from torch_fmaps.geometry import unique_edges
+
+    mesh = bent_tube()
+    assert tf.prepare.prepare_mesh(mesh).notes == ()  # a clean closed surface
+    grown = add_contact(mesh, seed=3)
+    faces = grown.faces.numpy()
+    assert torch.equal(grown.verts, mesh.verts)
+    centres = np.setdiff1d(np.arange(mesh.n_verts), np.unique(faces))
+    assert centres.size == 2
+    along = dijkstra(edge_graph(mesh), indices=centres[:1])[0, centres[1]]
+    assert along >= CONTACT_FAR * mesh.area ** 0.5
+    edges, counts = unique_edges(faces)
+    assert (counts == 2).all()
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    assert np.unique(directed, axis=0).shape[0] == directed.shape[0]  # each edge once each way
+    assert (mesh.n_verts - 2) - edges.shape[0] + faces.shape[0] == 0
+    assert torch.equal(damage(mesh, "contact", seed=3).faces, grown.faces)
+    with pytest.raises(ValueError, match="nothing to grow together"):
+        add_contact(bumpy_sphere(3))
 
 
 def test_policies_reach_match():

@@ -1,5 +1,5 @@
 """Damaged copies of a mesh, as real meshes come: an extra component, non-manifold edges, a hole,
-a scan's many small holes, duplicate vertices, scanner noise.
+a scan's many small holes, duplicate vertices, scanner noise, parts grown together where they touch.
 
 Every damage keeps the input vertices at their indices (new vertices are appended, removed
 faces leave their vertices unreferenced), so ground truth of the clean mesh (``.vts`` rows)
@@ -16,8 +16,9 @@ import torch
 from ..geometry import face_components, unique_values
 from ..mesh import TriangleMesh
 
-DamageKind = Literal["component", "duplicate_faces", "fins", "hole", "noise", "scan_holes", "split_vertices"]
-DAMAGE_KINDS: tuple[str, ...] = ("component", "duplicate_faces", "fins", "hole", "noise", "scan_holes",
+DamageKind = Literal["component", "contact", "duplicate_faces", "fins", "hole", "noise", "scan_holes",
+                     "split_vertices"]
+DAMAGE_KINDS: tuple[str, ...] = ("component", "contact", "duplicate_faces", "fins", "hole", "noise", "scan_holes",
                                  "split_vertices")
 
 
@@ -130,11 +131,105 @@ def add_noise(mesh: TriangleMesh, sigma: float = 0.2, *, seed: int = 0) -> Trian
     return _with(mesh, noisy, f.copy(), f"noise{sigma:g}")
 
 
+#: :func:`add_contact` joins vertices at least this many sqrt(area) apart along the surface ...
+CONTACT_FAR = 0.4
+#: ... and at most this many apart in 3D.
+CONTACT_GAP = 0.1
+
+
+def _link(faces: np.ndarray, v: int) -> np.ndarray | None:
+    """The 1-ring of vertex ``v`` in the order its faces wind (``(m,)``), or ``None`` when it is
+    not one closed loop (a boundary or non-manifold vertex)."""
+    around = faces[(faces == v).any(axis=1)]
+    rolled = np.array([np.roll(f, -int(np.flatnonzero(f == v)[0])) for f in around])  # (v, u, w) each
+    step = dict(zip(rolled[:, 1].tolist(), rolled[:, 2].tolist()))
+    if len(step) != len(rolled):
+        return None
+    loop = [int(rolled[0, 1])]
+    while len(loop) <= len(step):
+        nxt = step.get(loop[-1])
+        if nxt is None:
+            return None
+        if nxt == loop[0]:
+            return np.array(loop) if len(loop) == len(step) else None
+        loop.append(nxt)
+    return None
+
+
+def _band(loop_a: np.ndarray, loop_b: np.ndarray) -> np.ndarray:
+    """Triangles joining two 1-rings (each in the order its removed faces wound it), marching
+    ``loop_a`` forward and ``loop_b`` backward, evenly by index (``(len a + len b, 3)``):
+    every ring edge is traversed as its removed face traversed it, every band edge once each way.
+    ``loop_b`` should start at its vertex nearest ``loop_a[0]``."""
+    b = np.roll(loop_b[::-1], 1)  # backward, from the same start
+    m, n = len(loop_a), len(b)
+    faces, i, j = [], 0, 0
+    while i < m or j < n:
+        if j == n or (i < m and (i + 1) / m <= (j + 1) / n):
+            faces.append([loop_a[i], loop_a[(i + 1) % m], b[j % n]])
+            i += 1
+        else:
+            faces.append([b[(j + 1) % n], b[j], loop_a[i % m]])
+            j += 1
+    return np.array(faces, dtype=np.int64)
+
+
+def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, gap: float = CONTACT_GAP
+                ) -> TriangleMesh:
+    """``mesh`` with two parts grown together, as a scan merges a hand resting on a thigh or an arm
+    against the torso (topological noise): one handle more.
+
+    Among the vertex pairs closest in 3D (at most ``gap`` times sqrt(area) apart) whose distance
+    along the surface is at least ``far`` times sqrt(area) (a lower bound through 32 landmarks'
+    edge-graph distances; drawn from the 20 closest pairs by ``seed``), both vertices lose their
+    1-ring of faces and the two rings are joined by a band of triangles, wound as the surface is.
+    No vertex is added and the two centres are left unreferenced, so vertex indices still apply.
+
+    Raises:
+        ValueError: no such pair (e.g. a convex shape), or none with two closed, disjoint 1-rings.
+    """
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+
+    from ..distortion import edge_graph
+    from ..pointwise.refine import farthest_point_sampling
+
+    v, f = mesh.verts.numpy(), mesh.faces.numpy()
+    landmarks = farthest_point_sampling(mesh.verts, min(32, mesh.n_verts)).numpy()
+    along = dijkstra(edge_graph(mesh), directed=False, indices=landmarks)  # (32, n)
+    least, widest = far * mesh.area ** 0.5, gap * mesh.area ** 0.5
+    edge = float(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).mean())
+    tree, radius, pairs = cKDTree(v), min(2.0 * edge, widest), np.empty((0, 2), dtype=np.int64)
+    while True:
+        pairs = tree.query_pairs(radius, output_type="ndarray")
+        pairs = pairs[np.abs(along[:, pairs[:, 0]] - along[:, pairs[:, 1]]).max(axis=0) >= least]
+        if pairs.shape[0] >= 20 or radius >= widest:
+            break
+        radius = min(1.5 * radius, widest)
+    if pairs.shape[0] == 0:
+        raise ValueError(f"{mesh.name}: no two vertices {far:g} sqrt(area) apart on the surface are within "
+                         f"{gap:g} sqrt(area) in 3D; nothing to grow together.")
+    gaps = np.linalg.norm(v[pairs[:, 0]] - v[pairs[:, 1]], axis=1)
+    rng = np.random.default_rng(seed)
+    for a, b in pairs[np.argsort(gaps, kind="stable")[:20]][rng.permutation(min(20, pairs.shape[0]))]:
+        loop_a, loop_b = _link(f, int(a)), _link(f, int(b))
+        if loop_a is None or loop_b is None or np.intersect1d(loop_a, loop_b).size or b in loop_a:
+            continue
+        loop_b = np.roll(loop_b, -int(np.argmin(np.linalg.norm(v[loop_b] - v[loop_a[0]], axis=1))))
+        joined = np.concatenate([f[~((f == a) | (f == b)).any(axis=1)], _band(loop_a, loop_b)])
+        directed = joined[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        if unique_values(directed[:, 0] * mesh.n_verts + directed[:, 1]).size == directed.shape[0]:
+            return _with(mesh, v, joined, "contact")  # wound consistently: the rings faced each other
+    raise ValueError(f"{mesh.name}: no pair of closed 1-rings to join among the closest far-apart vertices.")
+
+
 def damage(mesh: TriangleMesh, kind: DamageKind, *, seed: int = 0, hole_fraction: float = 0.01) -> TriangleMesh:
     """One of :data:`DAMAGE_KINDS` with its default size (a hole: ``hole_fraction`` of the vertices;
     scan holes: 12 of 0.1-0.5 % each; noise: 0.2 mean edge lengths)."""
     if kind == "component":
         return add_detached_sphere(mesh)
+    if kind == "contact":
+        return add_contact(mesh, seed=seed)
     if kind == "duplicate_faces":
         return duplicate_faces(mesh, seed=seed)
     if kind == "fins":
