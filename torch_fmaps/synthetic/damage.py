@@ -174,6 +174,40 @@ def _band(loop_a: np.ndarray, loop_b: np.ndarray) -> np.ndarray:
     return np.array(faces, dtype=np.int64)
 
 
+#: :func:`add_contact` draws its pair among this many closest candidates ...
+CONTACT_DRAW = 20
+#: ... found among this many farthest-point samples of a finer mesh (then refined on its vertices).
+CONTACT_SAMPLES = 6000
+
+
+def _closest_far_pairs(tree, verts: np.ndarray, along: np.ndarray, radius: float, least: float,
+                       block: int = 2048) -> np.ndarray:
+    """``(c, 2)`` the :data:`CONTACT_DRAW` closest vertex pairs within ``radius`` in 3D whose
+    landmark bound on the surface distance (``along (L, n)``) reaches ``least``, closest first;
+    the ball queries go a block of vertices at a time, so memory stays bounded on fine meshes."""
+    found, gaps = [np.empty((0, 2), dtype=np.int64)], [np.empty(0)]
+    for start in range(0, verts.shape[0], block):
+        rows = np.arange(start, min(start + block, verts.shape[0]))
+        balls = tree.query_ball_point(verts[rows], radius)
+        i = np.repeat(rows, [len(b) for b in balls])
+        j = np.concatenate([np.asarray(b, dtype=np.int64) for b in balls])
+        i, j = i[i < j], j[i < j]
+        far = np.abs(along[:, i] - along[:, j]).max(axis=0) >= least
+        found.append(np.stack([i[far], j[far]], axis=1))
+        gaps.append(np.linalg.norm(verts[i[far]] - verts[j[far]], axis=1))
+        keep = np.argsort(np.concatenate(gaps), kind="stable")[:CONTACT_DRAW]
+        found, gaps = [np.concatenate(found)[keep]], [np.concatenate(gaps)[keep]]
+    return found[0]
+
+
+def _closest_between(verts: np.ndarray, near_a: list[int], near_b: list[int]) -> tuple[int, int]:
+    """The closest pair of vertices, one from each list."""
+    a, b = np.asarray(near_a), np.asarray(near_b)
+    d = np.linalg.norm(verts[a][:, None] - verts[b][None], axis=2)
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    return int(a[i]), int(b[j])
+
+
 def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, gap: float = CONTACT_GAP
                 ) -> TriangleMesh:
     """``mesh`` with two parts grown together, as a scan merges a hand resting on a thigh or an arm
@@ -181,7 +215,9 @@ def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, 
 
     Among the vertex pairs closest in 3D (at most ``gap`` times sqrt(area) apart) whose distance
     along the surface is at least ``far`` times sqrt(area) (a lower bound through 32 landmarks'
-    edge-graph distances; drawn from the 20 closest pairs by ``seed``), both vertices lose their
+    edge-graph distances; drawn from the :data:`CONTACT_DRAW` closest pairs by ``seed``; on a mesh
+    above :data:`CONTACT_SAMPLES` vertices, the closest vertices around the closest farthest-point
+    samples), both vertices lose their
     1-ring of faces and the two rings are joined by a band of triangles, wound as the surface is.
     No vertex is added and the two centres are left unreferenced, so vertex indices still apply.
 
@@ -198,20 +234,23 @@ def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, 
     landmarks = farthest_point_sampling(mesh.verts, min(32, mesh.n_verts)).numpy()
     along = dijkstra(edge_graph(mesh), directed=False, indices=landmarks)  # (32, n)
     least, widest = far * mesh.area ** 0.5, gap * mesh.area ** 0.5
-    edge = float(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1).mean())
-    tree, radius, pairs = cKDTree(v), min(2.0 * edge, widest), np.empty((0, 2), dtype=np.int64)
+    sampled = mesh.n_verts > CONTACT_SAMPLES
+    rows = farthest_point_sampling(mesh.verts, CONTACT_SAMPLES).numpy() if sampled else np.arange(mesh.n_verts)
+    spacing = (mesh.area / rows.size) ** 0.5  # about the samples' (or edges') spacing
+    tree, radius = cKDTree(v[rows]), min(2.0 * spacing, widest)
     while True:
-        pairs = tree.query_pairs(radius, output_type="ndarray")
-        pairs = pairs[np.abs(along[:, pairs[:, 0]] - along[:, pairs[:, 1]]).max(axis=0) >= least]
-        if pairs.shape[0] >= 20 or radius >= widest:
+        pairs = rows[_closest_far_pairs(tree, v[rows], along[:, rows], radius, least)]
+        if pairs.shape[0] >= CONTACT_DRAW or radius >= widest:
             break
         radius = min(1.5 * radius, widest)
     if pairs.shape[0] == 0:
         raise ValueError(f"{mesh.name}: no two vertices {far:g} sqrt(area) apart on the surface are within "
                          f"{gap:g} sqrt(area) in 3D; nothing to grow together.")
-    gaps = np.linalg.norm(v[pairs[:, 0]] - v[pairs[:, 1]], axis=1)
+    if sampled:  # the closest vertices around each pair of samples
+        whole = cKDTree(v)
+        pairs = np.array([_closest_between(v, *whole.query_ball_point(v[[a, b]], spacing)) for a, b in pairs])
     rng = np.random.default_rng(seed)
-    for a, b in pairs[np.argsort(gaps, kind="stable")[:20]][rng.permutation(min(20, pairs.shape[0]))]:
+    for a, b in pairs[rng.permutation(pairs.shape[0])]:
         loop_a, loop_b = _link(f, int(a)), _link(f, int(b))
         if loop_a is None or loop_b is None or np.intersect1d(loop_a, loop_b).size or b in loop_a:
             continue
