@@ -200,10 +200,14 @@ def _closest_far_pairs(tree, verts: np.ndarray, along: np.ndarray, radius: float
     return found[0]
 
 
-def _closest_between(verts: np.ndarray, near_a: list[int], near_b: list[int]) -> tuple[int, int]:
-    """The closest pair of vertices, one from each list."""
+def _closest_between(verts: np.ndarray, along: np.ndarray, least: float, near_a: list[int], near_b: list[int]
+                     ) -> tuple[int, int]:
+    """The closest pair of vertices, one from each list, whose landmark bound on the surface
+    distance (``along (L, n)``) reaches ``least`` (a ball around one sample can reach across the
+    gap to the other part)."""
     a, b = np.asarray(near_a), np.asarray(near_b)
     d = np.linalg.norm(verts[a][:, None] - verts[b][None], axis=2)
+    d[np.abs(along[:, a][:, :, None] - along[:, b][:, None, :]).max(axis=0) < least] = np.inf
     i, j = np.unravel_index(int(np.argmin(d)), d.shape)
     return int(a[i]), int(b[j])
 
@@ -248,7 +252,8 @@ def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, 
                          f"{gap:g} sqrt(area) in 3D; nothing to grow together.")
     if sampled:  # the closest vertices around each pair of samples
         whole = cKDTree(v)
-        pairs = np.array([_closest_between(v, *whole.query_ball_point(v[[a, b]], spacing)) for a, b in pairs])
+        pairs = np.array([_closest_between(v, along, least, *whole.query_ball_point(v[[a, b]], spacing))
+                          for a, b in pairs])
     rng = np.random.default_rng(seed)
     for a, b in pairs[rng.permutation(pairs.shape[0])]:
         loop_a, loop_b = _link(f, int(a)), _link(f, int(b))
