@@ -131,8 +131,13 @@ def main() -> None:
             x, y = shapes[res_x][0], shapes[res_y][1]
             p2p_yx = human_ground_truth(x, y)[0]
             gt_y = validation_points(len(y.verts), SYNTHETIC_POINTS, seed)
-            mesh_x, index_x = mesh(x, res_x, f"human{seed}_x_{res_x}", 100 * seed)
-            mesh_y, index_y = mesh(y, res_y, f"human{seed}_y_{res_y}", 100 * seed + 50)
+            try:
+                mesh_x, index_x = mesh(x, res_x, f"human{seed}_x_{res_x}", 100 * seed)
+                mesh_y, index_y = mesh(y, res_y, f"human{seed}_y_{res_y}", 100 * seed + 50)
+            except ValueError as exc:  # a damage that does not apply (contact: no two parts near)
+                tqdm.write(f"seed {seed} {group}: left out, {exc}")
+                bar.update()
+                continue
             t = time.perf_counter()
             result = match(mesh_x, mesh_y, config=config, descriptor=args.descriptor,
                            gt=(index_x[torch.from_numpy(p2p_yx)[gt_y]], index_y[gt_y]))
@@ -146,7 +151,7 @@ def main() -> None:
     bar.close()
 
     by = {(r["seed"], r["group"]): r for r in records}
-    seeds = sorted({r["seed"] for r in records})
+    seeds = sorted(s for s in {r["seed"] for r in records} if all((s, g) in by for g in groups))  # every group matched
     base = np.mean([by[(s, "r-r")]["error_x100"] for s in seeds])
     rows = []
     for group in groups:
