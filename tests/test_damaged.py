@@ -114,7 +114,7 @@ def test_contact_grows_two_far_apart_parts_together_with_one_handle():
     from scipy.sparse.csgraph import dijkstra
 
     from torch_fmaps.distortion import edge_graph
-    from torch_fmaps.geometry import unique_edges
+    from torch_fmaps.geometry import genus_and_boundaries, unique_edges
 
     mesh = bent_tube()
     assert tf.prepare.prepare_mesh(mesh).notes == ()  # a clean closed surface
@@ -130,6 +130,9 @@ def test_contact_grows_two_far_apart_parts_together_with_one_handle():
     directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     assert np.unique(directed, axis=0).shape[0] == directed.shape[0]  # each edge once each way
     assert (mesh.n_verts - 2) - edges.shape[0] + faces.shape[0] == 0
+    assert genus_and_boundaries(mesh.faces.numpy()) == (0, 0) and genus_and_boundaries(faces) == (1, 0)
+    holed = damage(bumpy_sphere(3), "hole", seed=0).faces.numpy()
+    assert genus_and_boundaries(holed) == (0, 1)
     assert torch.equal(damage(mesh, "contact", seed=3).faces, grown.faces)
     with pytest.raises(ValueError, match="nothing to grow together"):
         add_contact(bumpy_sphere(3))
@@ -175,6 +178,15 @@ def test_cli_info_says_what_match_would_repair(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "match repairs: 15 non-manifold edges: dropped 5 duplicate faces" in out
     assert "below 4000 vertices (--min-verts): match solves on a subdivided copy of 2562 vertices" in out
+
+
+def test_cli_info_prints_the_genus_a_contact_adds(tmp_path, capsys):
+    """A handle where two parts grew together shows in ``info``; the clean surface has genus 0."""
+    for mesh, genus in ((bent_tube(), "genus 0\n"), (add_contact(bent_tube()), "genus 1; unless the shape")):
+        path = tmp_path / "tube.off"
+        mesh.save(path)
+        assert main(["info", str(path), "--k", "5"]) == 0
+        assert f"topology (as match solves it): {genus}" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("kind, components", [("component", "components: 2;"),

@@ -118,3 +118,21 @@ def face_components(faces: np.ndarray) -> np.ndarray:
     graph = sp.coo_matrix((np.ones(3 * m, dtype=np.int8), (rows, m + edge_id.ravel())),
                           shape=(m + int(edge_id.max()) + 1,) * 2)
     return sp.csgraph.connected_components(graph, directed=False)[1][:m]
+
+
+def genus_and_boundaries(faces: np.ndarray) -> tuple[int, int]:
+    """``(g, b)``: the genus and the number of boundary loops of one connected, edge-manifold
+    surface ``faces (m, 3)``, from its Euler characteristic ``V − E + F = 2 − 2g − b`` (unreferenced
+    vertices not counted). A handle (two parts grown together where they touched, as scans merge
+    limbs) adds one to ``g``; a hole adds one to ``b``.
+    """
+    edges, counts = unique_edges(faces)
+    boundary = edges[counts == 1]
+    loops = 0
+    if boundary.size:
+        ends, local = np.unique(boundary, return_inverse=True)
+        local = local.reshape(-1)  # the two ends of each boundary edge, in turn
+        graph = sp.coo_matrix((np.ones(boundary.shape[0]), (local[0::2], local[1::2])), shape=(ends.size,) * 2)
+        loops = int(sp.csgraph.connected_components(graph, directed=False)[0])
+    chi = unique_values(faces).size - edges.shape[0] + faces.shape[0]
+    return (2 - chi - loops) // 2, loops
