@@ -114,7 +114,8 @@ def test_contact_grows_two_far_apart_parts_together_with_one_handle():
     from scipy.sparse.csgraph import dijkstra
 
     from torch_fmaps.distortion import edge_graph
-    from torch_fmaps.geometry import genus_and_boundaries, unique_edges
+    from torch_fmaps.geometry import consistently_wound, genus, unique_edges
+    from torch_fmaps.holes import boundary_loops
 
     mesh = bent_tube()
     assert tf.prepare.prepare_mesh(mesh).notes == ()  # a clean closed surface
@@ -127,12 +128,12 @@ def test_contact_grows_two_far_apart_parts_together_with_one_handle():
     assert along >= CONTACT_FAR * mesh.area ** 0.5
     edges, counts = unique_edges(faces)
     assert (counts == 2).all()
-    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    assert np.unique(directed, axis=0).shape[0] == directed.shape[0]  # each edge once each way
+    assert consistently_wound(faces, mesh.n_verts)  # each edge once each way
     assert (mesh.n_verts - 2) - edges.shape[0] + faces.shape[0] == 0
-    assert genus_and_boundaries(mesh.faces.numpy()) == (0, 0) and genus_and_boundaries(faces) == (1, 0)
+    assert genus(mesh.faces.numpy(), 0) == 0 and genus(faces, 0) == 1 and not boundary_loops(faces)
     holed = damage(bumpy_sphere(3), "hole", seed=0).faces.numpy()
-    assert genus_and_boundaries(holed) == (0, 1)
+    assert len(boundary_loops(holed)) == 1 and genus(holed, 1) == 0
+    assert not consistently_wound(np.concatenate([faces[1:], faces[:1, ::-1]]), mesh.n_verts)  # one face flipped
     assert torch.equal(damage(mesh, "contact", seed=3).faces, grown.faces)
     with pytest.raises(ValueError, match="nothing to grow together"):
         add_contact(bumpy_sphere(3))

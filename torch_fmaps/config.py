@@ -52,7 +52,6 @@ SAFEGUARD_MARGIN = 0.02
 ZOOMOUT_GUARD = 0.01
 
 
-
 @dataclass(frozen=True)
 class MatchConfig:
     """Settings of :func:`match`; the defaults are the best axiomatic pipeline we measured.

@@ -120,19 +120,19 @@ def face_components(faces: np.ndarray) -> np.ndarray:
     return sp.csgraph.connected_components(graph, directed=False)[1][:m]
 
 
-def genus_and_boundaries(faces: np.ndarray) -> tuple[int, int]:
-    """``(g, b)``: the genus and the number of boundary loops of one connected, edge-manifold
-    surface ``faces (m, 3)``, from its Euler characteristic ``V − E + F = 2 − 2g − b`` (unreferenced
-    vertices not counted). A handle (two parts grown together where they touched, as scans merge
-    limbs) adds one to ``g``; a hole adds one to ``b``.
+def genus(faces: np.ndarray, n_boundary_loops: int) -> int:
+    """The genus of one connected, edge-manifold surface ``faces (m, 3)`` with ``n_boundary_loops``
+    boundary loops (e.g. ``len(holes.boundary_loops(faces))``), from its Euler characteristic
+    ``V − E + F = 2 − 2g − b`` (unreferenced vertices not counted). A handle (two parts grown
+    together where they touched, as scans merge limbs) adds one.
     """
-    edges, counts = unique_edges(faces)
-    boundary = edges[counts == 1]
-    loops = 0
-    if boundary.size:
-        ends, local = np.unique(boundary, return_inverse=True)
-        local = local.reshape(-1)  # the two ends of each boundary edge, in turn
-        graph = sp.coo_matrix((np.ones(boundary.shape[0]), (local[0::2], local[1::2])), shape=(ends.size,) * 2)
-        loops = int(sp.csgraph.connected_components(graph, directed=False)[0])
+    edges, _ = unique_edges(faces)
     chi = unique_values(faces).size - edges.shape[0] + faces.shape[0]
-    return (2 - chi - loops) // 2, loops
+    return (2 - chi - n_boundary_loops) // 2
+
+
+def consistently_wound(faces: np.ndarray, n: int) -> bool:
+    """Whether no directed edge of ``faces (m, 3)`` (vertices below ``n``) occurs twice: every two
+    faces sharing an edge traverse it in opposite directions."""
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    return unique_values(directed[:, 0] * n + directed[:, 1]).size == directed.shape[0]

@@ -44,7 +44,7 @@ import torch
 
 from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
-from .geometry import face_components, face_cross, face_edges, unique_edges, unique_values
+from .geometry import consistently_wound, face_components, face_cross, face_edges, unique_edges, unique_values
 from .holes import fill_holes
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
@@ -201,9 +201,9 @@ def _wind_consistently(faces: np.ndarray, n: int) -> tuple[np.ndarray, int]:
     Returns:
         ``(faces, n_flipped)``; the faces themselves when the winding is already consistent.
     """
-    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    if unique_values(directed[:, 0] * n + directed[:, 1]).size == directed.shape[0]:
+    if consistently_wound(faces, n):
         return faces, 0
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     undirected = np.sort(directed, axis=1)
     key = undirected[:, 0] * n + undirected[:, 1]
     order = np.argsort(key, kind="stable")

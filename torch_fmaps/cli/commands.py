@@ -53,7 +53,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     from ..config import MatchConfig
     from ..denoise import ROUGHNESS_THRESHOLD, roughness
-    from ..geometry import face_components, genus_and_boundaries, unique_values
+    from ..geometry import face_components, genus, unique_values
+    from ..holes import boundary_loops
     from ..mesh import TriangleMesh
     from ..multires import subdivide
     from ..prepare import prepare_mesh
@@ -71,10 +72,12 @@ def cmd_info(args: argparse.Namespace) -> int:
     prepared = prepare_mesh(mesh)
     notes = prepared.notes
     print(f"  match repairs: {'; '.join(notes) if notes else 'none needed'}")
-    genus, loops = genus_and_boundaries(prepared.mesh.faces.numpy())
-    print(f"  topology (as match solves it): genus {genus}" + (f", {loops} open boundary loops" if loops else "")
+    solved = prepared.mesh.faces.numpy()
+    loops = len(boundary_loops(solved))
+    handles = genus(solved, loops)
+    print(f"  topology (as match solves it): genus {handles}" + (f", {loops} open boundary loops" if loops else "")
           + ("; unless the shape has its own handles, parts grew together (as scans merge touching limbs): "
-             "that changes the spectrum, and match does not cut it" if genus else ""))
+             "that changes the spectrum, and match does not cut it" if handles else ""))
     defaults = MatchConfig()
     budget = defaults.max_verts
     if prepared.mesh.n_verts > budget:

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from ..geometry import face_components, unique_values
+from ..geometry import consistently_wound, face_components, unique_values
 from ..mesh import TriangleMesh
 
 DamageKind = Literal["component", "contact", "duplicate_faces", "fins", "hole", "noise", "scan_holes",
@@ -261,9 +261,8 @@ def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, 
             continue
         loop_b = np.roll(loop_b, -int(np.argmin(np.linalg.norm(v[loop_b] - v[loop_a[0]], axis=1))))
         joined = np.concatenate([f[~((f == a) | (f == b)).any(axis=1)], _band(loop_a, loop_b)])
-        directed = joined[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-        if unique_values(directed[:, 0] * mesh.n_verts + directed[:, 1]).size == directed.shape[0]:
-            return _with(mesh, v, joined, "contact")  # wound consistently: the rings faced each other
+        if consistently_wound(joined, mesh.n_verts):  # the rings faced each other
+            return _with(mesh, v, joined, "contact")
     raise ValueError(f"{mesh.name}: no pair of closed 1-rings to join among the closest far-apart vertices.")
 
 
