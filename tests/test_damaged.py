@@ -21,7 +21,7 @@ from torch_fmaps.prepare import MeshRepairWarning
 from torch_fmaps.synthetic.damage import (CONTACT_FAR, add_contact, add_detached_sphere, add_fins, add_noise, damage,
                                           duplicate_faces, remove_patches, split_vertices)
 
-from conftest import bumpy_sphere
+from conftest import bent_tube, bumpy_sphere, torus
 
 #: Small bases: the synthetic meshes have 642 vertices.
 SMALL = MatchConfig(k=20, k_final=30, zoomout_samples=0)
@@ -87,24 +87,6 @@ def test_noise_moves_every_vertex_by_its_share_of_the_edge_length():
     assert step.std() == pytest.approx(0.3 * edge, rel=0.05)  # 3 x 2562 draws
     assert abs(step.mean()) < 0.05 * edge
     assert torch.equal(add_noise(mesh, 0.3, seed=4).verts, noisy.verts)
-
-
-def bent_tube(n_u: int = 60, n_v: int = 12, R: float = 1.0, r: float = 0.3, gap: float = 0.15) -> tf.TriangleMesh:
-    """A closed tube bent into a C whose capped ends face each other across ``gap`` radians: near
-    in 3D, far along the surface."""
-    u, v = np.meshgrid(np.linspace(gap / 2, 2 * np.pi - gap / 2, n_u), np.linspace(0, 2 * np.pi, n_v, endpoint=False),
-                       indexing="ij")
-    ring_r = R + r * np.cos(v)
-    verts = np.stack([ring_r * np.cos(u), ring_r * np.sin(u), r * np.sin(v)], -1).reshape(-1, 3)
-    ends = np.array([[R * np.cos(gap / 2), R * np.sin(gap / 2), 0.0], [R * np.cos(gap / 2), -R * np.sin(gap / 2), 0.0]])
-    idx = np.arange(n_u * n_v).reshape(n_u, n_v)
-    a, b, c = idx[:-1], idx[1:], np.roll(idx[:-1], -1, 1)
-    d = np.roll(idx[1:], -1, 1)
-    ring = np.arange(n_v)
-    caps = [np.stack([np.full(n_v, n_u * n_v), idx[0, ring], idx[0, (ring + 1) % n_v]], 1),
-            np.stack([np.full(n_v, n_u * n_v + 1), idx[-1, (ring + 1) % n_v], idx[-1, ring]], 1)]
-    faces = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3), *caps])
-    return tf.TriangleMesh(torch.from_numpy(np.concatenate([verts, ends])), torch.from_numpy(faces))
 
 
 def test_contact_grows_two_far_apart_parts_together_with_one_handle():
@@ -181,9 +163,10 @@ def test_cli_info_says_what_match_would_repair(tmp_path, capsys):
     assert "below 4000 vertices (--min-verts): match solves on a subdivided copy of 2562 vertices" in out
 
 
-def test_cli_info_prints_the_genus_a_contact_adds(tmp_path, capsys):
-    """A handle where two parts grew together shows in ``info``; the clean surface has genus 0."""
-    for mesh, genus in ((bent_tube(), "genus 0\n"), (add_contact(bent_tube()), "genus 1; unless the shape")):
+def test_cli_info_prints_the_genus_of_a_handle_kept(tmp_path, capsys):
+    """A handle that ``match`` keeps (a torus's: its loop is longer than the cut's bound) shows in
+    ``info``; the clean surface has genus 0 (a cut contact: tests/test_handles.py)."""
+    for mesh, genus in ((bent_tube(), "genus 0\n"), (torus(), "genus 1; handles with a loop longer")):
         path = tmp_path / "tube.off"
         mesh.save(path)
         assert main(["info", str(path), "--k", "5"]) == 0

@@ -19,6 +19,8 @@ ComponentsPolicy = Literal["largest", "error"]
 NonmanifoldPolicy = Literal["repair", "error", "keep"]
 #: Small holes: fill them, or keep them.
 HolesPolicy = Literal["fill", "keep"]
+#: Handles with a short loop (parts grown together): cut them, or keep them.
+HandlesPolicy = Literal["cut", "keep"]
 #: Vertex noise: smooth rough meshes for the solve, every mesh, or none (torch_fmaps.denoise).
 DenoisePolicy = Literal["auto", "always", "off"]
 DENOISE_POLICIES: tuple[str, ...] = get_args(DenoisePolicy)
@@ -114,6 +116,10 @@ class MatchConfig:
             a 1 % hole in both shapes of 8 TOSCA_r pairs, benchmarks/damaged.py: the default's
             mean error 2.15 -> 3.01, 5 pairs within +10 %; 12 small holes 2.15 -> 2.45; left
             open, such holes took 4 held-out Anny pairs from 1.09 to 18.9), ``"keep"`` leaves them.
+        handles: ``"cut"`` cuts every handle whose shortest loop is at most
+            :data:`~torch_fmaps.handles.HANDLE_CUT_MAX_LOOP` ``· sqrt(area)`` (two parts grown
+            together, as scans merge touching limbs) and fills the two holes
+            (:mod:`torch_fmaps.handles`); ``"keep"`` keeps them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.adapt.adapt`); 0 = off.
         safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),
@@ -176,6 +182,7 @@ class MatchConfig:
     components: ComponentsPolicy = "largest"
     nonmanifold: NonmanifoldPolicy = "repair"
     holes: HolesPolicy = "fill"
+    handles: HandlesPolicy = "cut"
     adapt_steps: int = 0
     safeguard_before_refine: bool = False
     safeguard_margin: float = SAFEGUARD_MARGIN

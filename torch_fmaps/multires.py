@@ -204,10 +204,10 @@ def simplify(mesh: TriangleMesh, n_target: int) -> TriangleMesh:
         v, f = fast_simplification.simplify(verts, faces.astype(np.int32), target_reduction=reduction)
     v, f = np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)
     # decimation can leave repeated vertices, slivers, a few non-manifold edges and specks: the
-    # same repairs as for an input mesh (holes are left; the input's were filled before)
+    # same repairs as for an input mesh (holes and handles are left: the input's were mended before)
     try:
         proxy = prepare_mesh(TriangleMesh(torch.from_numpy(v), torch.from_numpy(f), name=f"{mesh.name} (proxy)"),
-                             holes="keep").mesh
+                             holes="keep", handles="keep").mesh
     except MeshError as exc:
         raise MultiresError(f"{mesh.name}: the simplified mesh cannot be used for the spectral solve ({exc}); "
                             "raise the budget (--max-verts) or 0 to match at full resolution.") from None

@@ -357,10 +357,10 @@ def match(
     check_budget(cfg.max_verts, k_basis, cfg.min_verts)
     candidates = _candidates(descriptor, cfg)
     # Repair what the spectral solve cannot take (extra components, non-manifold edges, duplicate
-    # vertices, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.
+    # vertices, handles, holes: torch_fmaps.prepare, one warning per repaired mesh); lifted back at the end.
     threads = _stage_threads(cfg)
     prep_x, prep_y = prepare_pair(mesh_x, mesh_y, components=cfg.components, nonmanifold=cfg.nonmanifold,
-                                  holes=cfg.holes, threads=threads)
+                                  holes=cfg.holes, handles=cfg.handles, threads=threads)
     mesh_x, mesh_y = prep_x.mesh, prep_y.mesh
     check_basis_sizes((mesh_x, mesh_y), cfg, candidates)  # each part's k named, before any solve
     basis_x = basis_x if prep_x.identity else None  # given bases are of the input meshes

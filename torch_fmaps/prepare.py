@@ -16,16 +16,19 @@ gives the counts:
    the fewest ties to the rest of the surface (most boundary edges: fins, flaps) go;
 4. the largest connected component (by area; faces connect through shared edges, so pieces that
    touch at a single vertex are separate components) is kept;
-5. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed:
+5. handles whose shortest loop is at most ``HANDLE_CUT_MAX_LOOP · sqrt(area)`` (two parts grown
+   together where they touched, as scans merge limbs) are cut along that loop, which leaves two
+   holes (:mod:`torch_fmaps.handles`; joined parts took TOSCA_r pairs from 2.33 to 5.29 strict ×100);
+6. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed:
    a fan around a new vertex, faired and refined in turn to the size of their neighbours
    (:mod:`torch_fmaps.holes`; a 1 % hole in one TOSCA_r cat doubled the WKS error, 7.25 -> 15.2
    strict ×100; closed by a flat lid, 7.62);
-6. the faces are wound consistently (a breadth-first pass over the face adjacency flips the
+7. the faces are wound consistently (a breadth-first pass over the face adjacency flips the
    faces that disagree with their neighbours) and outward (all faces reversed when the signed
    volume about the centroid is negative): the orientation term of the layer and the safeguard
    read the winding, and one inward-wound shape of TOSCA_r david0-david1 took the error from
    2.58 to 46.9 strict ×100 (WKS; 47.3 with the default);
-7. vertices no kept face uses are dropped.
+8. vertices no kept face uses are dropped.
 
 Every input vertex is then *lifted* to a prepared vertex: a kept vertex to itself, a merged
 duplicate to its representative, a dropped vertex to the nearest prepared vertex (a KD-tree), so
@@ -42,9 +45,10 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
-from .config import ComponentsPolicy, HolesPolicy, NonmanifoldPolicy
+from .config import ComponentsPolicy, HandlesPolicy, HolesPolicy, NonmanifoldPolicy
 from .errors import MeshError
 from .geometry import consistently_wound, face_components, face_cross, face_edges, unique_edges, unique_values
+from .handles import HANDLE_CUT_MAX_LOOP, cut_handles
 from .holes import fill_holes
 from .mesh import DEGENERATE_REL_AREA, TriangleMesh
 
@@ -245,6 +249,7 @@ def prepare_mesh(
     components: ComponentsPolicy = "largest",
     nonmanifold: NonmanifoldPolicy = "repair",
     holes: HolesPolicy = "fill",
+    handles: HandlesPolicy = "cut",
 ) -> PreparedMesh:
     """Repair a mesh for the spectral solve (see the module docstring for the steps).
 
@@ -258,6 +263,10 @@ def prepare_mesh(
         holes: ``"fill"`` closes holes whose boundary is shorter than
             :data:`HOLE_FILL_MAX_PERIMETER` ``· sqrt(area)`` (:mod:`torch_fmaps.holes`: refined, faired lids);
             ``"keep"`` leaves them.
+        handles: ``"cut"`` cuts, shortest first, every handle whose shortest loop is at most
+            :data:`~torch_fmaps.handles.HANDLE_CUT_MAX_LOOP` ``· sqrt(area)`` (the cut vertices
+            are copied; the two holes are then filled unless ``holes="keep"``); ``"keep"`` keeps
+            them. Nothing is cut with ``nonmanifold="keep"``.
 
     Returns:
         :class:`PreparedMesh`; when nothing needs changing its ``mesh`` is ``mesh`` itself.
@@ -273,6 +282,8 @@ def prepare_mesh(
         raise MeshError(f"nonmanifold must be 'repair', 'error' or 'keep', got {nonmanifold!r}.")
     if holes not in ("fill", "keep"):
         raise MeshError(f"holes must be 'fill' or 'keep', got {holes!r}.")
+    if handles not in ("cut", "keep"):
+        raise MeshError(f"handles must be 'cut' or 'keep', got {handles!r}.")
     mesh.check_matchable()
     name = mesh.name
     verts = mesh.verts.numpy()
@@ -334,11 +345,17 @@ def prepare_mesh(
         faces = faces[face_label == biggest]
         notes.append(f"{n_comp} components ({_first(sizes[comp_ids])} vertices): matched the largest")
 
+    area = 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
+    if handles == "cut" and nonmanifold != "keep":
+        verts, faces, cut = cut_handles(verts, faces, HANDLE_CUT_MAX_LOOP * area**0.5)
+        if cut:
+            notes.append(f"cut {_plural(len(cut), 'handle')} along {'its loop' if len(cut) == 1 else 'their loops'} "
+                         f"({', '.join(f'{c / area**0.5:.2f}' for c in cut)} sqrt(area) long: parts grown together)")
     if holes == "fill":
-        area = 0.5 * float(np.linalg.norm(face_cross(verts, faces), axis=1).sum())
+        n_before = verts.shape[0]
         verts, faces, filled = fill_holes(verts, faces, HOLE_FILL_MAX_PERIMETER * area**0.5)
         if filled:
-            added = verts.shape[0] - n
+            added = verts.shape[0] - n_before
             notes.append(f"filled {_plural(len(filled), 'hole')} ({_first(sorted(filled, reverse=True))} boundary vertices"
                          + (f"; {_plural(added, 'vertex', 'vertices')} added)" if added else ")"))
 
@@ -378,8 +395,8 @@ def prepare_mesh(
 
 
 def prepare_pair(mesh_x: TriangleMesh, mesh_y: TriangleMesh, *, components: ComponentsPolicy = "largest",
-                 nonmanifold: NonmanifoldPolicy = "repair", holes: HolesPolicy = "fill", threads: bool = False,
-                 ) -> tuple[PreparedMesh, PreparedMesh]:
+                 nonmanifold: NonmanifoldPolicy = "repair", holes: HolesPolicy = "fill",
+                 handles: HandlesPolicy = "cut", threads: bool = False) -> tuple[PreparedMesh, PreparedMesh]:
     """:func:`prepare_mesh` of both shapes of a pair, with one :class:`MeshRepairWarning` per repaired
     mesh (its :meth:`PreparedMesh.summary`), x's first.
 
@@ -388,7 +405,8 @@ def prepare_pair(mesh_x: TriangleMesh, mesh_y: TriangleMesh, *, components: Comp
     """
     from .threads import both
 
-    prepared = both(lambda m: prepare_mesh(m, components=components, nonmanifold=nonmanifold, holes=holes),
+    prepared = both(lambda m: prepare_mesh(m, components=components, nonmanifold=nonmanifold, holes=holes,
+                                           handles=handles),
                     mesh_x, mesh_y, threads=threads)
     for p in prepared:
         if not p.identity:

@@ -54,6 +54,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     from ..config import MatchConfig
     from ..denoise import ROUGHNESS_THRESHOLD, roughness
     from ..geometry import face_components, genus, unique_values
+    from ..handles import HANDLE_CUT_MAX_LOOP
     from ..holes import boundary_loops
     from ..mesh import TriangleMesh
     from ..multires import subdivide
@@ -76,8 +77,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     loops = len(boundary_loops(solved))
     handles = genus(solved, loops)
     print(f"  topology (as match solves it): genus {handles}" + (f", {loops} open boundary loops" if loops else "")
-          + ("; unless the shape has its own handles, parts grew together (as scans merge touching limbs): "
-             "that changes the spectrum, and match does not cut it" if handles else ""))
+          + (f"; handles with a loop longer than {HANDLE_CUT_MAX_LOOP:g} sqrt(area) are taken as the shape's own "
+             "and kept" if handles else ""))
     defaults = MatchConfig()
     budget = defaults.max_verts
     if prepared.mesh.n_verts > budget:

@@ -7,7 +7,7 @@ import sys
 import warnings
 
 #: Python keywords that library messages name, and the flags that set them here.
-FLAGS = {"components": "--components", "nonmanifold": "--nonmanifold", "holes": "--holes",
+FLAGS = {"components": "--components", "nonmanifold": "--nonmanifold", "holes": "--holes", "handles": "--handles",
          "laplacian": "--laplacian", "max_verts": "--max-verts", "min_verts": "--min-verts", "k_final": "--k-final", "k": "--k",
          "descriptor": "--descriptor", "denoise": "--denoise"}
 

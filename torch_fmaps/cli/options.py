@@ -63,7 +63,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_polish=d.zoomout_polish if args.zoomout_polish is None else args.zoomout_polish,
                    zoomout_guard=_zoomout_guard(args.zoomout_guard, d.zoomout_guard),
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, min_verts=args.min_verts, components=args.components,
-                   nonmanifold=args.nonmanifold, holes=args.holes, laplacian=args.laplacian,
+                   nonmanifold=args.nonmanifold, holes=args.holes, handles=args.handles, laplacian=args.laplacian,
                    denoise=args.denoise)
 
 

@@ -65,6 +65,9 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                         f"them, keep them (with --laplacian robust), or refuse (default {d.nonmanifold})")
     p.add_argument("--holes", choices=["fill", "keep"], default=d.holes,
                    help=f"close small holes with triangles between their boundary vertices (default {d.holes})")
+    p.add_argument("--handles", choices=["cut", "keep"], default=d.handles,
+                   help="handles with a short loop (parts grown together where they touched, as scans merge "
+                        f"limbs): cut them along the loop and fill both holes, or keep them (default {d.handles})")
     p.add_argument("--laplacian", choices=["cotan", "robust"], default=d.laplacian,
                    help="Laplacian of the eigenbases: cotangent weights, or the robust intrinsic-Delaunay / "
                         f"tufted-cover one (default {d.laplacian})")
