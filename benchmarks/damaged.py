@@ -4,6 +4,7 @@
     python benchmarks/damaged.py --pairs 8 --descriptors wks
     python benchmarks/damaged.py --study nonmanifold      # repair vs keeping the edges (cotan / robust)
     python benchmarks/damaged.py --study denoise --pairs 16 --damage-seeds 2   # noise smoothed or not
+    python benchmarks/damaged.py --study handles --pairs 16 --descriptors auto wks   # contact cut or kept
     python benchmarks/damaged.py --model runs/x/model_best.pt   # a candidate model instead of the shipped one
     python benchmarks/damaged.py --pairs 16 --damage-seeds 3 --descriptors auto --kinds hole scan_holes
 
@@ -30,6 +31,8 @@ repair (cotan Laplacian on the repaired mesh) with keeping the non-manifold edge
 and the robust (intrinsic Delaunay / tufted cover) Laplacian.
 ``--study denoise`` compares, on the noise damage and the clean pair, the default (a rough mesh is
 matched on a Taubin-smoothed copy, ``torch_fmaps.denoise``) with ``denoise="off"``.
+``--study handles`` compares, on the contact damage and the clean pair, the default (a handle with
+a short loop is cut and both holes filled, ``torch_fmaps.handles``) with ``handles="keep"``.
 """
 
 from __future__ import annotations
@@ -66,6 +69,11 @@ DENOISE_VARIANTS = {
     "denoise auto (default)": {},
     "denoise off": {"denoise": "off"},
 }
+#: ``--study handles``: handles where parts grew together cut (the default) or kept.
+HANDLES_VARIANTS = {
+    "handles cut (default)": {},
+    "handles keep": {"handles": "keep"},
+}
 
 
 def run(mesh_x, mesh_y, pair, config, descriptor) -> tuple[float, float, int]:
@@ -95,7 +103,7 @@ def main() -> None:
                         default=["auto", "wks", "learned"],
                         help="auto: match's default (the model and WKS, the safeguard keeps one)")
     parser.add_argument("--kinds", nargs="+", choices=DAMAGE_KINDS, default=list(DAMAGE_KINDS))
-    parser.add_argument("--study", choices=["default", "nonmanifold", "denoise"], default="default")
+    parser.add_argument("--study", choices=["default", "nonmanifold", "denoise", "handles"], default="default")
     parser.add_argument("--damage-seeds", type=int, default=1, metavar="K",
                         help="damage each pair K times (seeds 2s for x, 2s+1 for y; default 1: seeds 0 and 1)")
     parser.add_argument("--model", help="checkpoint for 'learned' and 'auto' (default: the shipped model)")
@@ -114,6 +122,9 @@ def main() -> None:
     elif args.study == "denoise":
         variants = DENOISE_VARIANTS
         kinds = [k for k in args.kinds if k == "noise"]
+    elif args.study == "handles":
+        variants = HANDLES_VARIANTS
+        kinds = [k for k in args.kinds if k == "contact"]
     else:
         variants = {"default": {}}
         kinds = args.kinds

@@ -119,7 +119,8 @@ class MatchConfig:
         handles: ``"cut"`` cuts every handle whose shortest loop is at most
             :data:`~torch_fmaps.handles.HANDLE_CUT_MAX_LOOP` ``· sqrt(area)`` (two parts grown
             together, as scans merge touching limbs) and fills the two holes
-            (:mod:`torch_fmaps.handles`); ``"keep"`` keeps them.
+            (:mod:`torch_fmaps.handles`; 12 contact-damaged TOSCA_r pairs: 5.29 kept, 3.34 cut,
+            clean 2.33); ``"keep"`` keeps them.
         adapt_steps: test-time adaptation steps of a learned descriptor model on the pair
             (unsupervised, :func:`torch_fmaps.adapt.adapt`); 0 = off.
         safeguard_before_refine: with several candidate descriptors (``descriptor="auto"``),

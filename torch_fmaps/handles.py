@@ -3,7 +3,7 @@
 A scan merges a hand resting on a thigh or an arm against the torso into one surface: a handle
 (one more genus) that the shape does not have. It changes the Laplacian's spectrum, and the
 functional map with it (:func:`torch_fmaps.synthetic.damage.add_contact` on 12 TOSCA_r pairs:
-strict error ×100 2.33 -> 5.29, and 4.10 cut; on 7 Anny pairs at 20k-50k vertices 0.83 -> 4.92,
+strict error ×100 2.33 -> 5.29, and 3.34 cut; on 7 Anny pairs at 20k-50k vertices 0.83 -> 4.92,
 and 0.89 cut). Such a handle has a short *meridian*, the loop around the bridge; cutting the
 surface along it (:func:`cut_loop`) gives two boundary loops that
 :func:`torch_fmaps.holes.fill_holes` closes, and the surface is the shape's own again.
@@ -236,9 +236,9 @@ def cut_handles(verts: np.ndarray, faces: np.ndarray, max_loop: float) -> tuple[
 
     Each side keeps half the bridge. Trimming them (every face within half the loop's length of it
     in 3D, then the pieces cut off) did not help where parts were joined across a gap (a band of
-    long triangles; ``benchmarks/damaged.py --kinds contact``, 12 TOSCA_r pairs: 4.10 either way,
-    5 pairs within +10 % cut, 2 trimmed; WKS 7.30 cut, 8.91 trimmed): the larger holes cost more
-    than the stubs.
+    long triangles; ``benchmarks/damaged.py --kinds contact``, 12 TOSCA_r pairs: 3.34 cut, 4.10
+    trimmed, 5 pairs within +10 % cut, 2 trimmed; WKS 6.87 cut, 8.91 trimmed): the larger holes cost
+    more than the stubs.
 
     Returns:
         The vertices (the input's, then one copy per cut-loop vertex), the faces, and the lengths

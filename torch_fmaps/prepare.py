@@ -18,7 +18,8 @@ gives the counts:
    touch at a single vertex are separate components) is kept;
 5. handles whose shortest loop is at most ``HANDLE_CUT_MAX_LOOP · sqrt(area)`` (two parts grown
    together where they touched, as scans merge limbs) are cut along that loop, which leaves two
-   holes (:mod:`torch_fmaps.handles`; joined parts took TOSCA_r pairs from 2.33 to 5.29 strict ×100);
+   holes (:mod:`torch_fmaps.handles`; joined parts took 12 TOSCA_r pairs from 2.33 to 5.29 strict
+   ×100, 3.34 cut);
 6. holes whose boundary is shorter than ``HOLE_FILL_MAX_PERIMETER · sqrt(area)`` are closed:
    a fan around a new vertex, faired and refined in turn to the size of their neighbours
    (:mod:`torch_fmaps.holes`; a 1 % hole in one TOSCA_r cat doubled the WKS error, 7.25 -> 15.2
