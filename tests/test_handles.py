@@ -142,3 +142,20 @@ def test_cli_reports_the_cut(tmp_path, capsys):
     assert match_config(args).handles == "keep"
     assert match_config(build_parser().parse_args(["match", str(path), str(path)])).handles == "cut"
 
+
+
+def test_a_hole_is_not_a_handle_and_does_not_hide_one():
+    """Open boundaries are capped in the dual graph: a torus with a hole still has two basis loops
+    and the same meridian, and a holed sphere has none (its boundary loop is not a handle)."""
+    from torch_fmaps.synthetic.damage import remove_patch
+
+    mesh = torus(48, 16, R=1.0, r=0.3)
+    holed = remove_patch(mesh, 0.02, seed=1)
+    verts, faces = _arrays(holed)
+    assert len(boundary_loops(faces)) == 1
+    assert len(handle_loops(verts, faces, int(faces[0, 0]))) == 2
+    _, length = shortest_handle_loop(verts, faces)
+    assert length == pytest.approx(16 * 2 * 0.3 * np.sin(np.pi / 16), rel=1e-12)
+    sphere = remove_patch(bumpy_sphere(3), 0.02, seed=1)
+    assert handle_loops(*_arrays(sphere), int(sphere.faces[0, 0])) == []
+    assert prepare_mesh(sphere).notes and not any("handle" in n for n in prepare_mesh(sphere).notes)
