@@ -166,7 +166,7 @@ def test_cli_info_says_what_match_would_repair(tmp_path, capsys):
 def test_cli_info_prints_the_genus_of_a_handle_kept(tmp_path, capsys):
     """A handle that ``match`` keeps (a torus's: its loop is longer than the cut's bound) shows in
     ``info``; the clean surface has genus 0 (a cut contact: tests/test_handles.py)."""
-    for mesh, genus in ((bent_tube(), "genus 0\n"), (torus(), "genus 1; handles with a loop longer")):
+    for mesh, genus in ((bent_tube(), "genus 0\n"), (torus(), "genus 1; its shortest handle loop is 0.55 sqrt(area), longer than the 0.3")):
         path = tmp_path / "tube.off"
         mesh.save(path)
         assert main(["info", str(path), "--k", "5"]) == 0

@@ -54,7 +54,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     from ..config import MatchConfig
     from ..denoise import ROUGHNESS_THRESHOLD, roughness
     from ..geometry import face_components, genus, unique_values
-    from ..handles import HANDLE_CUT_MAX_LOOP
+    from ..handles import HANDLE_CUT_MAX_LOOP, shortest_handle_loop
     from ..holes import boundary_loops
     from ..mesh import TriangleMesh
     from ..multires import subdivide
@@ -76,9 +76,13 @@ def cmd_info(args: argparse.Namespace) -> int:
     solved = prepared.mesh.faces.numpy()
     loops = len(boundary_loops(solved))
     handles = genus(solved, loops)
+    kept = ""
+    if handles:  # longer than match cuts: the shape's own
+        shortest = shortest_handle_loop(prepared.mesh.verts.numpy(), solved)[1] / prepared.mesh.area ** 0.5
+        kept = (f"; its shortest handle loop is {shortest:.2f} sqrt(area), longer than the {HANDLE_CUT_MAX_LOOP:g} "
+                "that match cuts (--handles): taken as the shape's own and kept")
     print(f"  topology (as match solves it): genus {handles}" + (f", {loops} open boundary loops" if loops else "")
-          + (f"; handles with a loop longer than {HANDLE_CUT_MAX_LOOP:g} sqrt(area) are taken as the shape's own "
-             "and kept" if handles else ""))
+          + kept)
     defaults = MatchConfig()
     budget = defaults.max_verts
     if prepared.mesh.n_verts > budget:
