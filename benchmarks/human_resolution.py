@@ -152,6 +152,8 @@ def main() -> None:
 
     by = {(r["seed"], r["group"]): r for r in records}
     seeds = sorted(s for s in {r["seed"] for r in records} if all((s, g) in by for g in groups))  # every group matched
+    if not seeds:
+        sys.exit("no pair was matched in every group (every pair left out above); nothing to tabulate")
     base = np.mean([by[(s, "r-r")]["error_x100"] for s in seeds])
     rows = []
     for group in groups:
