@@ -119,6 +119,8 @@ def test_contact_grows_two_far_apart_parts_together_with_one_handle():
     assert torch.equal(damage(mesh, "contact", seed=3).faces, grown.faces)
     with pytest.raises(ValueError, match="nothing to grow together"):
         add_contact(bumpy_sphere(3))
+    with pytest.raises(ValueError, match="apply 'contact' first"):
+        add_contact(add_detached_sphere(mesh))
 
 
 def test_policies_reach_match():

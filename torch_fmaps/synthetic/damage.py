@@ -226,7 +226,9 @@ def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, 
     No vertex is added and the two centres are left unreferenced, so vertex indices still apply.
 
     Raises:
-        ValueError: no such pair (e.g. a convex shape), or none with two closed, disjoint 1-rings.
+        ValueError: no such pair (e.g. a convex shape), or none with two closed, disjoint 1-rings;
+            a mesh of several components (the surface distance across them is infinite, and a
+            band to a detached part would join it instead of adding a handle).
     """
     from scipy.sparse.csgraph import dijkstra
     from scipy.spatial import cKDTree
@@ -235,6 +237,9 @@ def add_contact(mesh: TriangleMesh, *, seed: int = 0, far: float = CONTACT_FAR, 
     from ..pointwise.refine import farthest_point_sampling
 
     v, f = mesh.verts.numpy(), mesh.faces.numpy()
+    if unique_values(face_components(f)).size > 1:  # across components the surface distance is infinite
+        raise ValueError(f"{mesh.name}: several connected components; grow parts together before adding "
+                         "a component (apply 'contact' first).")
     landmarks = farthest_point_sampling(mesh.verts, min(32, mesh.n_verts)).numpy()
     along = dijkstra(edge_graph(mesh), directed=False, indices=landmarks)  # (32, n)
     least, widest = far * mesh.area ** 0.5, gap * mesh.area ** 0.5
