@@ -103,11 +103,14 @@ def test_prepare_cuts_a_contact_fills_both_holes_and_lifts_every_vertex():
     assert not boundary_loops(faces) and genus(faces, 0) == 0  # closed, genus 0 again
     assert prepared.lift.shape == (grown.n_verts,)
     # every prepared vertex stands for an input vertex at its position (a cut copy: its original)
+    from scipy.spatial import cKDTree
+
     sources = prepared.kept.numpy()
-    on_input = sources < grown.n_verts
-    assert on_input.all()
-    copies = np.flatnonzero(np.isin(prepared.mesh.verts.numpy(), grown.verts.numpy()).all(axis=1))
-    np.testing.assert_allclose(prepared.mesh.verts.numpy()[copies], grown.verts.numpy()[sources[copies]])
+    assert (sources < grown.n_verts).all()
+    dist, nearest = cKDTree(grown.verts.numpy()).query(prepared.mesh.verts.numpy())
+    at_input = dist == 0  # kept vertices and the cut's copies (lids' new vertices lie elsewhere)
+    assert at_input.sum() > grown.n_verts - 2  # all but the two unreferenced centres, plus copies
+    np.testing.assert_array_equal(sources[at_input], nearest[at_input])
     kept = prepare_mesh(grown, handles="keep")
     assert not any("handle" in note for note in kept.notes)
     assert genus(kept.mesh.faces.numpy(), 0) == 1
@@ -153,9 +156,11 @@ def test_a_hole_is_not_a_handle_and_does_not_hide_one():
     holed = remove_patch(mesh, 0.02, seed=1)
     verts, faces = _arrays(holed)
     assert len(boundary_loops(faces)) == 1
+    assert genus(faces) == genus(faces, 1) == 1  # boundary pieces counted without the walk
     assert len(handle_loops(verts, faces, int(faces[0, 0]))) == 2
     _, length = shortest_handle_loop(verts, faces)
     assert length == pytest.approx(16 * 2 * 0.3 * np.sin(np.pi / 16), rel=1e-12)
     sphere = remove_patch(bumpy_sphere(3), 0.02, seed=1)
+    assert genus(sphere.faces.numpy()) == 0
     assert handle_loops(*_arrays(sphere), int(sphere.faces[0, 0])) == []
     assert prepare_mesh(sphere).notes and not any("handle" in n for n in prepare_mesh(sphere).notes)

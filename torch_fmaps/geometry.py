@@ -120,13 +120,24 @@ def face_components(faces: np.ndarray) -> np.ndarray:
     return sp.csgraph.connected_components(graph, directed=False)[1][:m]
 
 
-def genus(faces: np.ndarray, n_boundary_loops: int) -> int:
-    """The genus of one connected, edge-manifold surface ``faces (m, 3)`` with ``n_boundary_loops``
-    boundary loops (e.g. ``len(holes.boundary_loops(faces))``), from its Euler characteristic
-    ``V − E + F = 2 − 2g − b`` (unreferenced vertices not counted). A handle (two parts grown
-    together where they touched, as scans merge limbs) adds one.
+def genus(faces: np.ndarray, n_boundary_loops: int | None = None) -> int:
+    """The genus of one connected, edge-manifold surface ``faces (m, 3)``, from its Euler
+    characteristic ``V − E + F = 2 − 2g − b`` (unreferenced vertices not counted). A handle (two
+    parts grown together where they touched, as scans merge limbs) adds one.
+
+    ``n_boundary_loops``: ``b``, e.g. ``len(holes.boundary_loops(faces))``; ``None`` counts the
+    connected pieces of the boundary edges instead (``O(m log m)``, no walk; a boundary pinched at
+    a vertex is one piece there, two loops for the walk).
     """
-    edges, _ = unique_edges(faces)
+    edges, counts = unique_edges(faces)
+    if n_boundary_loops is None:
+        border = edges[counts == 1]
+        n_boundary_loops = 0
+        if border.size:
+            ends = unique_values(border)
+            local = np.searchsorted(ends, border)
+            graph = sp.coo_matrix((np.ones(len(border)), (local[:, 0], local[:, 1])), shape=(ends.size,) * 2)
+            n_boundary_loops = sp.csgraph.connected_components(graph, directed=False)[0]
     chi = unique_values(faces).size - edges.shape[0] + faces.shape[0]
     return (2 - chi - n_boundary_loops) // 2
 

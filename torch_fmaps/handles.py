@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra, minimum_spanning_tree
 
-from .geometry import edge_keys, edge_sides, face_edges, unique_values, vertex_adjacency
+from .geometry import edge_keys, edge_sides, face_edges, genus, unique_values, vertex_adjacency
 
 #: Handles whose shortest loop is at most this times sqrt(surface area) are cut by default. The
 #: contact damage's loops measure 0.05-0.13 on TOSCA_r shapes and 0.01-0.13 on Anny bodies at
@@ -245,7 +245,7 @@ def cut_handles(verts: np.ndarray, faces: np.ndarray, max_loop: float) -> tuple[
         of the loops cut.
     """
     cut: list[float] = []
-    while _has_handle(faces):
+    while genus(faces) > 0:  # the Euler characteristic says there is a handle
         found = shortest_handle_loop(verts, faces, max_loop)
         if found is None:
             return verts, faces, cut
@@ -256,17 +256,3 @@ def cut_handles(verts: np.ndarray, faces: np.ndarray, max_loop: float) -> tuple[
         cut.append(found[1])
     return verts, faces, cut
 
-
-def _has_handle(faces: np.ndarray) -> bool:
-    """Whether the Euler characteristic ``V − E + F = 2 − 2g − b`` of a connected surface says
-    ``g > 0`` (``b``: connected pieces of its boundary), in ``O(m log m)``."""
-    edges, _, counts = face_edges(faces)
-    border = edges[counts == 1]
-    n_border = 0
-    if border.size:
-        ends = unique_values(border)
-        local = np.searchsorted(ends, border)
-        graph = sp.coo_matrix((np.ones(len(border)), (local[:, 0], local[:, 1])), shape=(ends.size,) * 2)
-        n_border = sp.csgraph.connected_components(graph, directed=False)[0]
-    chi = unique_values(faces).size - edges.shape[0] + faces.shape[0]
-    return 2 - chi - n_border >= 2
