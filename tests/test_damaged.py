@@ -123,6 +123,28 @@ def test_contact_grows_two_far_apart_parts_together_with_one_handle():
         add_contact(add_detached_sphere(mesh))
 
 
+def test_refined_region_keeps_the_surface_and_the_input_vertices():
+    from torch_fmaps.geometry import consistently_wound, genus, unique_edges
+    from torch_fmaps.synthetic.damage import refine_region
+
+    mesh = bumpy_sphere(3)
+    for levels, curved in ((1, False), (2, False), (1, True), (2, True)):
+        dense = refine_region(mesh, 0.25, levels, curved=curved, seed=2)
+        faces = dense.faces.numpy()
+        assert torch.equal(dense.verts[: mesh.n_verts], mesh.verts)  # ground truth still applies
+        if curved:  # lifted a little off the old triangles, outwards on a convex-ish shape
+            assert 1 < dense.area / mesh.area < 1.01
+        else:  # new vertices on the old triangles
+            assert abs(dense.area / mesh.area - 1) < 1e-12
+        _, counts = unique_edges(faces)
+        assert (counts == 2).all() and consistently_wound(faces, dense.n_verts) and genus(faces) == 0
+        assert np.unique(faces).size == dense.n_verts  # every new vertex used: the mesh is conforming
+        # a quarter of the faces split into 4 per level, and the few along the region's rim into 2
+        grown = dense.faces.shape[0] / mesh.faces.shape[0]
+        assert 1.75 ** levels <= grown < 1.1 * 1.75 ** levels
+    assert torch.equal(damage(mesh, "density", seed=2).faces, refine_region(mesh, seed=2).faces)
+
+
 def test_policies_reach_match():
     damaged = add_detached_sphere(bumpy_sphere(3))
     with pytest.raises(tf.MeshError, match="components='largest'"):
