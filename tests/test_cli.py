@@ -149,6 +149,8 @@ def test_an_os_error_mid_run_is_one_line(pair_files, tmp_path, capsys, monkeypat
     (["--zoomout-targets", "-1"], "--zoomout-targets must be 0 (every vertex) or a vertex count"),
     (["--no-zoomout", "--zoomout-polish", "3"], "--zoomout-polish only apply to ZoomOut"),
     (["--zoomout-polish", "-1"], "--zoomout-polish must be 0 (none) or an iteration count"),
+    (["--no-zoomout", "--polish-edges", "1"], "--polish-edges only apply to ZoomOut"),
+    (["--polish-edges", "-0.5"], "--polish-edges must be 0 (none) or a positive weight"),
     (["--no-zoomout", "--zoomout-guard", "off"], "--zoomout-guard only apply to ZoomOut"),
     (["--zoomout-guard", "-0.1"], "--zoomout-guard must be a margin >= 0 or off, got --zoomout-guard -0.1"),
     (["--k", "200"], "--k-final 150 (its default); give --k-final 200 or more"),

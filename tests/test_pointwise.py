@@ -8,6 +8,7 @@ import torch
 from torch_fmaps import BasisError, SpectralBasis, TriangleMesh
 from torch_fmaps.metrics import GeodesicCache, geodesic_errors
 from torch_fmaps.pointwise import (
+    EdgeLengths,
     MapError,
     SoftMap,
     farthest_point_sampling,
@@ -409,6 +410,58 @@ def test_polish_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair
     assert torch.equal(once, start)
     with pytest.raises(MapError, match="neighbours_x"):
         polish(start, basis_x, basis_y, neighbours_x[:10], k=K, n_iter=1)
+
+
+def test_edge_lengths_vanish_on_the_exact_map_and_are_rigid_and_scale_invariant(iso_pair):
+    mesh_x, mesh_y, _, _, perm = iso_pair
+    candidates = spatial_neighbours(mesh_x.verts, 6)[perm]  # the true match first
+    edges = EdgeLengths(mesh_x.verts, mesh_y.verts, mesh_y.faces)
+    scores = edges.scores(perm, candidates)
+    assert scores.shape == candidates.shape
+    assert float(scores[:, 0].abs().max()) < 1e-8  # an isometry keeps every edge (float32 positions)
+    assert float(scores[:, 1:].min()) > 1e-3  # any other candidate stretches some edge
+    moved = EdgeLengths(2.5 * mesh_x.verts @ random_rotation(3).T + 1.0, 2.5 * mesh_y.verts, mesh_y.faces)
+    assert torch.allclose(moved.scores(perm, candidates), scores, rtol=1e-4, atol=1e-7)
+    # x twice y: every edge of the true map is stretched by its own length
+    double = EdgeLengths(2.0 * mesh_x.verts, mesh_y.verts, mesh_y.faces)
+    from torch_fmaps.geometry import unique_edges
+    pairs, _ = unique_edges(mesh_y.faces.numpy())
+    sq = (mesh_y.verts[pairs[:, 0]] - mesh_y.verts[pairs[:, 1]]).square().sum(1)  # (e,)
+    per_vertex = torch.zeros(mesh_y.n_verts, dtype=torch.float64)
+    for end in (0, 1):
+        per_vertex.index_add_(0, torch.from_numpy(pairs[:, end]), sq)
+    degree = torch.bincount(torch.from_numpy(pairs.ravel()), minlength=mesh_y.n_verts)
+    expected = per_vertex / (degree * sq.mean())
+    assert torch.allclose(double.scores(perm, candidates)[:, 0], expected, rtol=1e-5)
+    with pytest.raises(MapError, match="candidates"):
+        edges.scores(perm, candidates[:10])
+
+
+def test_polish_edge_term_keeps_the_exact_map_and_repairs_more_on_a_near_isometry(iso_pair):
+    mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
+    neighbours_x = spatial_neighbours(mesh_x.verts, 8)
+    edges = EdgeLengths(mesh_x.verts, mesh_y.verts, mesh_y.faces)
+    _, p2p = polish(perm, basis_x, basis_y, neighbours_x, k=K, n_iter=5, edge_lengths=edges, edge_weight=1.0)
+    assert torch.equal(p2p, perm)
+    # y twisted about its axis (a near-isometry: edges stretch by a few per cent), matches moved
+    # to 3D neighbours of the true ones on 30 % of y
+    v = mesh_x.verts[perm]  # y before its rigid motion
+    angle = 0.6 * v[:, 2]
+    twisted = TriangleMesh(torch.stack([v[:, 0] * angle.cos() - v[:, 1] * angle.sin(),
+                                        v[:, 0] * angle.sin() + v[:, 1] * angle.cos(), v[:, 2]], 1), mesh_y.faces)
+    basis_t = SpectralBasis.from_mesh(twisted, K)
+    g = torch.Generator().manual_seed(4)
+    moved = torch.rand(perm.shape[0], generator=g) < 0.3
+    start = torch.where(moved, neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)], perm)
+    _, plain = polish(start, basis_x, basis_t, neighbours_x, k=K, n_iter=20)
+    twisted_edges = EdgeLengths(mesh_x.verts, twisted.verts, twisted.faces)
+    _, off = polish(start, basis_x, basis_t, neighbours_x, k=K, n_iter=20, edge_lengths=twisted_edges,
+                    edge_weight=0.0)
+    assert torch.equal(off, plain)  # weight 0 is the plain polish
+    _, kept = polish(start, basis_x, basis_t, neighbours_x, k=K, n_iter=20, edge_lengths=twisted_edges,
+                     edge_weight=1.0)
+    wrong_plain, wrong_kept = int((plain != perm).sum()), int((kept != perm).sum())
+    assert wrong_plain > 100 and wrong_kept < 0.9 * wrong_plain
 
 
 def test_refit_of_the_moved_matches_equals_the_fit_from_scratch(iso_pair):

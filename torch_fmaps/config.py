@@ -53,6 +53,13 @@ SAFEGUARD_MARGIN = 0.02
 #: ZoomOut always helped.
 ZOOMOUT_GUARD = 0.01
 
+#: Weight of the polish's edge-length term against its embedding distance (both normalised, see
+#: :func:`~torch_fmaps.pointwise.refine.polish`). Chosen on synthetic pairs of no benchmark (12
+#: Anny pairs, seeds 7000000-7000011, the default ``auto``): 1.527 without, 1.506 / 1.500 / 1.502
+#: at 0.5 / 1 / 2 (a first draft on all 16 candidates: 1.523 / 1.512 / 1.525 / 1.552 at 0.3 / 1 /
+#: 3 / 10: larger weights hold the map to a stretch that a posed body does not keep).
+POLISH_EDGES = 1.0
+
 
 @dataclass(frozen=True)
 class MatchConfig:
@@ -96,6 +103,9 @@ class MatchConfig:
             → 1.055 clean and 1.787 → 1.746 damaged (12 pairs each), 0.24 s on a 5k pair. With
             a proxy (``max_verts``) it runs after the lift, on the original vertices.
         polish_neighbours: candidates per vertex in the polish.
+        polish_edges: weight of the polish's local isometry term (0 = none): a candidate must
+            also keep the lengths of the vertex's edges to its neighbours' matches
+            (:mod:`~torch_fmaps.pointwise.isometry`), which the basis cannot resolve.
         zoomout_guard: keep the map from before ZoomOut when its geodesic distortion is lower
             than ZoomOut's by more than this (:data:`ZOOMOUT_GUARD`; ``None``: always keep
             ZoomOut's). ZoomOut assumes a near-isometry and moves whole parts between shapes far
@@ -178,6 +188,7 @@ class MatchConfig:
     zoomout_dtype: Literal["float32", "float64"] = "float32"
     zoomout_polish: int = 10
     polish_neighbours: int = 16
+    polish_edges: float = POLISH_EDGES
     zoomout_guard: float | None = ZOOMOUT_GUARD
     laplacian: Literal["cotan", "robust"] = "cotan"
     components: ComponentsPolicy = "largest"
@@ -220,6 +231,8 @@ class MatchConfig:
         if self.zoomout_guard is not None and not self.zoomout_guard >= 0:
             raise ShapeError(f"zoomout_guard must be >= 0 or None (always keep ZoomOut's map), "
                              f"got {self.zoomout_guard!r}.")
+        if not self.polish_edges >= 0:
+            raise ShapeError(f"polish_edges must be >= 0 (0 = no edge-length term), got {self.polish_edges!r}.")
         if not isinstance(self.polish_neighbours, int) or self.polish_neighbours < 1:
             raise ShapeError(f"polish_neighbours must be a positive integer, got {self.polish_neighbours!r}.")
         if self.solver.dtype is not None:

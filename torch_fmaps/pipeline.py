@@ -30,7 +30,7 @@ from .nn.model import DescriptorModel, load_default_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes
 from .multires import check_budget, lift_map, lift_nearest, lifted_basis, make_proxy
-from .pointwise import farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
+from .pointwise import EdgeLengths, farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best
@@ -299,16 +299,19 @@ def _guarded(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, 
     return kept, distortion
 
 
-def _polished(kept: _CandidateMap, cfg: MatchConfig, mesh_x: TriangleMesh,
+def _polished(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
               bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
     """The kept map after ``cfg.zoomout_polish`` polish iterations (itself when there are none);
-    ``mesh_x`` and ``bases`` are those of the vertices the map is on (the original ones, with the
+    ``meshes`` and ``bases`` are those of the vertices the map is on (the original ones, with the
     proxies' bases interpolated, after a lift)."""
     if not (cfg.refines and cfg.zoomout_polish):
         return kept
     t = time.perf_counter()
+    mesh_x, mesh_y = meshes
+    edges = EdgeLengths(mesh_x.verts, mesh_y.verts, mesh_y.faces) if cfg.polish_edges > 0 else None
     polished = polish(kept.p2p_yx, bases[0], bases[1], spatial_neighbours(mesh_x.verts, cfg.polish_neighbours),
-                      k=kept.C_xy.shape[-1], n_iter=cfg.zoomout_polish, search_dtype=getattr(torch, cfg.zoomout_dtype))
+                      k=kept.C_xy.shape[-1], n_iter=cfg.zoomout_polish, search_dtype=getattr(torch, cfg.zoomout_dtype),
+                      edge_lengths=edges, edge_weight=cfg.polish_edges)
     timer.lap("refine", t)
     return kept._replace(C_xy=polished.C_xy, p2p_yx=polished.p2p_yx)
 
@@ -442,7 +445,7 @@ def match(
     lifted = proxy_x is not None or proxy_y is not None
     # with a proxy the polish runs after the lift, on the original vertices (the proxies' bases
     # interpolated to them): finer than polishing the proxies' map and lifting it, at the same cost
-    kept = maps[picked] if lifted else _polished(maps[picked], cfg, mesh_x, bases, timer)
+    kept = maps[picked] if lifted else _polished(maps[picked], cfg, meshes, bases, timer)
     p2p = kept.p2p_yx
     t = time.perf_counter()
     if lifted:
@@ -450,7 +453,7 @@ def match(
         full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y))
         p2p = lift_map(kept.C_xy, *full_bases, p2p, full_x.verts, proxy_x, proxy_y)
         timer.lap("lift", t)
-        kept = _polished(kept._replace(p2p_yx=p2p), cfg, full_x, full_bases, timer)
+        kept = _polished(kept._replace(p2p_yx=p2p), cfg, (full_x, full_y), full_bases, timer)
         p2p = kept.p2p_yx
         t = time.perf_counter()
 

@@ -39,6 +39,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                                           ("--zoomout-samples", args.zoomout_samples),
                                           ("--zoomout-targets", args.zoomout_targets),
                                           ("--zoomout-polish", args.zoomout_polish),
+                                          ("--polish-edges", args.polish_edges),
                                           ("--zoomout-guard", args.zoomout_guard)) if value is not None]
         if given:
             raise FlagError(f"{' and '.join(given)} only apply to ZoomOut, which --no-zoomout turns off; "
@@ -51,6 +52,8 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
             raise FlagError(f"{flag} must be 0 (every vertex) or a vertex count, got {flag} {value}.")
     if args.zoomout_polish is not None and args.zoomout_polish < 0:
         raise FlagError(f"--zoomout-polish must be 0 (none) or an iteration count, got {args.zoomout_polish}.")
+    if args.polish_edges is not None and not args.polish_edges >= 0:
+        raise FlagError(f"--polish-edges must be 0 (none) or a positive weight, got {args.polish_edges}.")
     if not args.no_zoomout and k_final < args.k:
         default = " (its default)" if args.k_final is None else ""
         raise FlagError(f"need 2 <= --k <= --k-final, got --k {args.k} --k-final {k_final}{default}; "
@@ -61,6 +64,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_targets=d.zoomout_targets if args.zoomout_targets is None else args.zoomout_targets,
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
                    zoomout_polish=d.zoomout_polish if args.zoomout_polish is None else args.zoomout_polish,
+                   polish_edges=d.polish_edges if args.polish_edges is None else args.polish_edges,
                    zoomout_guard=_zoomout_guard(args.zoomout_guard, d.zoomout_guard),
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, min_verts=args.min_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, handles=args.handles, laplacian=args.laplacian,

@@ -83,33 +83,49 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int, *,
     return sq_dist, idx
 
 
-def nearest_among(query: torch.Tensor, ref: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-    """The nearest reference row of every query row, among that row's candidates only.
+def candidate_scores(query: torch.Tensor, ref: torch.Tensor, candidates: torch.Tensor, *,
+                     distances: bool = True) -> torch.Tensor:
+    """``(n_q, m)`` squared distances from every query row to each of its candidate reference rows.
 
-    Cost ``n_q · m · d`` instead of ``n_q · n_r · d``: for refining a map whose matches are
-    already close (candidates around the current match), or lifting one to a finer mesh.
+    Cost ``n_q · m · d`` instead of ``n_q · n_r · d``; memory ``n_q · m`` for the result.
 
     Args:
         query: ``(n_q, d)`` points to match.
         ref: ``(n_r, d)`` reference points, same dtype as ``query``.
         candidates: ``(n_q, m)`` int64 rows of ``ref`` each query row may take.
-
-    Returns:
-        ``(n_q,)`` int64 rows of ``ref``, each one of its row's candidates; ties go to the
-        earlier candidate.
+        distances: ``False`` leaves out each row's constant ``‖q‖²`` (the same ranking).
     """
     if candidates.ndim != 2 or candidates.shape[0] != query.shape[0]:
         raise MapError(f"nearest_among: candidates {tuple(candidates.shape)} must be (n_q, m) with "
                        f"n_q = {query.shape[0]} query rows.")
-    ref_sq = ref.square().sum(dim=1)  # ‖r‖² − 2 ⟨r, q⟩ ranks the candidates of each row
-    out = torch.empty(query.shape[0], dtype=torch.int64, device=query.device)
+    ref_sq = ref.square().sum(dim=1)  # ‖r‖² − 2 ⟨r, q⟩ + ‖q‖²
+    blocks = []
     for start in range(0, query.shape[0], CANDIDATE_BLOCK):
         rows = slice(start, min(start + CANDIDATE_BLOCK, query.shape[0]))
         cand, q = candidates[rows], query[rows]  # (b, m), (b, d)
         # one candidate slot at a time: row gathers, 8x faster than a (b, m, d) gather
         score = torch.stack([ref_sq[c] - 2.0 * (ref.index_select(0, c) * q).sum(dim=1) for c in cand.T], dim=1)
-        out[rows] = cand.gather(1, score.argmin(dim=1, keepdim=True)).squeeze(1)
-    return out
+        blocks.append(score + q.square().sum(dim=1, keepdim=True) if distances else score)
+    return torch.cat(blocks) if blocks else query.new_empty(candidates.shape)
+
+
+def nearest_among(query: torch.Tensor, ref: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """The nearest reference row of every query row, among that row's candidates only
+    (:func:`candidate_scores`, same arguments).
+
+    For refining a map whose matches are already close (candidates around the current match), or
+    lifting one to a finer mesh.
+
+    Returns:
+        ``(n_q,)`` int64 rows of ``ref``, each one of its row's candidates; ties go to the
+        earlier candidate.
+    """
+    return pick_candidates(candidate_scores(query, ref, candidates, distances=False), candidates)
+
+
+def pick_candidates(scores: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """``(n_q,)`` the candidate of each row with the lowest of its ``(n_q, m)`` ``scores`` (ties: the earlier)."""
+    return candidates.gather(1, scores.argmin(dim=1, keepdim=True)).squeeze(1)
 
 
 def spatial_neighbours(points: torch.Tensor, m: int, *, queries: torch.Tensor | None = None) -> torch.Tensor:

@@ -24,7 +24,8 @@ from ..errors import MapError
 from ..spectral import SpectralBasis
 from .convert import (_check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap, pullback_fmap,
                       repulled_fmap)
-from .nearest import nearest_among
+from .isometry import EdgeLengths
+from .nearest import candidate_scores, nearest_among, pick_candidates
 
 
 class RefinedMap(NamedTuple):
@@ -295,6 +296,12 @@ def zoomout_from_p2p(
     return zoomout(C_xy, basis_x, basis_y, k_final=k_final, **zoomout_options)
 
 
+#: Candidates of :func:`polish` nearest in the embedding that its edge-length term compares. On 15
+#: TOSCA_r pairs (the wolf pairs and every 24th) the default match went 1.693 -> 1.662 with 4 and
+#: 1.649 with all 16; 10 iterations on a 52.6k-vertex pair took 0.4 s longer with 4, 2.5 s with 16.
+EDGE_CANDIDATES = 4
+
+
 def polish(
     p2p_yx: torch.Tensor,
     basis_x: SpectralBasis,
@@ -304,6 +311,8 @@ def polish(
     k: int,
     n_iter: int,
     search_dtype: torch.dtype | None = None,
+    edge_lengths: EdgeLengths | None = None,
+    edge_weight: float = 0.0,
 ) -> RefinedMap:
     """Spectral ICP at a fixed size on every vertex, with local searches.
 
@@ -318,6 +327,11 @@ def polish(
     iterations on the samples do not do it (10 more: 2.003), a whole-mesh search in place of the
     local one does about the same (1.937) at ``n_x / m`` times the cost.
 
+    With ``edge_lengths`` and ``edge_weight > 0`` each candidate's squared embedding distance,
+    divided by its mean over the vertices of y at their best candidates, is added to
+    ``edge_weight`` times :meth:`EdgeLengths.scores`: a candidate must also keep the lengths of
+    the vertex's edges to its neighbours' matches (:mod:`~torch_fmaps.pointwise.isometry`).
+
     Args:
         p2p_yx: ``(n_y,)`` point map to start from, e.g. ZoomOut's.
         basis_x, basis_y: bases with at least ``k`` eigenvectors.
@@ -326,6 +340,8 @@ def polish(
         k: size of the functional maps.
         n_iter: maximum number of iterations (0 returns the fit of ``p2p_yx``).
         search_dtype: dtype of the searches (default: the bases').
+        edge_lengths: y's edges and x's positions, for the local isometry term (default none).
+        edge_weight: its weight (0: the embedding distance alone).
 
     Returns:
         :class:`RefinedMap` with the ``(k, k)`` map fitted to the returned ``(n_y,)`` point map.
@@ -340,8 +356,17 @@ def polish(
     dtype = search_dtype or phi_x.dtype
     query, phi_x_search = basis_y.evecs[:, :k].to(dtype), phi_x.to(dtype)  # the embedding, as ZoomOut's, in the search dtype
     C_xy = pullback_fmap(pinv_y, phi_x, p2p_yx)
+    isometric = edge_lengths is not None and edge_weight > 0
     for _ in range(n_iter):
-        new = nearest_among(query, phi_x_search @ C_xy.T.to(dtype), neighbours_x[p2p_yx])
+        keys, candidates = phi_x_search @ C_xy.T.to(dtype), neighbours_x[p2p_yx]
+        if isometric:  # the edge term decides among the candidates nearest in the embedding
+            spectral, best = candidate_scores(query, keys, candidates).to(torch.float64).topk(
+                min(EDGE_CANDIDATES, candidates.shape[1]), dim=1, largest=False, sorted=True)
+            nearest = candidates.gather(1, best)
+            scale = spectral[:, 0].mean().clamp_min(torch.finfo(torch.float64).tiny)
+            new = pick_candidates(spectral / scale + edge_weight * edge_lengths.scores(p2p_yx, nearest), nearest)
+        else:
+            new = nearest_among(query, keys, candidates)
         if torch.equal(new, p2p_yx):
             break
         C_xy = repulled_fmap(C_xy, pinv_y, phi_x, p2p_yx, new)  # the columns of the moved matches
