@@ -77,6 +77,46 @@ def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return edges, counts
 
 
+def midpoint_refine(verts: np.ndarray, faces: np.ndarray, marked: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Midpoint refinement of the ``marked`` faces ``(m,)`` bool (default: every face), red-green.
+
+    Every edge of a marked face gets a vertex at its middle; a face with two such edges gets its
+    third too (repeated until none is left), so each face has 0, 1 or 3 split sides. Three: its
+    three corner triangles and the middle one (red); one: two triangles through the midpoint and
+    the opposite corner (green), so the mesh stays conforming. The surface is the same, only
+    finer; the input's vertices come first, in order, and windings are kept.
+
+    Returns:
+        ``verts (n + s, 3)``, ``faces``, and ``ends (s, 2)``: new vertex ``n + i`` is the middle of
+        the edge ``ends[i]``.
+    """
+    edges, edge_id, _ = face_edges(faces)
+    split = np.zeros(edges.shape[0], dtype=bool)
+    split[edge_id[slice(None) if marked is None else marked].ravel()] = True
+    while True:
+        n_split = split[edge_id].sum(axis=1)
+        closing = n_split == 2
+        if not closing.any():
+            break
+        split[edge_id[closing].ravel()] = True
+    ends = edges[split]
+    mid = np.full(edges.shape[0], -1, dtype=np.int64)
+    mid[split] = verts.shape[0] + np.arange(ends.shape[0])
+    m = mid[edge_id]  # (m, 3): the midpoint of the side opposite each corner, or -1
+    a, b, c = faces.T
+    red = n_split == 3
+    ma, mb, mc = m[red].T
+    pieces = [faces[n_split == 0], np.stack([a[red], mc, mb], 1), np.stack([mc, b[red], ma], 1),
+              np.stack([mb, ma, c[red]], 1), np.stack([ma, mb, mc], 1)]
+    for side in range(3):  # green: the split side is opposite corner ``side``
+        g = (n_split == 1) & (m[:, side] >= 0)
+        corner, nxt, prv = faces[g, side], faces[g, (side + 1) % 3], faces[g, (side + 2) % 3]
+        pieces += [np.stack([corner, nxt, m[g, side]], 1), np.stack([corner, m[g, side], prv], 1)]
+    new_verts = np.concatenate([verts, 0.5 * (verts[ends[:, 0]] + verts[ends[:, 1]])])
+    return new_verts, np.concatenate(pieces).astype(faces.dtype), ends
+
+
 def vertex_adjacency(edges: np.ndarray, n: int, weights: np.ndarray | None = None) -> sp.csr_matrix:
     """``(n, n)`` symmetric adjacency of the undirected ``edges (e, 2)`` (e.g. :func:`unique_edges`):
     0/1, or ``weights (e,)`` (edge lengths: a graph for Dijkstra)."""

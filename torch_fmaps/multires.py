@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from .errors import MeshError, TorchFmapsError
-from .geometry import face_edges
+from .geometry import face_edges, midpoint_refine
 from .mesh import TriangleMesh
 from .pointwise.nearest import nearest_among, spatial_neighbours
 from .prepare import MeshRepairWarning, prepare_mesh
@@ -231,14 +231,9 @@ def subdivide(mesh: TriangleMesh, min_verts: int, max_verts: int = 0) -> Triangl
     """
     verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
     while verts.shape[0] < min_verts and faces.size:
-        edges, edge_id, _ = face_edges(faces)
-        if max_verts and verts.shape[0] + edges.shape[0] > max_verts:
+        if max_verts and verts.shape[0] + face_edges(faces)[0].shape[0] > max_verts:
             break
-        mid_a, mid_b, mid_c = (verts.shape[0] + edge_id).T  # the midpoints of the sides opposite a, b, c
-        a, b, c = faces.T
-        verts = np.concatenate([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]])])
-        faces = np.concatenate([np.stack(t, axis=1) for t in
-                                ((a, mid_c, mid_b), (mid_c, b, mid_a), (mid_b, mid_a, c), (mid_a, mid_b, mid_c))])
+        verts, faces, _ = midpoint_refine(verts, faces)
     if verts.shape[0] == mesh.n_verts:
         return mesh
     return TriangleMesh(torch.from_numpy(verts), torch.from_numpy(faces), name=mesh.name)

@@ -33,7 +33,7 @@ class EdgeLengths:
         faces_y: ``(m_y, 3)`` triangles of y; a vertex on no edge scores 0 for every candidate.
 
     The vertices are grouped by degree ``D`` (``rings``: ``(rows (n_D,), ring (n_D, D), lengths
-    (n_D, D))``), so each group is scored with a few dense ``(rows, m, D)`` operations and no
+    (n_D, D), 1 / (D mean_sq))``), so each group is scored with a few dense ``(rows, m, D)`` operations and no
     padding, in float32 (coordinates of a unit-area shape: edge lengths kept to about 1e-6 of
     their size).
     """
@@ -51,15 +51,14 @@ class EdgeLengths:
         first = np.concatenate([[0], np.cumsum(degree)[:-1]])
         vy = verts_y.detach().to(torch.float64).cpu().numpy()
         length = np.linalg.norm(vy[src] - vy[dst], axis=1)
-        mean_sq = float(np.square(length).mean()) if length.size else 1.0
-        self.rings: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        mean_sq = max(float(np.square(length).mean()) if length.size else 1.0, np.finfo(np.float64).tiny)
+        #: per degree D: the vertices, their rings, the ring's edge lengths, and 1 / (D mean_sq)
+        self.rings: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]] = []
         for D in np.unique(degree[degree > 0]):
             rows = np.flatnonzero(degree == D)
             at = first[rows, None] + np.arange(D)  # (n_D, D) positions in the sorted edge list
-            scaled = length[at] / np.sqrt(D * max(mean_sq, np.finfo(np.float64).tiny))  # weight folded in
             self.rings.append((torch.from_numpy(rows), torch.from_numpy(dst[at]),
-                               torch.from_numpy(scaled).to(torch.float32)))
-        self.scale = torch.from_numpy(1.0 / np.sqrt(np.maximum(degree, 1) * max(mean_sq, np.finfo(np.float64).tiny)))
+                               torch.from_numpy(length[at]).to(torch.float32), 1.0 / (D * mean_sq)))
         self.verts_x = verts_x.detach().to(torch.float32).cpu()
         self.n_y = n_y
 
@@ -72,15 +71,12 @@ class EdgeLengths:
         m = candidates.shape[1]
         p2p, candidates = p2p_yx.cpu(), candidates.cpu()
         out = torch.zeros(candidates.shape, dtype=torch.float64)
-        for rows, ring, lengths in self.rings:
-            D = ring.shape[1]
-            step = max(1, SCORE_BLOCK_ENTRIES // (3 * m * D))
+        for rows, ring, lengths, weight in self.rings:
+            step = max(1, SCORE_BLOCK_ENTRIES // (3 * m * ring.shape[1]))
             for s in range(0, rows.numel(), step):
                 r = rows[s : s + step]
                 at_ring = self.verts_x[p2p[ring[s : s + step]]]  # (b, D, 3): where the map puts the ring
                 at_cand = self.verts_x[candidates[r]]  # (b, m, 3)
-                scale = self.scale[r].to(torch.float32)[:, None, None]
-                # ‖x_c − x_p(j')‖ / sqrt(D mean_sq) − (its edge length, scaled the same)
-                stretch = (at_cand[:, :, None] - at_ring[:, None]).norm(dim=-1) * scale - lengths[s : s + step, None]
-                out[r] = stretch.square().sum(-1).to(torch.float64)
+                stretch = (at_cand[:, :, None] - at_ring[:, None]).norm(dim=-1) - lengths[s : s + step, None]  # (b, m, D)
+                out[r] = weight * stretch.square().sum(-1).to(torch.float64)
         return out.to(p2p_yx.device)

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from ..geometry import consistently_wound, face_components, face_edges, unique_values, vertex_normals
+from ..geometry import consistently_wound, face_components, midpoint_refine, unique_values, vertex_normals
 from ..mesh import TriangleMesh
 
 DamageKind = Literal["component", "contact", "density", "duplicate_faces", "fins", "hole", "noise", "scan_holes",
@@ -131,53 +131,15 @@ def add_noise(mesh: TriangleMesh, sigma: float = 0.2, *, seed: int = 0) -> Trian
     return _with(mesh, noisy, f.copy(), f"noise{sigma:g}")
 
 
-def _refined_once(verts: np.ndarray, faces: np.ndarray, marked: np.ndarray, curved: bool
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """One red-green midpoint refinement of the ``marked`` faces ``(m,)`` bool: the surface sampled
-    more finely there, the new vertices on the old triangles or (``curved``) lifted off them as
-    Phong tessellation does (Boubekeur & Alexa 2008, shape factor 3/4: the edge midpoint moved
-    towards the mean of its projections onto the two end vertices' tangent planes), so that
-    the finer part is as smooth as the rest.
-
-    Every edge of a marked face is split at its midpoint; a face with two split edges gets its third
-    split too (repeated until none is left), so each face has 0, 1 or 3 split edges. Three: four
-    faces (red); one: two faces through the midpoint and the opposite corner (green), so the mesh
-    stays conforming. New vertices come after the old ones; windings are kept.
-    """
-    edges, edge_id, _ = face_edges(faces)
-    split = np.zeros(edges.shape[0], dtype=bool)
-    split[edge_id[marked].ravel()] = True
-    while True:
-        n_split = split[edge_id].sum(axis=1)
-        closing = n_split == 2
-        if not closing.any():
-            break
-        split[edge_id[closing].ravel()] = True
-    mid = np.full(edges.shape[0], -1, dtype=np.int64)
-    mid[split] = verts.shape[0] + np.arange(int(split.sum()))
-    a_end, b_end = verts[edges[split, 0]], verts[edges[split, 1]]
-    mids = 0.5 * (a_end + b_end)
-    if curved:
-        normals = vertex_normals(verts, faces)
-        n_a, n_b = normals[edges[split, 0]], normals[edges[split, 1]]
-        on_a = mids - ((mids - a_end) * n_a).sum(1, keepdims=True) * n_a
-        on_b = mids - ((mids - b_end) * n_b).sum(1, keepdims=True) * n_b
-        mids = 0.25 * mids + 0.75 * 0.5 * (on_a + on_b)
-    new_verts = np.concatenate([verts, mids])
-    m = mid[edge_id]  # (m, 3): the midpoint on the side opposite each corner, or -1
-    n_split = split[edge_id].sum(axis=1)
-    a, b, c = faces.T
-    red = n_split == 3
-    ma, mb, mc = m[red].T  # midpoints opposite a, b, c: on (b, c), (c, a), (a, b)
-    red_faces = np.concatenate([np.stack([a[red], mc, mb], 1), np.stack([mc, b[red], ma], 1),
-                                np.stack([mb, ma, c[red]], 1), np.stack([ma, mb, mc], 1)])
-    green_faces = []
-    for side in range(3):  # the split side is opposite corner ``side``
-        g = (n_split == 1) & (m[:, side] >= 0)
-        corner, nxt, prv = faces[g, side], faces[g, (side + 1) % 3], faces[g, (side + 2) % 3]
-        green_faces += [np.stack([corner, nxt, m[g, side]], 1), np.stack([corner, m[g, side], prv], 1)]
-    kept = faces[n_split == 0]
-    return new_verts, np.concatenate([kept, red_faces, *green_faces]).astype(faces.dtype)
+def _phong_lifted(verts: np.ndarray, faces: np.ndarray, refined: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """``refined`` (the old vertices, then the midpoints of the edges ``ends``) with each midpoint
+    lifted off the old triangles as Phong tessellation does (Boubekeur & Alexa 2008, shape factor
+    3/4: towards the mean of its projections onto the end vertices' tangent planes of ``verts``,
+    ``faces``), so that a finer part is as smooth as the rest."""
+    normals = vertex_normals(verts, faces)
+    mids = refined[verts.shape[0]:]
+    projections = [mids - ((mids - verts[e]) * normals[e]).sum(1, keepdims=True) * normals[e] for e in ends.T]
+    return np.concatenate([verts, 0.25 * mids + 0.375 * (projections[0] + projections[1])])
 
 
 def refine_region(mesh: TriangleMesh, fraction: float = 0.25, levels: int = 1, *, curved: bool = True,
@@ -186,7 +148,8 @@ def refine_region(mesh: TriangleMesh, fraction: float = 0.25, levels: int = 1, *
     come (a scan finer on the face and hands, an artist mesh coarse on the limbs).
 
     The region is the faces whose centroid is among the ``fraction`` nearest (in 3D) to a random
-    vertex; each level splits its faces into four at the edge midpoints (:func:`_refined_once`,
+    vertex; each level splits its faces into four at the edge midpoints (red-green,
+    :func:`~torch_fmaps.geometry.midpoint_refine`,
     re-selecting the region on the refined mesh). The input vertices keep their indices and
     positions; the new ones lie on a smooth lift of the old triangles (``curved``) or on them
     (the surface then does not move, and the finer part is flat between the old vertices, as
@@ -197,7 +160,8 @@ def refine_region(mesh: TriangleMesh, fraction: float = 0.25, levels: int = 1, *
     centre = v[rng.integers(v.shape[0])]
     for _ in range(levels):
         d = np.linalg.norm(v[f].mean(axis=1) - centre, axis=1)
-        v, f = _refined_once(v, f, d <= np.quantile(d, fraction), curved)
+        refined, faces, ends = midpoint_refine(v, f, d <= np.quantile(d, fraction))
+        v, f = (_phong_lifted(v, f, refined, ends) if curved else refined), faces
     return _with(mesh, v, f, f"dense{levels}")
 
 
