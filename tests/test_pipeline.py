@@ -80,13 +80,15 @@ def test_zoomout_samples_of_y_are_matched_to_every_vertex_of_x_up_to_the_target_
 
 
 def test_float32_solve_agrees_with_float64(permuted_pair):
-    """``solve_dtype`` (float32 by default for learned models) moves the initial map only by
+    """``solve_dtype`` (float32 by default, for WKS as for a model) moves the initial map only by
     round-off: same C to 1e-3 of its norm, same point map; an unknown dtype is refused."""
     mesh_x, mesh_y, _ = permuted_pair
     cfg = replace(SMALL, zoomout=False)
     r64 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float64"), descriptor="wks")
     r32 = match(mesh_x, mesh_y, config=replace(cfg, solve_dtype="float32"), descriptor="wks")
+    assert torch.equal(match(mesh_x, mesh_y, config=cfg, descriptor="wks").C_xy, r32.C_xy)  # "auto"
     assert r32.C_xy.dtype == torch.float64
+    assert not torch.equal(r32.C_xy, r64.C_xy)  # the two dtypes are two solves
     assert torch.linalg.norm(r32.C_xy - r64.C_xy) < 1e-3 * torch.linalg.norm(r64.C_xy)
     assert (r32.p2p_yx == r64.p2p_yx).float().mean() > 0.99
     with pytest.raises(tf.ShapeError, match="solve_dtype must be"):

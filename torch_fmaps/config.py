@@ -161,9 +161,11 @@ class MatchConfig:
             y) as given and 1.30 / 1.06 subdivided, the 5k pairs 1.05. With the defaults, meshes
             below 2500 vertices are refined and 5k meshes are matched as given. A mesh whose basis
             is given is not.
-        solve_dtype: dtype of the layer's system. ``"auto"``: float32 for a learned model (its 64
-            channels do not compress like WKS's, and float32 halves the solve: 1.51 -> 0.82 s on
-            TOSCA_r cat0-cat1 at k = 100, ``C`` within 1.4e-4), float64 for WKS.
+        solve_dtype: dtype of the layer's system. ``"auto"``: float32, for every descriptor. It
+            halves a learned model's solve (1.51 -> 0.82 s on TOSCA_r cat0-cat1 at k = 100, ``C``
+            within 1.4e-4) and WKS's (0.55-0.96 -> 0.24-0.56 s at 5k, 24 TOSCA_r pairs: WKS's
+            error 5.42 -> 5.35 with float64's 'auto' before, the default match's the same on all
+            24, 2.085).
         denoise: vertex noise: ``"auto"`` matches a rough mesh (noise-like roughness above
             :data:`~torch_fmaps.denoise.ROUGHNESS_THRESHOLD`) on a Taubin-smoothed copy of its
             positions, with a warning; ``"always"`` smooths every mesh, ``"off"`` none

@@ -224,9 +224,7 @@ def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
             feat_x, feat_y = descriptor(mesh_x, small_x), descriptor(mesh_y, small_y)
     t = timer.lap("descriptors", t)
 
-    learned = isinstance(descriptor, DescriptorModel)
-    dtype = torch.float32 if cfg.solve_dtype == "float32" or (cfg.solve_dtype == "auto" and learned) \
-        else torch.float64
+    dtype = torch.float64 if cfg.solve_dtype == "float64" else torch.float32
     with torch.no_grad():  # the system is built in the features' dtype, so they are cast to the solve's
         C_init = commutative_fmap(feat_x.to(dtype), feat_y.to(dtype), small_x, small_y, energy=cfg.energy,
                                   solver=cfg.solver, mesh_x=mesh_x, mesh_y=mesh_y).C_xy.to(torch.float64)
