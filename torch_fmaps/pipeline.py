@@ -281,13 +281,40 @@ def _refined(initial: _CandidateMap, cfg: MatchConfig, bases: tuple[SpectralBasi
     return initial._replace(C_xy=refined.C_xy, p2p_yx=refined.p2p_yx)
 
 
-def _guarded(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
-             bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> tuple[_CandidateMap, dict[str, float]]:
-    """``kept`` (refined), or its map from before ZoomOut when that one's geodesic distortion is
-    lower by more than ``cfg.zoomout_guard``; and both distortions. The initial map is converted
-    on the sampled vertices of y only, and on every vertex only when it is kept."""
+class _RefineAids(NamedTuple):
+    """What the guard and the polish need that does not depend on any map, made beside the
+    candidates' solves (:func:`_refine_aids`); ``None`` where that stage does not run."""
+
+    scorer: DistortionScorer | None  # the guard's, on the meshes the candidates are matched on
+    neighbours_x: torch.Tensor | None  # (n_x, m) the polish's candidates: x's nearest vertices in 3D
+    edge_lengths: EdgeLengths | None  # the polish's edge-length term
+
+
+def _refine_aids(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
+                 full: tuple[TriangleMesh, TriangleMesh], timer: _Timer) -> _RefineAids:
+    """The guard's scorer on ``meshes`` and the polish's neighbours and edge lengths on ``full``
+    (the original vertices, which the polish runs on after a lift). None of it needs a map, so
+    with several candidates it runs in their pool and takes the core a finished candidate leaves
+    (at 5k vertices y's geodesics, x's KD-tree and y's rings: 0.15-0.35 s, the import of
+    scipy.spatial included)."""
     t = time.perf_counter()
-    scorer = DistortionScorer(*meshes)
+    scorer = DistortionScorer(*meshes) if cfg.refines and cfg.zoomout_guard is not None else None
+    t = timer.lap("guard", t)
+    polishing = cfg.refines and cfg.zoomout_polish > 0
+    full_x, full_y = full
+    aids = _RefineAids(scorer, spatial_neighbours(full_x.verts, cfg.polish_neighbours) if polishing else None,
+                       EdgeLengths(full_x.verts, full_y.verts, full_y.faces)
+                       if polishing and cfg.polish_edges > 0 else None)
+    timer.lap("refine", t)
+    return aids
+
+
+def _guarded(kept: _CandidateMap, cfg: MatchConfig, scorer: DistortionScorer, bases: tuple[SpectralBasis, SpectralBasis],
+             timer: _Timer) -> tuple[_CandidateMap, dict[str, float]]:
+    """``kept`` (refined), or its map from before ZoomOut when that one's geodesic distortion
+    (``scorer``'s) is lower by more than ``cfg.zoomout_guard``; and both distortions. The initial
+    map is converted on the sampled vertices of y only, and on every vertex only when it is kept."""
+    t = time.perf_counter()
     initial = fmap_to_p2p(kept.C_xy_init, *bases, rows_y=scorer.samples)  # its leading k eigenvectors
     distortion = {"initial": scorer.distortion(initial), "zoomout": scorer.distortion(kept.p2p_yx[scorer.samples])}
     timer.lap("guard", t)
@@ -297,19 +324,17 @@ def _guarded(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, 
     return kept, distortion
 
 
-def _polished(kept: _CandidateMap, cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
+def _polished(kept: _CandidateMap, cfg: MatchConfig, aids: _RefineAids,
               bases: tuple[SpectralBasis, SpectralBasis], timer: _Timer) -> _CandidateMap:
     """The kept map after ``cfg.zoomout_polish`` polish iterations (itself when there are none);
-    ``meshes`` and ``bases`` are those of the vertices the map is on (the original ones, with the
-    proxies' bases interpolated, after a lift)."""
-    if not (cfg.refines and cfg.zoomout_polish):
+    ``bases`` are those of the vertices the map is on (the original ones, with the proxies' bases
+    interpolated, after a lift), as are ``aids``' neighbours and edge lengths."""
+    if aids.neighbours_x is None:
         return kept
     t = time.perf_counter()
-    mesh_x, mesh_y = meshes
-    edges = EdgeLengths(mesh_x.verts, mesh_y.verts, mesh_y.faces) if cfg.polish_edges > 0 else None
-    polished = polish(kept.p2p_yx, bases[0], bases[1], spatial_neighbours(mesh_x.verts, cfg.polish_neighbours),
+    polished = polish(kept.p2p_yx, bases[0], bases[1], aids.neighbours_x,
                       k=kept.C_xy.shape[-1], n_iter=cfg.zoomout_polish, search_dtype=getattr(torch, cfg.zoomout_dtype),
-                      edge_lengths=edges, edge_weight=cfg.polish_edges)
+                      edge_lengths=aids.edge_lengths, edge_weight=cfg.polish_edges)
     timer.lap("refine", t)
     return kept._replace(C_xy=polished.C_xy, p2p_yx=polished.p2p_yx)
 
@@ -422,9 +447,13 @@ def match(
     # spend their time in BLAS and the sparse solvers, which release the GIL), as the bases do.
     if side_by_side:
         with split_threads(len(candidates)), ThreadPoolExecutor(max_workers=len(candidates)) as pool:
-            maps = dict(zip(candidates, pool.map(run, candidates)))
+            futures = {name: pool.submit(run, name) for name in candidates}
+            aids_future = pool.submit(_refine_aids, cfg, meshes, (full_x, full_y), timer)  # on the first free worker
+            maps = {name: future.result() for name, future in futures.items()}
+            aids = aids_future.result()
     else:
         maps = {name: run(name) for name in candidates}
+        aids = _refine_aids(cfg, meshes, (full_x, full_y), timer)
     for name in deferred:
         maps[name] = _refined(maps[name], cfg, bases, subsample, timer)
     scores: dict[str, MapScores] = {}
@@ -438,12 +467,12 @@ def match(
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
     distortion: dict[str, float] = {}
     if cfg.refines and cfg.zoomout_guard is not None:
-        maps[picked], distortion = _guarded(maps[picked], cfg, meshes, bases, timer)
+        maps[picked], distortion = _guarded(maps[picked], cfg, aids.scorer, bases, timer)
     zoomout_kept = cfg.refines and maps[picked].C_xy is not maps[picked].C_xy_init
     lifted = proxy_x is not None or proxy_y is not None
     # with a proxy the polish runs after the lift, on the original vertices (the proxies' bases
     # interpolated to them): finer than polishing the proxies' map and lifting it, at the same cost
-    kept = maps[picked] if lifted else _polished(maps[picked], cfg, meshes, bases, timer)
+    kept = maps[picked] if lifted else _polished(maps[picked], cfg, aids, bases, timer)
     p2p = kept.p2p_yx
     t = time.perf_counter()
     if lifted:
@@ -451,7 +480,7 @@ def match(
         full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y))
         p2p = lift_map(kept.C_xy, *full_bases, p2p, full_x.verts, proxy_x, proxy_y)
         timer.lap("lift", t)
-        kept = _polished(kept._replace(p2p_yx=p2p), cfg, (full_x, full_y), full_bases, timer)
+        kept = _polished(kept._replace(p2p_yx=p2p), cfg, aids, full_bases, timer)
         p2p = kept.p2p_yx
         t = time.perf_counter()
 
