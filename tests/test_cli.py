@@ -68,7 +68,7 @@ def test_package_import_is_lazy_but_complete():
 
 def test_the_console_script_returns_the_status_of_main(pair_files, tmp_path):
     """``python -m torch_fmaps.cli`` (and the ``torch-fmaps`` script, :func:`torch_fmaps.cli.run`,
-    which skips the interpreter's last garbage collection): the map written in full, exit 0; a
+    which ends the process without the interpreter's teardown): the map written in full, exit 0; a
     missing file, one line and exit 2."""
     x, y = pair_files
     out = tmp_path / "map.txt"

@@ -12,10 +12,11 @@ naming the fix); 130 interrupted (Ctrl-C).
 from __future__ import annotations
 
 import contextlib
-import gc
+import logging
+import os
 import sys
 import warnings
-from typing import Sequence
+from typing import NoReturn, Sequence
 
 from ..errors import TorchFmapsError
 from .messages import cli_wording, one_line_repair_warnings
@@ -58,15 +59,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
-def run() -> int:
-    """The console script: :func:`main`, then the interpreter's exit without its last garbage
-    collection. Once torch, scipy and a match are loaded, that collection walks millions of
-    objects that the exit frees anyway; frozen (:func:`gc.freeze`), they are skipped (a process
-    that only imports the package exits in 0.3 s instead of 0.7-0.8; a cold 5k pair, median of 6
-    alternating runs on this project's loaded 2-core machine, 8.30 -> 7.97 s). Files and streams
-    are closed and flushed as before; only a process that is about to end calls this, never
-    :func:`main`'s in-process callers (tests), whose objects must stay collectable.
+def run() -> NoReturn:
+    """The console script: :func:`main`, then the process ends without the interpreter's teardown.
+
+    Once torch, scipy and a match are loaded, Python's exit frees millions of objects one by one
+    and unloads the libraries, all of which the operating system does at once: after a cold 5k
+    match it took 0.14-0.17 s with the last garbage collection skipped (:func:`gc.freeze`, stop
+    32: 0.7-0.8 s before that), 0.05 s by ``os._exit`` (stop 35). Streams are flushed and logging
+    shut down first; every file is written and closed, and every worker pool joined, before
+    :func:`main` returns. An exception :func:`main` does not handle leaves the normal way, with its
+    traceback. Only a process that is about to end calls this, never :func:`main`'s in-process
+    callers (tests).
     """
     status = main()
-    gc.freeze()
-    return status
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    logging.shutdown()
+    os._exit(status)
