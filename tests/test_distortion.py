@@ -74,7 +74,7 @@ def _candidate(pair, init_true: bool) -> tuple[_CandidateMap, tuple]:
 def test_the_guard_keeps_the_less_distorted_map(pair, init_true):
     mesh_x, mesh_y, perm = pair
     candidate, bases = _candidate(pair, init_true)
-    kept, distortion = _guarded(candidate, tf.MatchConfig(k=K, k_final=K + 5), (mesh_x, mesh_y), bases, _Timer())
+    kept, distortion = _guarded(candidate, tf.MatchConfig(k=K, k_final=K + 5), DistortionScorer(mesh_x, mesh_y), bases, _Timer())
     worse, better = ("zoomout", "initial") if init_true else ("initial", "zoomout")
     assert distortion[better] < 0.05 < 0.3 < distortion[worse]
     if init_true:  # the map before ZoomOut, on every vertex, and its functional map
