@@ -466,7 +466,7 @@ def match(
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
     distortion: dict[str, float] = {}
-    if cfg.refines and cfg.zoomout_guard is not None:
+    if aids.scorer is not None:  # the guard runs (cfg.refines, a zoomout_guard margin)
         maps[picked], distortion = _guarded(maps[picked], cfg, aids.scorer, bases, timer)
     zoomout_kept = cfg.refines and maps[picked].C_xy is not maps[picked].C_xy_init
     lifted = proxy_x is not None or proxy_y is not None

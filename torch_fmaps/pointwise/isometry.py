@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from ..errors import MapError
-from ..geometry import unique_edges
+from ..geometry import unique_edges, vertex_adjacency
 
 
 #: Entries of the ``(rows, m, D, 3)`` differences :meth:`EdgeLengths.scores` forms per block.
@@ -44,13 +44,11 @@ class EdgeLengths:
                            f"{tuple(verts_y.shape)}.")
         n_y = verts_y.shape[0]
         edges, _ = unique_edges(faces_y.detach().cpu().numpy())
-        src, dst = np.concatenate([edges[:, 0], edges[:, 1]]), np.concatenate([edges[:, 1], edges[:, 0]])
-        order = np.argsort(src, kind="stable")
-        src, dst = src[order], dst[order]  # each vertex's ring, contiguous
-        degree = np.bincount(src, minlength=n_y)
-        first = np.concatenate([[0], np.cumsum(degree)[:-1]])
         vy = verts_y.detach().to(torch.float64).cpu().numpy()
-        length = np.linalg.norm(vy[src] - vy[dst], axis=1)
+        # the edge-length graph's rows are the rings: row j holds j's neighbours and edge lengths
+        graph = vertex_adjacency(edges, n_y, np.linalg.norm(vy[edges[:, 0]] - vy[edges[:, 1]], axis=1))
+        first, dst, length = graph.indptr[:-1], graph.indices.astype(np.int64), graph.data
+        degree = np.diff(graph.indptr)
         mean_sq = max(float(np.square(length).mean()) if length.size else 1.0, np.finfo(np.float64).tiny)
         #: per degree D: the vertices, their rings, the ring's edge lengths, and 1 / (D mean_sq)
         self.rings: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]] = []
