@@ -9,8 +9,9 @@ import pytest
 import torch
 
 import torch_fmaps as tf
-from torch_fmaps.pipeline import MatchConfig, match
-from torch_fmaps.safeguard import MapScorer, MapScores, pick_best
+from torch_fmaps.pipeline import MatchConfig, match, wks_descriptor
+from torch_fmaps.pointwise import EdgeLengths
+from torch_fmaps.safeguard import MapScorer, MapScores, pick_best, rivals
 
 from layer_helpers import bumpy_sphere, rotation
 
@@ -54,6 +55,8 @@ def test_true_map_beats_its_mirror_image(symmetric_pair):
     assert true.coverage == mirror.coverage == 1.0
     assert true.laplacian < 1e-6 and mirror.laplacian < 1e-6
     assert true.score == pytest.approx(true.orientation - scorer.w_isometry * true.laplacian)
+    # and so does the stretch: both keep every edge length (up to the scale of the copy)
+    assert true.stretch < 1e-12 and mirror.stretch < 1e-12
     assert pick_best([mirror, true]) == 1 and pick_best([true, mirror]) == 0
 
 
@@ -90,6 +93,7 @@ def test_scores_do_not_depend_on_vertex_order_pose_or_scale(symmetric_pair):
     assert moved.orientation_raw == pytest.approx(base.orientation_raw, abs=1e-12)
     assert moved.orientation == pytest.approx(base.orientation, abs=1e-6)
     assert base.laplacian > 1e-3 and moved.laplacian == pytest.approx(base.laplacian, rel=1e-6)
+    assert base.stretch > 1e-3 and moved.stretch == pytest.approx(base.stretch, rel=1e-5)  # float32 positions
 
 
 def test_bad_input_is_refused(symmetric_pair):
@@ -111,10 +115,10 @@ def test_bad_input_is_refused(symmetric_pair):
         MatchConfig(safeguard_margin=-0.01)
 
 
-def _scores(score: float, orientation: float | None = None) -> MapScores:
+def _scores(score: float, orientation: float | None = None, stretch: float = 0.1) -> MapScores:
     orientation = score if orientation is None else orientation
     return MapScores(orientation=orientation, orientation_raw=orientation, laplacian=(orientation - score) / 2,
-                     coverage=1.0, score=score)
+                     coverage=1.0, stretch=stretch, score=score)
 
 
 def test_the_first_candidate_is_kept_unless_another_scores_higher_by_the_margin():
@@ -139,6 +143,23 @@ def test_a_candidate_better_on_the_laplacian_term_alone_does_not_replace_the_fir
     assert pick_best([_scores(0.02), _scores(0.70)]) == 1  # a mirror map as the primary is still replaced
 
 
+def test_rivals_are_the_orientation_keeping_maps_about_as_little_stretched():
+    """A mirror image (orientation near 0) is never a rival, however well it keeps lengths; a map
+    with the kept one's orientation is, unless it stretches y's edges far more."""
+    kept = _scores(0.70, orientation=0.88, stretch=0.20)
+    close = _scores(0.69, orientation=0.86, stretch=0.25)  # within 0.05 and 1.5x
+    mirror = _scores(0.05, orientation=0.05, stretch=0.15)
+    torn = _scores(0.69, orientation=0.90, stretch=0.31)  # more than 1.5x as stretched
+    assert rivals([kept, close, mirror, torn], 0) == [1]
+    assert rivals([close, kept], 1) == [0] and rivals([kept], 0) == []
+    assert rivals([kept, _scores(0.69, orientation=0.82, stretch=0.1)], 0) == []  # 0.06 lower
+    assert rivals([kept, torn], 0, stretch_ratio=2.0) == [1]
+    with pytest.raises(tf.ShapeError, match="kept must index"):
+        rivals([kept], 1)
+    with pytest.raises(tf.ShapeError, match="stretch_ratio"):
+        rivals([kept, close], 0, stretch_ratio=0.5)
+
+
 SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)
 
 
@@ -153,11 +174,17 @@ def test_auto_returns_the_picked_candidates_map():
     single = {name: match(mesh_x, mesh_y, config=SMALL, descriptor=name) for name in ("learned", "wks")}
     assert set(auto.candidates) == {"learned", "wks"} and auto.picked in single
     learned, wks = auto.candidates["learned"].score, auto.candidates["wks"].score
-    assert auto.picked == ("wks" if wks > learned + SMALL.safeguard_margin else "learned")
+    first_pick = "wks" if wks > learned + SMALL.safeguard_margin else "learned"
+    if auto.rivals:  # both polished: the less stretched one is kept
+        assert set(auto.rivals) == {"learned", "wks"} and auto.picked == min(auto.rivals, key=auto.rivals.get)
+    else:
+        assert auto.picked == first_pick
     assert torch.equal(auto.p2p_yx, single[auto.picked].p2p_yx)
     assert torch.equal(auto.C_xy, single[auto.picked].C_xy)
     assert all(not r.candidates and r.picked == name for name, r in single.items())
     assert "safeguard" in auto.timings
+    # without the rivals' polish the safeguard's pick is kept
+    assert match(mesh_x, mesh_y, config=replace(SMALL, polish_rivals=False)).picked == first_pick
     # scoring the maps before ZoomOut refines only the kept one, and it is still that one's map
     early = match(mesh_x, mesh_y, config=replace(SMALL, safeguard_before_refine=True))
     assert set(early.candidates) == {"learned", "wks"}
@@ -189,3 +216,31 @@ def test_safeguard_rejects_a_candidate_whose_map_is_wrong():
         assert result.picked == "wks"
         assert result.candidates["noise"].score < result.candidates["wks"].score
         assert torch.equal(result.p2p_yx, wks_only.p2p_yx)
+
+
+def test_polished_rivals_keep_the_map_that_keeps_edge_lengths():
+    """Two orientation-keeping candidates (WKS with 30 and with 12 energies) are both polished; the
+    result is the map, exactly, of the one whose polished map stretches y's edges less, and the
+    stretches reported are those of the single-candidate matches' maps."""
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(2))
+    mesh_y = _moved(mesh_x, 6).permuted(perm)
+    candidates = {"wks30": wks_descriptor(30), "wks12": wks_descriptor(12)}
+    result = match(mesh_x, mesh_y, config=SMALL, descriptor=candidates)
+    assert set(result.rivals) == set(candidates)  # the two are rivals here
+    single = {name: match(mesh_x, mesh_y, config=SMALL, descriptor=fn) for name, fn in candidates.items()}
+    # match scores unit-area shapes
+    edges = EdgeLengths(mesh_x.verts / mesh_x.area ** 0.5, mesh_y.verts / mesh_y.area ** 0.5, mesh_y.faces)
+    for name, r in single.items():
+        assert result.rivals[name] == pytest.approx(edges.stretch(r.p2p_yx), rel=1e-6)
+    assert result.picked == min(result.rivals, key=result.rivals.get)
+    assert torch.equal(result.p2p_yx, single[result.picked].p2p_yx)
+
+
+def test_no_polish_rivals_flag():
+    from torch_fmaps.cli.options import match_config
+    from torch_fmaps.cli.parser import build_parser
+
+    parse = build_parser().parse_args
+    assert match_config(parse(["match", "x", "y"])).polish_rivals
+    assert not match_config(parse(["match", "x", "y", "--no-polish-rivals"])).polish_rivals

@@ -140,6 +140,10 @@ class MatchConfig:
             another scores higher by more than this (:data:`SAFEGUARD_MARGIN`) and has the higher
             orientation (:func:`~torch_fmaps.safeguard.pick_best`); 0 keeps the highest score
             under that condition.
+        polish_rivals: also polish the candidates that keep the orientation of the kept map and
+            are about as little stretched (:func:`~torch_fmaps.safeguard.rivals`), and keep the
+            polished map that keeps y's edge lengths best; needs the polish's edge term
+            (``zoomout_polish`` and ``polish_edges`` above 0) and refined candidates.
         unit_area: scale each shape to unit surface area before matching (the default), so the
             map does not depend on either shape's units; ``False`` scales both by x's factor,
             keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
@@ -200,6 +204,7 @@ class MatchConfig:
     adapt_steps: int = 0
     safeguard_before_refine: bool = False
     safeguard_margin: float = SAFEGUARD_MARGIN
+    polish_rivals: bool = True
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 10000

@@ -33,7 +33,7 @@ from .multires import check_budget, lift_map, lift_nearest, lifted_basis, make_p
 from .pointwise import EdgeLengths, farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
-from .safeguard import MapScorer, MapScores, pick_best
+from .safeguard import MapScorer, MapScores, pick_best, rivals
 from .spectral import SpectralBasis
 from .threads import both, split_threads, thread_budget
 
@@ -75,6 +75,10 @@ class MatchResult:
             ``MatchConfig.zoomout_guard`` is ``None`` or there is no ZoomOut).
         zoomout_kept: whether ZoomOut's map was kept; ``False`` when the guard kept the map from
             before (then ``C_xy`` is ``C_xy_init``) or there is no ZoomOut.
+        rivals: when candidates other than the safeguard's pick were polished too
+            (``MatchConfig.polish_rivals``), the stretch of each polished map by name
+            (:meth:`~torch_fmaps.pointwise.isometry.EdgeLengths.stretch`), the safeguard's pick
+            first; ``picked`` is the least stretched. Empty otherwise.
     """
 
     p2p_yx: torch.Tensor
@@ -89,6 +93,7 @@ class MatchResult:
     prepared: tuple[PreparedMesh, PreparedMesh] | None = None
     distortion: dict[str, float] = field(default_factory=dict)
     zoomout_kept: bool = False
+    rivals: dict[str, float] = field(default_factory=dict)
     _p2p_yx_init: torch.Tensor | None = field(default=None, init=False, repr=False)
 
     @property
@@ -339,6 +344,26 @@ def _polished(kept: _CandidateMap, cfg: MatchConfig, aids: _RefineAids,
     return kept._replace(C_xy=polished.C_xy, p2p_yx=polished.p2p_yx)
 
 
+def _rival_names(cfg: MatchConfig, scores: dict[str, MapScores], picked: str, maps: dict[str, _CandidateMap],
+                 aids: _RefineAids, zoomout_kept: bool) -> list[str]:
+    """The candidates polished beside the safeguard's ``picked`` one (:func:`~torch_fmaps.safeguard.rivals`):
+    none unless ``cfg.polish_rivals``, the polish has its edge term, and ``picked``'s ZoomOut map
+    was kept (the scores are of the refined maps)."""
+    if not (cfg.polish_rivals and scores and zoomout_kept and aids.edge_lengths is not None):
+        return []
+    names = list(scores)
+    return [names[i] for i in rivals([scores[n] for n in names], names.index(picked))
+            if maps[names[i]].p2p_yx is not None]
+
+
+def _each(fn: Callable[[_CandidateMap], _CandidateMap], items: list[_CandidateMap], threads: bool) -> list[_CandidateMap]:
+    """``fn`` of every item, side by side in threads when there are several and ``threads``."""
+    if len(items) < 2 or not threads:
+        return [fn(m) for m in items]
+    with split_threads(len(items)), ThreadPoolExecutor(max_workers=len(items)) as pool:
+        return list(pool.map(fn, items))
+
+
 def match(
     mesh_x: TriangleMesh,
     mesh_y: TriangleMesh,
@@ -470,19 +495,33 @@ def match(
         maps[picked], distortion = _guarded(maps[picked], cfg, aids.scorer, bases, timer)
     zoomout_kept = cfg.refines and maps[picked].C_xy is not maps[picked].C_xy_init
     lifted = proxy_x is not None or proxy_y is not None
+    t = time.perf_counter()
     # with a proxy the polish runs after the lift, on the original vertices (the proxies' bases
-    # interpolated to them): finer than polishing the proxies' map and lifting it, at the same cost
-    kept = maps[picked] if lifted else _polished(maps[picked], cfg, aids, bases, timer)
+    # interpolated to them, once for every map): finer than polishing the proxies' map and
+    # lifting it, at the same cost
+    full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y)) if lifted else bases
+    if lifted:
+        timer.lap("lift", t)
+
+    def finished(m: _CandidateMap) -> _CandidateMap:
+        """``m`` lifted to the original vertices (with a proxy) and polished there."""
+        if lifted:
+            t = time.perf_counter()
+            m = m._replace(p2p_yx=lift_map(m.C_xy, *full_bases, m.p2p_yx, full_x.verts, proxy_x, proxy_y))
+            timer.lap("lift", t)
+        return _polished(m, cfg, aids, full_bases, timer)
+
+    contenders = [picked] + _rival_names(cfg, scores, picked, maps, aids, zoomout_kept)
+    finals = dict(zip(contenders, _each(finished, [maps[n] for n in contenders], threads)))
+    stretch: dict[str, float] = {}
+    if len(contenders) > 1:  # the least stretched polished map; the safeguard's pick on a tie
+        t = time.perf_counter()
+        stretch = {name: aids.edge_lengths.stretch(finals[name].p2p_yx) for name in contenders}
+        picked = min(contenders, key=stretch.__getitem__)
+        timer.lap("rivals", t)
+    kept = finals[picked]
     p2p = kept.p2p_yx
     t = time.perf_counter()
-    if lifted:
-        # the proxies' bases interpolated once, for the lift and the polish
-        full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y))
-        p2p = lift_map(kept.C_xy, *full_bases, p2p, full_x.verts, proxy_x, proxy_y)
-        timer.lap("lift", t)
-        kept = _polished(kept._replace(p2p_yx=p2p), cfg, aids, full_bases, timer)
-        p2p = kept.p2p_yx
-        t = time.perf_counter()
 
     def initial_point_map() -> torch.Tensor:
         """The kept candidate's map before ZoomOut, on the input vertices."""
@@ -493,7 +532,7 @@ def match(
 
     result = MatchResult(input_map(p2p, prep_x, prep_y), kept.C_xy, kept.C_xy_init, initial_point_map,
                          picked=picked, candidates=scores, prepared=(prep_x, prep_y), distortion=distortion,
-                         zoomout_kept=zoomout_kept)
+                         zoomout_kept=zoomout_kept, rivals=stretch)
     if gt is not None:
         # on prepared x (one surface: geodesics are defined), input ground truth lifted to it
         gt_x, gt_y = prep_x.lifted(gt[0]), gt[1]

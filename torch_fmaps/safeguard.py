@@ -34,7 +34,7 @@ from .config import SAFEGUARD_MARGIN
 from .errors import ShapeError
 from .geometry import vertex_normals
 from .mesh import TriangleMesh
-from .pointwise import p2p_to_fmap
+from .pointwise import EdgeLengths, p2p_to_fmap
 from .spectral import SpectralBasis
 
 
@@ -46,6 +46,13 @@ from .spectral import SpectralBasis
 DEFAULT_K_SMOOTH = 30
 DEFAULT_K_LAPLACIAN = 30
 DEFAULT_W_ISOMETRY = 2.0
+#: :func:`rivals`: a candidate is the kept one's rival when its orientation is at most this much
+#: lower (a mirror image scores near 0 against near 1, a good map's varies by a few hundredths)
+RIVAL_ORIENTATION = 0.05
+#: ... and its stretch at most this many times the kept one's (on 46 TOSCA_r pairs the worse of
+#: two maps that are both plausible was within 1.13 of the better before the polish, and maps
+#: worse by several ×100 error were 1.8-90 times as stretched)
+RIVAL_STRETCH = 1.5
 
 
 @dataclass(frozen=True)
@@ -59,6 +66,9 @@ class MapScores:
         laplacian: relative Laplacian commutativity residual of the map's functional map
             (0 for an isometry; blind to mirrors).
         coverage: area fraction of x hit by the map (a bijectivity proxy, in ``(0, 1]``).
+        stretch: how much the map changes the lengths of y's edges
+            (:meth:`~torch_fmaps.pointwise.isometry.EdgeLengths.stretch`; 0 for an isometry,
+            blind to mirrors), for :func:`rivals`.
         score: the selection criterion, higher is better:
             ``orientation - w_isometry * laplacian``.
     """
@@ -67,6 +77,7 @@ class MapScores:
     orientation_raw: float
     laplacian: float
     coverage: float
+    stretch: float
     score: float
 
 
@@ -104,6 +115,8 @@ class MapScorer:
         self._area_x = mesh_x.vertex_areas().double()
         self._faces_y = mesh_y.faces
         self._face_area_y = mesh_y.face_areas()
+        # both at unit area, so that the stretch does not depend on either shape's scale
+        self._edges = EdgeLengths(mesh_x.verts * scale, mesh_y.verts * mesh_y.area ** -0.5, mesh_y.faces)
 
     def _smooth(self, f: torch.Tensor) -> torch.Tensor:
         """``(n_y, d)`` low-pass copy of ``(n_y, d)`` values on y."""
@@ -137,7 +150,7 @@ class MapScorer:
         coverage = float(self._area_x[hit].sum() / self._area_x.sum())
         lap = self._laplacian(p2p)
         return MapScores(orientation=smooth, orientation_raw=raw, laplacian=lap, coverage=coverage,
-                         score=smooth - self.w_isometry * lap)
+                         stretch=self._edges.stretch(p2p), score=smooth - self.w_isometry * lap)
 
     def _laplacian(self, p2p: torch.Tensor) -> float:
         """``‖C Λ_x − Λ_y C‖² / ‖Λ_y C‖²`` of ``C = Φ_y⁺ Π Φ_x``, eigenvalues over each one's largest."""
@@ -168,3 +181,26 @@ def pick_best(scores: list[MapScores], margin: float = SAFEGUARD_MARGIN) -> int:
     eligible = [i for i, s in enumerate(scores)
                 if s.score > first.score + margin and s.orientation > first.orientation]
     return max(eligible, key=lambda i: (scores[i].score, -i), default=0)
+
+
+def rivals(scores: list[MapScores], kept: int, *, orientation_tol: float = RIVAL_ORIENTATION,
+           stretch_ratio: float = RIVAL_STRETCH) -> list[int]:
+    """The candidates that may still replace the ``kept`` one (:func:`pick_best`'s pick), once
+    all are polished: those whose orientation is within ``orientation_tol`` of the kept map's,
+    so not mirror images of it, and whose :attr:`MapScores.stretch` is within ``stretch_ratio``
+    of its stretch. ``match`` polishes them beside the kept map and keeps the least stretched.
+
+    Why: two orientation-keeping maps of one pair that differ by local patches (a few edges) or a
+    small region score alike on orientation and the Laplacian term, but their polished maps keep
+    y's edge lengths differently, and on TOSCA_r the less stretched one was the more accurate on
+    all but three near-ties (one-off study of 76 pairs, learned against WKS: the polished
+    stretch picked the lower error on 73).
+    """
+    if not 0 <= kept < len(scores):
+        raise ShapeError(f"rivals: kept must index one of the {len(scores)} candidates, got {kept}.")
+    if orientation_tol < 0 or stretch_ratio < 1:
+        raise ShapeError(f"rivals: orientation_tol must be >= 0 and stretch_ratio >= 1, got "
+                         f"{orientation_tol} and {stretch_ratio}.")
+    first = scores[kept]
+    return [i for i, s in enumerate(scores) if i != kept and s.orientation >= first.orientation - orientation_tol
+            and s.stretch <= stretch_ratio * first.stretch]

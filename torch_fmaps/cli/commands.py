@@ -28,10 +28,16 @@ def print_result(result: "MatchResult", config: "MatchConfig", label: str = "") 
         scores = ", ".join(f"{name} {s.score:.3f} (orientation {s.orientation:.3f}, Laplacian {s.laplacian:.3f})"
                            for name, s in result.candidates.items())
         first = next(iter(result.candidates))
-        print(f"{label}safeguard: picked {result.picked} (score = orientation agreement - "
+        picked = next(iter(result.rivals), result.picked)  # the rivals' first is the safeguard's pick
+        print(f"{label}safeguard: picked {picked} (score = orientation agreement - "
               f"{DEFAULT_W_ISOMETRY:g} x Laplacian residual; {first} is kept unless another scores "
               f"{config.safeguard_margin:g} more with a higher orientation): {scores}; a mirror map has "
               f"orientation near 0")
+    if result.rivals:  # candidates were polished beside the pick
+        stretches = ", ".join(f"{name} {value:.4f}" for name, value in result.rivals.items())
+        print(f"{label}rivals: polished {' and '.join(result.rivals)} (close in orientation and stretch) and "
+              f"kept {result.picked}'s map, which keeps y's edge lengths best: stretch {stretches} "
+              f"(--no-polish-rivals keeps the safeguard's pick)")
     if result.distortion:  # the ZoomOut guard ran
         before, after = result.distortion["initial"], result.distortion["zoomout"]
         kept = ("ZoomOut's map" if result.zoomout_kept else

@@ -78,3 +78,9 @@ class EdgeLengths:
                 stretch = (at_cand[:, :, None] - at_ring[:, None]).norm(dim=-1) - lengths[s : s + step, None]  # (b, m, D)
                 out[r] = weight * stretch.square().sum(-1).to(torch.float64)
         return out.to(p2p_yx.device)
+
+    def stretch(self, p2p_yx: torch.Tensor) -> float:
+        """How far ``p2p_yx`` ``(n_y,)`` is from keeping y's edge lengths: the mean over the
+        vertices of y of their :meth:`scores` at their own matches (0 for an isometry up to the
+        vertex positions; blind to a mirror image, which keeps lengths)."""
+        return float(self.scores(p2p_yx, p2p_yx.reshape(-1, 1)).mean())
