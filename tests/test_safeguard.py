@@ -144,13 +144,16 @@ def test_a_candidate_better_on_the_laplacian_term_alone_does_not_replace_the_fir
 
 
 def test_rivals_are_the_orientation_keeping_maps_about_as_little_stretched():
-    """A mirror image (orientation near 0) is never a rival, however well it keeps lengths; a map
-    with the kept one's orientation is, unless it stretches y's edges far more."""
+    """A mirror image (orientation near 0) is never a rival, however well it keeps lengths, nor a
+    map the safeguard scored lower by more than its margin; a map it cannot tell from the kept one
+    is, unless it stretches y's edges far more."""
     kept = _scores(0.70, orientation=0.88, stretch=0.20)
-    close = _scores(0.69, orientation=0.86, stretch=0.25)  # within 0.05 and 1.5x
+    close = _scores(0.69, orientation=0.86, stretch=0.25)  # within 0.02, 0.05 and 1.5x
     mirror = _scores(0.05, orientation=0.05, stretch=0.15)
     torn = _scores(0.69, orientation=0.90, stretch=0.31)  # more than 1.5x as stretched
-    assert rivals([kept, close, mirror, torn], 0) == [1]
+    lower = _scores(0.67, orientation=0.88, stretch=0.10)  # scored 0.03 lower
+    assert rivals([kept, close, mirror, torn, lower], 0) == [1]
+    assert rivals([kept, lower], 0, margin=0.05) == [1]
     assert rivals([close, kept], 1) == [0] and rivals([kept], 0) == []
     assert rivals([kept, _scores(0.69, orientation=0.82, stretch=0.1)], 0) == []  # 0.06 lower
     assert rivals([kept, torn], 0, stretch_ratio=2.0) == [1]
@@ -158,6 +161,8 @@ def test_rivals_are_the_orientation_keeping_maps_about_as_little_stretched():
         rivals([kept], 1)
     with pytest.raises(tf.ShapeError, match="stretch_ratio"):
         rivals([kept, close], 0, stretch_ratio=0.5)
+    with pytest.raises(tf.ShapeError, match="margin"):
+        rivals([kept, close], 0, margin=-0.1)
 
 
 SMALL = MatchConfig(k=20, k_final=40, n_descriptors=30, zoomout_samples=0)

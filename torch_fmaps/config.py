@@ -140,9 +140,10 @@ class MatchConfig:
             another scores higher by more than this (:data:`SAFEGUARD_MARGIN`) and has the higher
             orientation (:func:`~torch_fmaps.safeguard.pick_best`); 0 keeps the highest score
             under that condition.
-        polish_rivals: also polish the candidates that keep the orientation of the kept map and
-            are about as little stretched (:func:`~torch_fmaps.safeguard.rivals`), and keep the
-            polished map that keeps y's edge lengths best; needs the polish's edge term
+        polish_rivals: also polish the candidates that the safeguard cannot tell from the kept
+            one (within ``safeguard_margin``, the same orientation, about as little stretched:
+            :func:`~torch_fmaps.safeguard.rivals`), and keep the polished map that keeps y's edge
+            lengths best; needs the polish's edge term
             (``zoomout_polish`` and ``polish_edges`` above 0) and refined candidates.
         unit_area: scale each shape to unit surface area before matching (the default), so the
             map does not depend on either shape's units; ``False`` scales both by x's factor,

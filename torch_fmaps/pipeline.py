@@ -352,11 +352,12 @@ def _rival_names(cfg: MatchConfig, scores: dict[str, MapScores], picked: str, ma
     if not (cfg.polish_rivals and scores and zoomout_kept and aids.edge_lengths is not None):
         return []
     names = list(scores)
-    return [names[i] for i in rivals([scores[n] for n in names], names.index(picked))
-            if maps[names[i]].p2p_yx is not None]
+    found = rivals([scores[n] for n in names], names.index(picked), margin=cfg.safeguard_margin)
+    return [names[i] for i in found if maps[names[i]].p2p_yx is not None]
 
 
-def _each(fn: Callable[[_CandidateMap], _CandidateMap], items: list[_CandidateMap], threads: bool) -> list[_CandidateMap]:
+def _each(fn: Callable[[_CandidateMap], _CandidateMap], items: list[_CandidateMap],
+          threads: bool) -> list[_CandidateMap]:
     """``fn`` of every item, side by side in threads when there are several and ``threads``."""
     if len(items) < 2 or not threads:
         return [fn(m) for m in items]

@@ -183,24 +183,28 @@ def pick_best(scores: list[MapScores], margin: float = SAFEGUARD_MARGIN) -> int:
     return max(eligible, key=lambda i: (scores[i].score, -i), default=0)
 
 
-def rivals(scores: list[MapScores], kept: int, *, orientation_tol: float = RIVAL_ORIENTATION,
-           stretch_ratio: float = RIVAL_STRETCH) -> list[int]:
-    """The candidates that may still replace the ``kept`` one (:func:`pick_best`'s pick), once
-    all are polished: those whose orientation is within ``orientation_tol`` of the kept map's,
-    so not mirror images of it, and whose :attr:`MapScores.stretch` is within ``stretch_ratio``
-    of its stretch. ``match`` polishes them beside the kept map and keeps the least stretched.
+def rivals(scores: list[MapScores], kept: int, *, margin: float = SAFEGUARD_MARGIN,
+           orientation_tol: float = RIVAL_ORIENTATION, stretch_ratio: float = RIVAL_STRETCH) -> list[int]:
+    """The candidates that may still replace the ``kept`` one (:func:`pick_best`'s pick) once all
+    are polished: those the safeguard cannot tell from it, whose score is at most ``margin``
+    lower, whose orientation is within ``orientation_tol`` of its orientation (not a mirror
+    image of it), and whose :attr:`MapScores.stretch` is within ``stretch_ratio`` of its stretch
+    (the rest would not win). ``match`` polishes them beside the kept map and keeps the polished
+    map that keeps y's edge lengths best.
 
-    Why: two orientation-keeping maps of one pair that differ by local patches (a few edges) or a
-    small region score alike on orientation and the Laplacian term, but their polished maps keep
-    y's edge lengths differently, and on TOSCA_r the less stretched one was the more accurate on
-    all but three near-ties (one-off study of 76 pairs, learned against WKS: the polished
-    stretch picked the lower error on 73).
+    Why: two maps of one pair that differ by local patches (a few edges) or a small region score
+    alike, but their polished maps keep y's edge lengths differently, and the less stretched one
+    was the more accurate on all but near-ties on TOSCA_r (one-off study of 73 pairs, learned
+    against WKS). The score condition is needed because stretch is blind to mirrors: on all 284
+    TOSCA_r pairs without it (2.12 against 2.08), four quadruped pairs took WKS's partly
+    mirrored map (cat1 -> cat10: 3.39 -> 10.35, symmetric-allowed 3.38), which the safeguard
+    had scored 0.04-0.09 lower; with it the mean is 2.080 and wolf 0.067 -> 0.048 (WKS 0.052).
     """
     if not 0 <= kept < len(scores):
         raise ShapeError(f"rivals: kept must index one of the {len(scores)} candidates, got {kept}.")
-    if orientation_tol < 0 or stretch_ratio < 1:
-        raise ShapeError(f"rivals: orientation_tol must be >= 0 and stretch_ratio >= 1, got "
-                         f"{orientation_tol} and {stretch_ratio}.")
+    if margin < 0 or orientation_tol < 0 or stretch_ratio < 1:
+        raise ShapeError(f"rivals: margin and orientation_tol must be >= 0 and stretch_ratio >= 1, got "
+                         f"{margin}, {orientation_tol} and {stretch_ratio}.")
     first = scores[kept]
-    return [i for i, s in enumerate(scores) if i != kept and s.orientation >= first.orientation - orientation_tol
-            and s.stretch <= stretch_ratio * first.stretch]
+    return [i for i, s in enumerate(scores) if i != kept and s.score >= first.score - margin
+            and s.orientation >= first.orientation - orientation_tol and s.stretch <= stretch_ratio * first.stretch]
