@@ -180,16 +180,15 @@ def test_auto_returns_the_picked_candidates_map():
     assert set(auto.candidates) == {"learned", "wks"} and auto.picked in single
     learned, wks = auto.candidates["learned"].score, auto.candidates["wks"].score
     first_pick = "wks" if wks > learned + SMALL.safeguard_margin else "learned"
-    if auto.rivals:  # both polished: the less stretched one is kept
-        assert set(auto.rivals) == {"learned", "wks"} and auto.picked == min(auto.rivals, key=auto.rivals.get)
-    else:
-        assert auto.picked == first_pick
+    assert auto.picked == first_pick and not auto.rivals  # by default the safeguard's pick is kept
     assert torch.equal(auto.p2p_yx, single[auto.picked].p2p_yx)
     assert torch.equal(auto.C_xy, single[auto.picked].C_xy)
     assert all(not r.candidates and r.picked == name for name, r in single.items())
     assert "safeguard" in auto.timings
-    # without the rivals' polish the safeguard's pick is kept
-    assert match(mesh_x, mesh_y, config=replace(SMALL, polish_rivals=False)).picked == first_pick
+    # with the rivals' polish, the less stretched of the polished maps, each a candidate's own
+    rival = match(mesh_x, mesh_y, config=replace(SMALL, polish_rivals=True))
+    assert rival.picked == (min(rival.rivals, key=rival.rivals.get) if rival.rivals else first_pick)
+    assert torch.equal(rival.p2p_yx, single[rival.picked].p2p_yx)
     # scoring the maps before ZoomOut refines only the kept one, and it is still that one's map
     early = match(mesh_x, mesh_y, config=replace(SMALL, safeguard_before_refine=True))
     assert set(early.candidates) == {"learned", "wks"}
@@ -231,7 +230,7 @@ def test_polished_rivals_keep_the_map_that_keeps_edge_lengths():
     perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(2))
     mesh_y = _moved(mesh_x, 6).permuted(perm)
     candidates = {"wks30": wks_descriptor(30), "wks12": wks_descriptor(12)}
-    result = match(mesh_x, mesh_y, config=SMALL, descriptor=candidates)
+    result = match(mesh_x, mesh_y, config=replace(SMALL, polish_rivals=True), descriptor=candidates)
     assert set(result.rivals) == set(candidates)  # the two are rivals here
     single = {name: match(mesh_x, mesh_y, config=SMALL, descriptor=fn) for name, fn in candidates.items()}
     # match scores unit-area shapes
@@ -242,10 +241,10 @@ def test_polished_rivals_keep_the_map_that_keeps_edge_lengths():
     assert torch.equal(result.p2p_yx, single[result.picked].p2p_yx)
 
 
-def test_no_polish_rivals_flag():
+def test_polish_rivals_flag():
     from torch_fmaps.cli.options import match_config
     from torch_fmaps.cli.parser import build_parser
 
     parse = build_parser().parse_args
-    assert match_config(parse(["match", "x", "y"])).polish_rivals
-    assert not match_config(parse(["match", "x", "y", "--no-polish-rivals"])).polish_rivals
+    assert not match_config(parse(["match", "x", "y"])).polish_rivals
+    assert match_config(parse(["match", "x", "y", "--polish-rivals"])).polish_rivals

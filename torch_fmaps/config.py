@@ -143,8 +143,11 @@ class MatchConfig:
         polish_rivals: also polish the candidates that the safeguard cannot tell from the kept
             one (within ``safeguard_margin``, the same orientation, about as little stretched:
             :func:`~torch_fmaps.safeguard.rivals`), and keep the polished map that keeps y's edge
-            lengths best; needs the polish's edge term
-            (``zoomout_polish`` and ``polish_edges`` above 0) and refined candidates.
+            lengths best; needs the polish's edge term (``zoomout_polish`` and ``polish_edges``
+            above 0) and refined candidates. Off by default: all 284 TOSCA_r pairs 2.084 -> 2.080
+            (wolf 0.067 -> 0.048, 18 of 27 changed pairs better), but 4 held-out synthetic human
+            pairs changed, all for the worse (clean, damaged, two people, two people on one mesh:
+            +0.02 each set), and none of 95 TOSCA_r_nonisometric pairs.
         unit_area: scale each shape to unit surface area before matching (the default), so the
             map does not depend on either shape's units; ``False`` scales both by x's factor,
             keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
@@ -205,7 +208,7 @@ class MatchConfig:
     adapt_steps: int = 0
     safeguard_before_refine: bool = False
     safeguard_margin: float = SAFEGUARD_MARGIN
-    polish_rivals: bool = True
+    polish_rivals: bool = False
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 10000

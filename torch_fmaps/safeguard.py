@@ -199,6 +199,9 @@ def rivals(scores: list[MapScores], kept: int, *, margin: float = SAFEGUARD_MARG
     TOSCA_r pairs without it (2.12 against 2.08), four quadruped pairs took WKS's partly
     mirrored map (cat1 -> cat10: 3.39 -> 10.35, symmetric-allowed 3.38), which the safeguard
     had scored 0.04-0.09 lower; with it the mean is 2.080 and wolf 0.067 -> 0.048 (WKS 0.052).
+    On held-out synthetic humans, though, the less stretched map was the worse one on all 4 pairs
+    where it changed the pick (0.92 -> 1.24 on one; twists and slides along limbs keep lengths
+    too), so ``match`` asks for this only with ``MatchConfig.polish_rivals``.
     """
     if not 0 <= kept < len(scores):
         raise ShapeError(f"rivals: kept must index one of the {len(scores)} candidates, got {kept}.")

@@ -37,7 +37,7 @@ def print_result(result: "MatchResult", config: "MatchConfig", label: str = "") 
         stretches = ", ".join(f"{name} {value:.4f}" for name, value in result.rivals.items())
         print(f"{label}rivals: polished {' and '.join(result.rivals)} (close in orientation and stretch) and "
               f"kept {result.picked}'s map, which keeps y's edge lengths best: stretch {stretches} "
-              f"(--no-polish-rivals keeps the safeguard's pick)")
+              f"(without --polish-rivals the safeguard's pick is kept)")
     if result.distortion:  # the ZoomOut guard ran
         before, after = result.distortion["initial"], result.distortion["zoomout"]
         kept = ("ZoomOut's map" if result.zoomout_kept else

@@ -46,10 +46,10 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--polish-edges", type=float, default=None, metavar="W",
                    help="weight of the polish's edge-length term: each vertex's match must also keep the lengths "
                         f"of its edges to its neighbours' matches; 0 = none (default {d.polish_edges})")
-    p.add_argument("--no-polish-rivals", action="store_true",
-                   help="polish only the safeguard's pick; by default a candidate that keeps its orientation and "
-                        "is about as little stretched is polished too, and the polished map that keeps the edge "
-                        "lengths best is kept")
+    p.add_argument("--polish-rivals", action="store_true",
+                   help="when the safeguard cannot tell the candidates apart (scores within its margin, the same "
+                        "orientation), polish each and keep the map that keeps the edge lengths best (default off: "
+                        "better on TOSCA_r, worse on held-out synthetic humans)")
     p.add_argument("--zoomout-guard", type=_guard_margin, default=None, metavar="M|off",
                    help="keep the map from before ZoomOut when its geodesic distortion is lower than ZoomOut's "
                         f"by more than M, as between shapes far from isometric (default {d.zoomout_guard}; "
