@@ -29,6 +29,11 @@ def _bases(mesh_x: tf.TriangleMesh, mesh_y: tf.TriangleMesh) -> tuple[tf.Spectra
     return tf.SpectralBasis.from_mesh(mesh_x, K), tf.SpectralBasis.from_mesh(mesh_y, K)
 
 
+def _unit_edge_lengths(mesh_x: tf.TriangleMesh, mesh_y: tf.TriangleMesh) -> EdgeLengths:
+    """y's edge lengths against x's positions, both at unit area, as ``match`` compares rivals."""
+    return EdgeLengths(mesh_x.verts / mesh_x.area ** 0.5, mesh_y.verts / mesh_y.area ** 0.5, mesh_y.faces)
+
+
 def _moved(mesh: tf.TriangleMesh, seed: int, scale: float = 1.0) -> tf.TriangleMesh:
     return tf.TriangleMesh(scale * mesh.verts @ rotation(seed).T + 0.4, mesh.faces)
 
@@ -55,8 +60,9 @@ def test_true_map_beats_its_mirror_image(symmetric_pair):
     assert true.coverage == mirror.coverage == 1.0
     assert true.laplacian < 1e-6 and mirror.laplacian < 1e-6
     assert true.score == pytest.approx(true.orientation - scorer.w_isometry * true.laplacian)
-    # and so does the stretch: both keep every edge length (up to the scale of the copy)
-    assert true.stretch < 1e-12 and mirror.stretch < 1e-12
+    # and so does the stretch: both keep every edge length (at unit area, the copy's scale undone)
+    edges = _unit_edge_lengths(mesh_x, mesh_y)
+    assert edges.stretch(perm) < 1e-12 and edges.stretch(mirrored) < 1e-12
     assert pick_best([mirror, true]) == 1 and pick_best([true, mirror]) == 0
 
 
@@ -93,7 +99,9 @@ def test_scores_do_not_depend_on_vertex_order_pose_or_scale(symmetric_pair):
     assert moved.orientation_raw == pytest.approx(base.orientation_raw, abs=1e-12)
     assert moved.orientation == pytest.approx(base.orientation, abs=1e-6)
     assert base.laplacian > 1e-3 and moved.laplacian == pytest.approx(base.laplacian, rel=1e-6)
-    assert base.stretch > 1e-3 and moved.stretch == pytest.approx(base.stretch, rel=1e-5)  # float32 positions
+    stretch, moved_stretch = (_unit_edge_lengths(x, y).stretch(m) for x, y, m in
+                              ((mesh_x, mesh_y, p2p), (new_x, new_y, inv_x[p2p[perm_y]])))
+    assert stretch > 1e-3 and moved_stretch == pytest.approx(stretch, rel=1e-5)  # float32 positions
 
 
 def test_bad_input_is_refused(symmetric_pair):
@@ -115,10 +123,10 @@ def test_bad_input_is_refused(symmetric_pair):
         MatchConfig(safeguard_margin=-0.01)
 
 
-def _scores(score: float, orientation: float | None = None, stretch: float = 0.1) -> MapScores:
+def _scores(score: float, orientation: float | None = None) -> MapScores:
     orientation = score if orientation is None else orientation
     return MapScores(orientation=orientation, orientation_raw=orientation, laplacian=(orientation - score) / 2,
-                     coverage=1.0, stretch=stretch, score=score)
+                     coverage=1.0, score=score)
 
 
 def test_the_first_candidate_is_kept_unless_another_scores_higher_by_the_margin():
@@ -143,24 +151,24 @@ def test_a_candidate_better_on_the_laplacian_term_alone_does_not_replace_the_fir
     assert pick_best([_scores(0.02), _scores(0.70)]) == 1  # a mirror map as the primary is still replaced
 
 
-def test_rivals_are_the_orientation_keeping_maps_about_as_little_stretched():
+def test_rivals_are_the_maps_the_safeguard_cannot_tell_from_the_kept_one():
     """A mirror image (orientation near 0) is never a rival, however well it keeps lengths, nor a
-    map the safeguard scored lower by more than its margin; a map it cannot tell from the kept one
-    is, unless it stretches y's edges far more."""
-    kept = _scores(0.70, orientation=0.88, stretch=0.20)
-    close = _scores(0.69, orientation=0.86, stretch=0.25)  # within 0.02, 0.05 and 1.5x
-    mirror = _scores(0.05, orientation=0.05, stretch=0.15)
-    torn = _scores(0.69, orientation=0.90, stretch=0.31)  # more than 1.5x as stretched
-    lower = _scores(0.67, orientation=0.88, stretch=0.10)  # scored 0.03 lower
-    assert rivals([kept, close, mirror, torn, lower], 0) == [1]
+    map the safeguard scored lower by more than its margin; a map within the margin and of about
+    the kept one's orientation is, whichever scored higher."""
+    kept = _scores(0.70, orientation=0.88)
+    close = _scores(0.69, orientation=0.86)  # within 0.02 and 0.05
+    mirror = _scores(0.05, orientation=0.05)
+    lower = _scores(0.67, orientation=0.88)  # scored 0.03 lower
+    higher = _scores(0.75, orientation=0.85)  # kept by pick_best only for its lower orientation
+    assert rivals([kept, close, mirror, lower, higher], 0) == [1, 4]
     assert rivals([kept, lower], 0, margin=0.05) == [1]
     assert rivals([close, kept], 1) == [0] and rivals([kept], 0) == []
-    assert rivals([kept, _scores(0.69, orientation=0.82, stretch=0.1)], 0) == []  # 0.06 lower
-    assert rivals([kept, torn], 0, stretch_ratio=2.0) == [1]
+    assert rivals([kept, _scores(0.69, orientation=0.82)], 0) == []  # 0.06 lower
+    assert rivals([kept, _scores(0.69, orientation=0.82)], 0, orientation_tol=0.1) == [1]
     with pytest.raises(tf.ShapeError, match="kept must index"):
         rivals([kept], 1)
-    with pytest.raises(tf.ShapeError, match="stretch_ratio"):
-        rivals([kept, close], 0, stretch_ratio=0.5)
+    with pytest.raises(tf.ShapeError, match="orientation_tol"):
+        rivals([kept, close], 0, orientation_tol=-0.1)
     with pytest.raises(tf.ShapeError, match="margin"):
         rivals([kept, close], 0, margin=-0.1)
 
@@ -233,8 +241,7 @@ def test_polished_rivals_keep_the_map_that_keeps_edge_lengths():
     result = match(mesh_x, mesh_y, config=replace(SMALL, polish_rivals=True), descriptor=candidates)
     assert set(result.rivals) == set(candidates)  # the two are rivals here
     single = {name: match(mesh_x, mesh_y, config=SMALL, descriptor=fn) for name, fn in candidates.items()}
-    # match scores unit-area shapes
-    edges = EdgeLengths(mesh_x.verts / mesh_x.area ** 0.5, mesh_y.verts / mesh_y.area ** 0.5, mesh_y.faces)
+    edges = _unit_edge_lengths(mesh_x, mesh_y)  # match compares the unit-area shapes
     for name, r in single.items():
         assert result.rivals[name] == pytest.approx(edges.stretch(r.p2p_yx), rel=1e-6)
     assert result.picked == min(result.rivals, key=result.rivals.get)

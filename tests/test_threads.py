@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import threading
+import time
 from dataclasses import replace
 
 import pytest
 import torch
 
 from torch_fmaps.pipeline import MatchConfig, match, wks_descriptor
-from torch_fmaps.threads import available_cores, split_threads, thread_budget
+from torch_fmaps.threads import available_cores, both, each, split_threads, thread_budget
 
 from conftest import bumpy_sphere
 
@@ -36,6 +38,34 @@ def test_split_threads_shares_the_budget_and_restores_it(two_threads):
     with pytest.raises(RuntimeError), split_threads(2):
         raise RuntimeError("a stage failed")
     assert torch.get_num_threads() == 2  # restored on the way out of an error too
+
+
+def test_each_keeps_the_order_runs_side_by_side_and_raises_the_first_error(two_threads):
+    """``each`` returns the results in the items' order, from one thread per item (each at its
+    share of the budget) when the process may use several, and raises an earlier item's error
+    first; ``both`` is its two-item case."""
+    if available_cores() < 2:
+        pytest.skip("needs a process that may run on 2 cores")
+    seen = []
+
+    def record(i: int) -> int:
+        seen.append((threading.get_ident(), torch.get_num_threads()))
+        time.sleep(0.05)  # still busy when the next item is submitted: a worker of its own
+        return i * i
+
+    assert each(record, [1, 2, 3]) == [1, 4, 9]
+    assert len({ident for ident, _ in seen}) > 1 and all(n == 1 for _, n in seen)
+    assert torch.get_num_threads() == 2
+    seen.clear()
+    assert each(record, [1, 2, 3], threads=False) == [1, 4, 9]
+    assert {ident for ident, _ in seen} == {threading.get_ident()} and all(n == 2 for _, n in seen)
+    assert both(record, 2, 3) == (4, 9)
+
+    def fail(i: int) -> int:
+        raise ValueError(f"item {i}")
+
+    with pytest.raises(ValueError, match="item 0"):
+        each(fail, [0, 1])
 
 
 def test_split_threads_never_goes_below_one_thread():

@@ -141,7 +141,7 @@ class MatchConfig:
             orientation (:func:`~torch_fmaps.safeguard.pick_best`); 0 keeps the highest score
             under that condition.
         polish_rivals: also polish the candidates that the safeguard cannot tell from the kept
-            one (within ``safeguard_margin``, the same orientation, about as little stretched:
+            one (within ``safeguard_margin``, the same orientation:
             :func:`~torch_fmaps.safeguard.rivals`), and keep the polished map that keeps y's edge
             lengths best; needs the polish's edge term (``zoomout_polish`` and ``polish_edges``
             above 0) and refined candidates. Off by default: all 284 TOSCA_r pairs 2.084 -> 2.080

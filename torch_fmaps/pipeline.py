@@ -35,7 +35,7 @@ from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
 from .safeguard import MapScorer, MapScores, pick_best, rivals
 from .spectral import SpectralBasis
-from .threads import both, split_threads, thread_budget
+from .threads import both, each, split_threads, thread_budget
 
 #: A descriptor function: ``(mesh, basis) -> (n, P)`` per-vertex channels.
 DescriptorFn = Callable[[TriangleMesh, SpectralBasis], torch.Tensor]
@@ -356,15 +356,6 @@ def _rival_names(cfg: MatchConfig, scores: dict[str, MapScores], picked: str, ma
     return [names[i] for i in found if maps[names[i]].p2p_yx is not None]
 
 
-def _each(fn: Callable[[_CandidateMap], _CandidateMap], items: list[_CandidateMap],
-          threads: bool) -> list[_CandidateMap]:
-    """``fn`` of every item, side by side in threads when there are several and ``threads``."""
-    if len(items) < 2 or not threads:
-        return [fn(m) for m in items]
-    with split_threads(len(items)), ThreadPoolExecutor(max_workers=len(items)) as pool:
-        return list(pool.map(fn, items))
-
-
 def match(
     mesh_x: TriangleMesh,
     mesh_y: TriangleMesh,
@@ -496,12 +487,13 @@ def match(
         maps[picked], distortion = _guarded(maps[picked], cfg, aids.scorer, bases, timer)
     zoomout_kept = cfg.refines and maps[picked].C_xy is not maps[picked].C_xy_init
     lifted = proxy_x is not None or proxy_y is not None
-    t = time.perf_counter()
     # with a proxy the polish runs after the lift, on the original vertices (the proxies' bases
     # interpolated to them, once for every map): finer than polishing the proxies' map and
     # lifting it, at the same cost
-    full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y)) if lifted else bases
+    full_bases = bases
     if lifted:
+        t = time.perf_counter()
+        full_bases = (lifted_basis(basis_x, proxy_x, full_x), lifted_basis(basis_y, proxy_y, full_y))
         timer.lap("lift", t)
 
     def finished(m: _CandidateMap) -> _CandidateMap:
@@ -513,7 +505,7 @@ def match(
         return _polished(m, cfg, aids, full_bases, timer)
 
     contenders = [picked] + _rival_names(cfg, scores, picked, maps, aids, zoomout_kept)
-    finals = dict(zip(contenders, _each(finished, [maps[n] for n in contenders], threads)))
+    finals = dict(zip(contenders, each(finished, [maps[n] for n in contenders], threads=threads)))
     stretch: dict[str, float] = {}
     if len(contenders) > 1:  # the least stretched polished map; the safeguard's pick on a tie
         t = time.perf_counter()

@@ -34,7 +34,7 @@ from .config import SAFEGUARD_MARGIN
 from .errors import ShapeError
 from .geometry import vertex_normals
 from .mesh import TriangleMesh
-from .pointwise import EdgeLengths, p2p_to_fmap
+from .pointwise import p2p_to_fmap
 from .spectral import SpectralBasis
 
 
@@ -49,10 +49,6 @@ DEFAULT_W_ISOMETRY = 2.0
 #: :func:`rivals`: a candidate is the kept one's rival when its orientation is at most this much
 #: lower (a mirror image scores near 0 against near 1, a good map's varies by a few hundredths)
 RIVAL_ORIENTATION = 0.05
-#: ... and its stretch at most this many times the kept one's (on 46 TOSCA_r pairs the worse of
-#: two maps that are both plausible was within 1.13 of the better before the polish, and maps
-#: worse by several ×100 error were 1.8-90 times as stretched)
-RIVAL_STRETCH = 1.5
 
 
 @dataclass(frozen=True)
@@ -66,9 +62,6 @@ class MapScores:
         laplacian: relative Laplacian commutativity residual of the map's functional map
             (0 for an isometry; blind to mirrors).
         coverage: area fraction of x hit by the map (a bijectivity proxy, in ``(0, 1]``).
-        stretch: how much the map changes the lengths of y's edges
-            (:meth:`~torch_fmaps.pointwise.isometry.EdgeLengths.stretch`; 0 for an isometry,
-            blind to mirrors), for :func:`rivals`.
         score: the selection criterion, higher is better:
             ``orientation - w_isometry * laplacian``.
     """
@@ -77,7 +70,6 @@ class MapScores:
     orientation_raw: float
     laplacian: float
     coverage: float
-    stretch: float
     score: float
 
 
@@ -115,8 +107,6 @@ class MapScorer:
         self._area_x = mesh_x.vertex_areas().double()
         self._faces_y = mesh_y.faces
         self._face_area_y = mesh_y.face_areas()
-        # both at unit area, so that the stretch does not depend on either shape's scale
-        self._edges = EdgeLengths(mesh_x.verts * scale, mesh_y.verts * mesh_y.area ** -0.5, mesh_y.faces)
 
     def _smooth(self, f: torch.Tensor) -> torch.Tensor:
         """``(n_y, d)`` low-pass copy of ``(n_y, d)`` values on y."""
@@ -150,7 +140,7 @@ class MapScorer:
         coverage = float(self._area_x[hit].sum() / self._area_x.sum())
         lap = self._laplacian(p2p)
         return MapScores(orientation=smooth, orientation_raw=raw, laplacian=lap, coverage=coverage,
-                         stretch=self._edges.stretch(p2p), score=smooth - self.w_isometry * lap)
+                         score=smooth - self.w_isometry * lap)
 
     def _laplacian(self, p2p: torch.Tensor) -> float:
         """``‖C Λ_x − Λ_y C‖² / ‖Λ_y C‖²`` of ``C = Φ_y⁺ Π Φ_x``, eigenvalues over each one's largest."""
@@ -184,13 +174,12 @@ def pick_best(scores: list[MapScores], margin: float = SAFEGUARD_MARGIN) -> int:
 
 
 def rivals(scores: list[MapScores], kept: int, *, margin: float = SAFEGUARD_MARGIN,
-           orientation_tol: float = RIVAL_ORIENTATION, stretch_ratio: float = RIVAL_STRETCH) -> list[int]:
+           orientation_tol: float = RIVAL_ORIENTATION) -> list[int]:
     """The candidates that may still replace the ``kept`` one (:func:`pick_best`'s pick) once all
     are polished: those the safeguard cannot tell from it, whose score is at most ``margin``
-    lower, whose orientation is within ``orientation_tol`` of its orientation (not a mirror
-    image of it), and whose :attr:`MapScores.stretch` is within ``stretch_ratio`` of its stretch
-    (the rest would not win). ``match`` polishes them beside the kept map and keeps the polished
-    map that keeps y's edge lengths best.
+    lower and whose orientation is within ``orientation_tol`` of its orientation (not a mirror
+    image of it). ``match`` polishes them beside the kept map and keeps the polished map that
+    keeps y's edge lengths best (:meth:`~torch_fmaps.pointwise.isometry.EdgeLengths.stretch`).
 
     Why: two maps of one pair that differ by local patches (a few edges) or a small region score
     alike, but their polished maps keep y's edge lengths differently, and the less stretched one
@@ -205,9 +194,8 @@ def rivals(scores: list[MapScores], kept: int, *, margin: float = SAFEGUARD_MARG
     """
     if not 0 <= kept < len(scores):
         raise ShapeError(f"rivals: kept must index one of the {len(scores)} candidates, got {kept}.")
-    if margin < 0 or orientation_tol < 0 or stretch_ratio < 1:
-        raise ShapeError(f"rivals: margin and orientation_tol must be >= 0 and stretch_ratio >= 1, got "
-                         f"{margin}, {orientation_tol} and {stretch_ratio}.")
+    if margin < 0 or orientation_tol < 0:
+        raise ShapeError(f"rivals: margin and orientation_tol must be >= 0, got {margin} and {orientation_tol}.")
     first = scores[kept]
     return [i for i, s in enumerate(scores) if i != kept and s.score >= first.score - margin
-            and s.orientation >= first.orientation - orientation_tol and s.stretch <= stretch_ratio * first.stretch]
+            and s.orientation >= first.orientation - orientation_tol]

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from typing import Callable, Iterator, TypeVar
+from typing import Callable, Iterator, Sequence, TypeVar
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -71,16 +71,22 @@ def split_threads(parts: int) -> Iterator[int]:
         torch.set_num_threads(before)
 
 
-def both(fn: Callable[[T], R], x: T, y: T, *, threads: bool = True) -> tuple[R, R]:
-    """``(fn(x), fn(y))``, in two threads sharing the budget (:func:`split_threads`) when ``threads``
-    and this process may use more than one; else one after the other. For the two shapes' stages
-    that spend their time in numpy, scipy and BLAS, which release the GIL. An exception of
-    ``fn(x)`` is raised first, as run in turn.
+def each(fn: Callable[[T], R], items: Sequence[T], *, threads: bool = True) -> list[R]:
+    """``[fn(item) for item in items]``, in one thread per item sharing the budget
+    (:func:`split_threads`) when there are several, ``threads`` and this process may use more than
+    one; else one after the other. For stages that spend their time in numpy, scipy and BLAS,
+    which release the GIL. An exception of an earlier item's call is raised first, as run in turn.
     """
-    if not (threads and thread_budget() > 1):
-        return fn(x), fn(y)
+    if len(items) < 2 or not (threads and thread_budget() > 1):
+        return [fn(item) for item in items]
     from concurrent.futures import ThreadPoolExecutor
 
-    with split_threads(2), ThreadPoolExecutor(max_workers=2) as pool:
-        fx, fy = pool.submit(fn, x), pool.submit(fn, y)
-        return fx.result(), fy.result()
+    with split_threads(len(items)), ThreadPoolExecutor(max_workers=len(items)) as pool:
+        futures = [pool.submit(fn, item) for item in items]
+        return [future.result() for future in futures]
+
+
+def both(fn: Callable[[T], R], x: T, y: T, *, threads: bool = True) -> tuple[R, R]:
+    """``(fn(x), fn(y))`` by :func:`each`: the two shapes' stages side by side."""
+    fx, fy = each(fn, (x, y), threads=threads)
+    return fx, fy

@@ -35,7 +35,7 @@ def print_result(result: "MatchResult", config: "MatchConfig", label: str = "") 
               f"orientation near 0")
     if result.rivals:  # candidates were polished beside the pick
         stretches = ", ".join(f"{name} {value:.4f}" for name, value in result.rivals.items())
-        print(f"{label}rivals: polished {' and '.join(result.rivals)} (close in orientation and stretch) and "
+        print(f"{label}rivals: polished {' and '.join(result.rivals)} (close in score and orientation) and "
               f"kept {result.picked}'s map, which keeps y's edge lengths best: stretch {stretches} "
               f"(without --polish-rivals the safeguard's pick is kept)")
     if result.distortion:  # the ZoomOut guard ran
