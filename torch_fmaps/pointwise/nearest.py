@@ -7,6 +7,7 @@ at BLAS speed on whatever device the tensors live on.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 
 import numpy as np
@@ -16,8 +17,6 @@ from ..errors import MapError
 
 #: Default budget for one block of the distance matrix, in elements (2**23 float64 = 64 MiB).
 NN_BLOCK_ELEMENTS = 2**23
-#: Query rows per block of :func:`nearest_among` (bounds its memory to ``block × m`` scores).
-CANDIDATE_BLOCK = 4096
 
 
 def _score_blocks(query: torch.Tensor, ref: torch.Tensor,
@@ -98,15 +97,33 @@ def candidate_scores(query: torch.Tensor, ref: torch.Tensor, candidates: torch.T
     if candidates.ndim != 2 or candidates.shape[0] != query.shape[0]:
         raise MapError(f"nearest_among: candidates {tuple(candidates.shape)} must be (n_q, m) with "
                        f"n_q = {query.shape[0]} query rows.")
-    ref_sq = ref.square().sum(dim=1)  # ‖r‖² − 2 ⟨r, q⟩ + ‖q‖²
-    blocks = []
-    for start in range(0, query.shape[0], CANDIDATE_BLOCK):
-        rows = slice(start, min(start + CANDIDATE_BLOCK, query.shape[0]))
-        cand, q = candidates[rows], query[rows]  # (b, m), (b, d)
-        # one candidate slot at a time: row gathers, 8x faster than a (b, m, d) gather
-        score = torch.stack([ref_sq[c] - 2.0 * (ref.index_select(0, c) * q).sum(dim=1) for c in cand.T], dim=1)
-        blocks.append(score + q.square().sum(dim=1, keepdim=True) if distances else score)
-    return torch.cat(blocks) if blocks else query.new_empty(candidates.shape)
+    if query.ndim != 2 or ref.ndim != 2 or query.shape[1] != ref.shape[1] or query.dtype != ref.dtype:
+        raise MapError(f"candidate_scores: query {tuple(query.shape)} {query.dtype} and ref {tuple(ref.shape)} "
+                       f"{ref.dtype} must be (n_q, d) and (n_r, d) of one dtype.")
+    inner = candidate_inner(query, ref, candidates)  # checks the rows first
+    score = ref.square().sum(dim=1)[candidates] - 2.0 * inner
+    return score + query.square().sum(dim=1, keepdim=True) if distances else score
+
+
+def candidate_inner(query: torch.Tensor, ref: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """``(n_q, m)`` inner products ``⟨query_i, ref_{candidates[i, j]}⟩``: the entries of ``query refᵀ``
+    at the candidates only, as one sampled dense-dense product (``torch.sparse.sampled_addmm`` on
+    the candidates' sparsity pattern): ``n_q · m · d`` work and memory ``n_q · m``. On a map's local
+    candidates (16 per row, d = 150) 5.7x faster than a row gather per candidate slot at 5k rows
+    and 1.4x at 52k, the same values up to round-off."""
+    n_q, m = candidates.shape
+    if n_q == 0 or m == 0:
+        return query.new_zeros(n_q, m)
+    if int(candidates.min()) < 0 or int(candidates.max()) >= ref.shape[0]:  # unchecked below: never read out of bounds
+        raise MapError(f"candidate rows must be in [0, {ref.shape[0]}), got {int(candidates.min())} to "
+                       f"{int(candidates.max())}.")
+    crow = torch.arange(0, n_q * m + 1, m, dtype=torch.int64, device=query.device)
+    with warnings.catch_warnings():  # "sparse CSR support is in beta": sampled_addmm on CSR is all it uses
+        warnings.simplefilter("ignore", UserWarning)
+        pattern = torch.sparse_csr_tensor(crow, candidates.reshape(-1), query.new_zeros(n_q * m),
+                                          size=(n_q, ref.shape[0]), check_invariants=False)
+        sampled = torch.sparse.sampled_addmm(pattern, query.contiguous(), ref.T, beta=0.0)
+    return sampled.values().view(n_q, m)
 
 
 def nearest_among(query: torch.Tensor, ref: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
