@@ -153,6 +153,7 @@ def test_an_os_error_mid_run_is_one_line(pair_files, tmp_path, capsys, monkeypat
     (["--polish-edges", "-0.5"], "--polish-edges must be 0 (none) or a positive weight"),
     (["--no-zoomout", "--zoomout-guard", "off"], "--zoomout-guard only apply to ZoomOut"),
     (["--no-zoomout", "--polish-rivals"], "--polish-rivals only apply to ZoomOut"),
+    (["--no-zoomout", "--polish-one-way"], "--polish-one-way only apply to ZoomOut"),
     (["--zoomout-guard", "-0.1"], "--zoomout-guard must be a margin >= 0 or off, got --zoomout-guard -0.1"),
     (["--k", "200"], "--k-final 150 (its default); give --k-final 200 or more"),
     (["--descriptor", "wks", "--model", "m.pt"], "--model is a learned descriptor; drop --descriptor wks"),

@@ -259,11 +259,9 @@ def test_a_hole_never_leaves_a_part_hanging_on_by_one_vertex(data_dir):
 
 @pytest.mark.parametrize("descriptor, kind", [
     ("auto", "hole"),
-    # Scan holes are not within 10 % on this pair since the polish after ZoomOut (stop 25): it
-    # took the clean pair 1.47 -> 1.26 and the scan-holed one 1.49 -> 1.49 (benchmarks/damaged.py:
-    # +23.5 % on 48 matches before it, issue 12). Strict: passing again fails until this is removed.
-    pytest.param("auto", "scan_holes", marks=pytest.mark.xfail(
-        strict=True, reason="scan holes: 1.49 against the clean pair's 1.26 (+19 %); issue 12")),
+    # Scan holes were not within 10 % on this pair from the one-way polish (stop 25) to stop 36
+    # (1.46 against 1.28, +14 %); with the polish both ways (stop 37) 1.39 against 1.27, +9.4 %.
+    ("auto", "scan_holes"),
     pytest.param("wks", "hole", marks=pytest.mark.slow),
     pytest.param("learned", "hole", marks=pytest.mark.slow),
     *[pytest.param(d, k, marks=pytest.mark.slow) for d in ("wks", "learned")

@@ -29,6 +29,8 @@ from torch_fmaps.pointwise import (
     zoomout_sizes,
 )
 from torch_fmaps.pointwise.convert import pullback_fmap, repulled_fmap
+from torch_fmaps.pointwise.nearest import candidate_scores
+from torch_fmaps.pointwise.refine import inverse_map
 
 from conftest import bumpy_sphere, random_rotation
 
@@ -384,6 +386,25 @@ def test_nearest_among_candidates_agrees_with_brute_force_on_each_row():
         nearest_among(query, ref, cand[:10])
 
 
+@pytest.mark.parametrize("dtype, atol", [(torch.float64, 1e-12), (torch.float32, 1e-4)])
+def test_candidate_scores_are_the_squared_distances_to_each_candidate(dtype, atol):
+    g = torch.Generator().manual_seed(11)
+    query = torch.randn(300, 20, generator=g, dtype=dtype)
+    ref = torch.randn(500, 20, generator=g, dtype=dtype)
+    cand = torch.randint(0, 500, (300, 7), generator=g)
+    expected = (query[:, None] - ref[cand]).square().sum(-1)
+    assert torch.allclose(candidate_scores(query, ref, cand), expected, rtol=0, atol=atol)
+    # rows of transposed storage, and the ranking form without the query norms
+    assert torch.allclose(candidate_scores(query.T.contiguous().T, ref.T.contiguous().T, cand), expected, atol=atol)
+    ranked = candidate_scores(query, ref, cand, distances=False)
+    assert torch.allclose(ranked + query.square().sum(1, keepdim=True), expected, atol=atol)
+    assert candidate_scores(query[:0], ref, cand[:0]).shape == (0, 7)
+    with pytest.raises(MapError, match=r"candidate rows must be in \[0, 500\)"):
+        candidate_scores(query, ref, torch.where(cand == 3, 500, cand))
+    with pytest.raises(MapError, match="one dtype"):
+        candidate_scores(query, ref.to(torch.float16), cand)
+
+
 def test_spatial_neighbours_are_the_nearest_points_themselves_first():
     pts = torch.randn(200, 3, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
     nb = spatial_neighbours(pts, 6)
@@ -410,6 +431,44 @@ def test_polish_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair
     assert torch.equal(once, start)
     with pytest.raises(MapError, match="neighbours_x"):
         polish(start, basis_x, basis_y, neighbours_x[:10], k=K, n_iter=1)
+
+
+def test_inverse_map_inverts_a_bijection_and_covers_every_vertex_of_x(iso_pair):
+    mesh_x, _, _, _, perm = iso_pair
+    neighbours_x = spatial_neighbours(mesh_x.verts, 8)
+    inverse = torch.empty_like(perm)
+    inverse[perm] = torch.arange(perm.numel())
+    assert torch.equal(inverse_map(perm, neighbours_x), inverse)
+    # a map that hits only some vertices of x: each hit vertex gets one of its preimages, each
+    # other one the preimage of its nearest hit neighbour
+    squeezed = neighbours_x[perm, 1]  # every vertex of y one 3D neighbour away: not injective
+    start = inverse_map(squeezed, neighbours_x)
+    hit = torch.zeros(mesh_x.n_verts, dtype=torch.bool)
+    hit[squeezed] = True
+    assert bool((~hit).any())
+    assert torch.equal(squeezed[start[hit]], torch.nonzero(hit).squeeze(1))
+    for i in torch.nonzero(~hit).squeeze(1).tolist():
+        nearest_hit = next(j for j in neighbours_x[i].tolist() if hit[j])
+        assert int(squeezed[start[i]]) == nearest_hit
+
+
+def test_polish_both_ways_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair):
+    mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
+    neighbours_x, neighbours_y = spatial_neighbours(mesh_x.verts, 8), spatial_neighbours(mesh_y.verts, 8)
+    edges = EdgeLengths(mesh_x.verts, mesh_y.verts, mesh_y.faces)
+    C, p2p = polish(perm, basis_x, basis_y, neighbours_x, k=K, n_iter=5, neighbours_y=neighbours_y,
+                    edge_lengths=edges, edge_weight=1.0)
+    assert torch.equal(p2p, perm)  # both the map and its inverse are fixed points
+    # the mean of the two fits: the inverse permutation's fit of y is the transposed fit here
+    assert torch.allclose(C, p2p_to_fmap(perm, basis_x, basis_y, k_x=K, k_y=K), atol=1e-8)
+    g = torch.Generator().manual_seed(4)
+    moved = torch.rand(perm.shape[0], generator=g) < 0.3
+    start = torch.where(moved, neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)], perm)
+    _, p2p = polish(start, basis_x, basis_y, neighbours_x, k=K, n_iter=20, neighbours_y=neighbours_y)
+    assert int((start != perm).sum()) > 150
+    assert int((p2p != perm).sum()) <= int((start != perm).sum()) // 10
+    with pytest.raises(MapError, match="neighbours_y"):
+        polish(start, basis_x, basis_y, neighbours_x, k=K, n_iter=1, neighbours_y=neighbours_y[:10])
 
 
 def test_edge_lengths_vanish_on_the_exact_map_and_are_rigid_and_scale_invariant(iso_pair):

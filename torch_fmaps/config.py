@@ -103,6 +103,12 @@ class MatchConfig:
             → 1.055 clean and 1.787 → 1.746 damaged (12 pairs each), 0.24 s on a 5k pair. With
             a proxy (``max_verts``) it runs after the lift, on the original vertices.
         polish_neighbours: candidates per vertex in the polish.
+        polish_both_ways: polish a map x → y beside the map y → x, every fit the mean of the
+            two (``polish``'s ``neighbours_y``): a slide of the matches along a limb keeps edge
+            lengths but not the inverse map. All 284 TOSCA_r pairs 2.084 → 2.052 (lower on 243,
+            every class but wolf lower), 24 of them 2.509 → 2.474 against 2.495 for 20 one-way
+            iterations (the same number of searches); held-out synthetic humans 1.03 / 1.72 /
+            1.87 → 1.01 / 1.72 / 1.85 (clean, damaged, two people).
         polish_edges: weight of the polish's local isometry term (0 = none): a candidate must
             also keep the lengths of the vertex's edges to its neighbours' matches
             (:mod:`~torch_fmaps.pointwise.isometry`), which the basis cannot resolve.
@@ -198,6 +204,7 @@ class MatchConfig:
     zoomout_dtype: Literal["float32", "float64"] = "float32"
     zoomout_polish: int = 10
     polish_neighbours: int = 16
+    polish_both_ways: bool = True
     polish_edges: float = POLISH_EDGES
     zoomout_guard: float | None = ZOOMOUT_GUARD
     laplacian: Literal["cotan", "robust"] = "cotan"

@@ -292,6 +292,7 @@ class _RefineAids(NamedTuple):
 
     scorer: DistortionScorer | None  # the guard's, on the meshes the candidates are matched on
     neighbours_x: torch.Tensor | None  # (n_x, m) the polish's candidates: x's nearest vertices in 3D
+    neighbours_y: torch.Tensor | None  # (n_y, m) the same of y, when the polish runs both ways
     edge_lengths: EdgeLengths | None  # the polish's edge-length term
 
 
@@ -308,6 +309,8 @@ def _refine_aids(cfg: MatchConfig, meshes: tuple[TriangleMesh, TriangleMesh],
     polishing = cfg.refines and cfg.zoomout_polish > 0
     full_x, full_y = full
     aids = _RefineAids(scorer, spatial_neighbours(full_x.verts, cfg.polish_neighbours) if polishing else None,
+                       spatial_neighbours(full_y.verts, cfg.polish_neighbours)
+                       if polishing and cfg.polish_both_ways else None,
                        EdgeLengths(full_x.verts, full_y.verts, full_y.faces)
                        if polishing and cfg.polish_edges > 0 else None)
     timer.lap("refine", t)
@@ -339,7 +342,7 @@ def _polished(kept: _CandidateMap, cfg: MatchConfig, aids: _RefineAids,
     t = time.perf_counter()
     polished = polish(kept.p2p_yx, bases[0], bases[1], aids.neighbours_x,
                       k=kept.C_xy.shape[-1], n_iter=cfg.zoomout_polish, search_dtype=getattr(torch, cfg.zoomout_dtype),
-                      edge_lengths=aids.edge_lengths, edge_weight=cfg.polish_edges)
+                      edge_lengths=aids.edge_lengths, edge_weight=cfg.polish_edges, neighbours_y=aids.neighbours_y)
     timer.lap("refine", t)
     return kept._replace(C_xy=polished.C_xy, p2p_yx=polished.p2p_yx)
 

@@ -41,6 +41,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                                           ("--zoomout-polish", args.zoomout_polish),
                                           ("--polish-edges", args.polish_edges),
                                           ("--zoomout-guard", args.zoomout_guard),
+                                          ("--polish-one-way", args.polish_one_way or None),
                                           ("--polish-rivals", args.polish_rivals or None)) if value is not None]
         if given:
             raise FlagError(f"{' and '.join(given)} only apply to ZoomOut, which --no-zoomout turns off; "
@@ -66,7 +67,7 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_step=d.zoomout_step if args.zoomout_step is None else args.zoomout_step,
                    zoomout_polish=d.zoomout_polish if args.zoomout_polish is None else args.zoomout_polish,
                    polish_edges=d.polish_edges if args.polish_edges is None else args.polish_edges,
-                   polish_rivals=args.polish_rivals,
+                   polish_rivals=args.polish_rivals, polish_both_ways=not args.polish_one_way,
                    zoomout_guard=_zoomout_guard(args.zoomout_guard, d.zoomout_guard),
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, min_verts=args.min_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, handles=args.handles, laplacian=args.laplacian,

@@ -46,6 +46,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--polish-edges", type=float, default=None, metavar="W",
                    help="weight of the polish's edge-length term: each vertex's match must also keep the lengths "
                         f"of its edges to its neighbours' matches; 0 = none (default {d.polish_edges})")
+    p.add_argument("--polish-one-way", action="store_true",
+                   help="polish the map y -> x alone (default: beside the map x -> y, each fit the mean of the two)")
     p.add_argument("--polish-rivals", action="store_true",
                    help="when the safeguard cannot tell the candidates apart (scores within its margin, the same "
                         "orientation), polish each and keep the map that keeps the edge lengths best (default off: "

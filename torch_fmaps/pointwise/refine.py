@@ -313,6 +313,7 @@ def polish(
     search_dtype: torch.dtype | None = None,
     edge_lengths: EdgeLengths | None = None,
     edge_weight: float = 0.0,
+    neighbours_y: torch.Tensor | None = None,
 ) -> RefinedMap:
     """Spectral ICP at a fixed size on every vertex, with local searches.
 
@@ -332,11 +333,16 @@ def polish(
     ``edge_weight`` times :meth:`EdgeLengths.scores`: a candidate must also keep the lengths of
     the vertex's edges to its neighbours' matches (:mod:`~torch_fmaps.pointwise.isometry`).
 
+    With ``neighbours_y`` the polish runs both ways (:func:`_polish_both_ways`): a map x → y is
+    polished beside the map y → x and every fit is the mean of the two maps' fits, so a slide of
+    the matches along a limb, which keeps edge lengths but not the inverse map, is pulled back.
+
     Args:
         p2p_yx: ``(n_y,)`` point map to start from, e.g. ZoomOut's.
         basis_x, basis_y: bases with at least ``k`` eigenvectors.
         neighbours_x: ``(n_x, m)`` int64 candidate vertices of x around each vertex of x (e.g.
             :func:`~torch_fmaps.pointwise.nearest.spatial_neighbours`, itself included).
+        neighbours_y: ``(n_y, m)`` the same for y, to polish both ways (default: one way).
         k: size of the functional maps.
         n_iter: maximum number of iterations (0 returns the fit of ``p2p_yx``).
         search_dtype: dtype of the searches (default: the bases').
@@ -352,24 +358,79 @@ def polish(
     if neighbours_x.ndim != 2 or neighbours_x.shape[0] != basis_x.n:
         raise MapError(f"polish: neighbours_x {tuple(neighbours_x.shape)} must be (n_x, m) with "
                        f"n_x = {basis_x.n}.")
+    if neighbours_y is not None and (neighbours_y.ndim != 2 or neighbours_y.shape[0] != basis_y.n):
+        raise MapError(f"polish: neighbours_y {tuple(neighbours_y.shape)} must be (n_y, m) with "
+                       f"n_y = {basis_y.n}.")
     phi_x, pinv_y = basis_x.evecs[:, :k], basis_y.pinv[:k]
     dtype = search_dtype or phi_x.dtype
     query, phi_x_search = basis_y.evecs[:, :k].to(dtype), phi_x.to(dtype)  # the embedding, as ZoomOut's, in the search dtype
+    edges = edge_lengths if edge_lengths is not None and edge_weight > 0 else None
+    if neighbours_y is not None:
+        return _polish_both_ways(p2p_yx, basis_x, basis_y, neighbours_x, neighbours_y, k=k, n_iter=n_iter,
+                                 dtype=dtype, edge_lengths=edges, edge_weight=edge_weight)
     C_xy = pullback_fmap(pinv_y, phi_x, p2p_yx)
-    isometric = edge_lengths is not None and edge_weight > 0
     for _ in range(n_iter):
-        keys, candidates = phi_x_search @ C_xy.T.to(dtype), neighbours_x[p2p_yx]
-        if isometric:  # the edge term decides among the candidates nearest in the embedding
-            spectral, best = candidate_scores(query, keys, candidates).to(torch.float64).topk(
-                min(EDGE_CANDIDATES, candidates.shape[1]), dim=1, largest=False, sorted=True)
-            nearest = candidates.gather(1, best)
-            scale = spectral[:, 0].mean().clamp_min(torch.finfo(torch.float64).tiny)
-            new = pick_candidates(spectral / scale + edge_weight * edge_lengths.scores(p2p_yx, nearest), nearest)
-        else:
-            new = nearest_among(query, keys, candidates)
+        keys = phi_x_search @ C_xy.T.to(dtype)
+        new = _local_step(query, keys, neighbours_x[p2p_yx], p2p_yx, edges, edge_weight)
         if torch.equal(new, p2p_yx):
             break
         C_xy = repulled_fmap(C_xy, pinv_y, phi_x, p2p_yx, new)  # the columns of the moved matches
         p2p_yx = new
     return RefinedMap(C_xy, p2p_yx)
+
+
+def _local_step(query: torch.Tensor, keys: torch.Tensor, candidates: torch.Tensor, p2p: torch.Tensor,
+                edge_lengths: EdgeLengths | None, edge_weight: float) -> torch.Tensor:
+    """Each query row's new match among its ``candidates`` ``(n_q, m)`` rows of ``keys``: the nearest
+    in the embedding, or, with ``edge_lengths``, the best of the :data:`EDGE_CANDIDATES` nearest by
+    embedding distance (normalised by its mean at the best candidates) plus ``edge_weight`` times
+    the edge-length scores, the neighbours taken at their current matches ``p2p`` ``(n_q,)``."""
+    if edge_lengths is None:
+        return nearest_among(query, keys, candidates)
+    spectral, best = candidate_scores(query, keys, candidates).to(torch.float64).topk(
+        min(EDGE_CANDIDATES, candidates.shape[1]), dim=1, largest=False, sorted=True)
+    nearest = candidates.gather(1, best)
+    scale = spectral[:, 0].mean().clamp_min(torch.finfo(torch.float64).tiny)
+    return pick_candidates(spectral / scale + edge_weight * edge_lengths.scores(p2p, nearest), nearest)
+
+
+def inverse_map(p2p_yx: torch.Tensor, neighbours_x: torch.Tensor) -> torch.Tensor:
+    """``(n_x,)`` a map x → y that starts a polish of the inverse of ``p2p_yx`` ``(n_y,)``: a vertex
+    of x that some vertex of y is matched to takes one such vertex, any other the one of its
+    nearest ``neighbours_x`` ``(n_x, m)`` that is taken (or vertex 0 of y where none is within
+    reach; the polish moves it only within its own neighbourhood)."""
+    n_x = neighbours_x.shape[0]
+    inv = torch.full((n_x,), -1, dtype=torch.int64, device=p2p_yx.device)
+    inv[p2p_yx] = torch.arange(p2p_yx.numel(), device=p2p_yx.device)
+    hit = inv[neighbours_x] >= 0  # (n_x, m), nearest first
+    first = torch.where(hit.any(1), hit.to(torch.int8).argmax(1), 0)
+    filled = inv[neighbours_x.gather(1, first[:, None]).squeeze(1)]
+    return torch.where(inv >= 0, inv, filled.clamp_min(0))
+
+
+def _polish_both_ways(p2p_yx: torch.Tensor, basis_x: SpectralBasis, basis_y: SpectralBasis,
+                      neighbours_x: torch.Tensor, neighbours_y: torch.Tensor, *, k: int, n_iter: int,
+                      dtype: torch.dtype, edge_lengths: EdgeLengths | None, edge_weight: float) -> RefinedMap:
+    """:func:`polish` of ``p2p_yx`` beside a map x → y started at its :func:`inverse_map`.
+
+    Each iteration fits ``C_xy = ½ (Φ_y⁺ Π_yx Φ_x + (Φ_x⁺ Π_xy Φ_y)ᵀ)`` (an isometry's map is
+    orthogonal, so ``C_yx ≈ C_xyᵀ``), then moves every vertex of y to the local candidate nearest
+    to it in ``Φ_x C_xyᵀ`` (with the edge term) and every vertex of x, in turn, to the local
+    candidate of y nearest to its row of ``Φ_x C_xyᵀ`` (embedding only). Stops when neither map
+    moves. Returns the fit and the map y → x."""
+    phi_x, phi_y, pinv_x, pinv_y = basis_x.evecs[:, :k], basis_y.evecs[:, :k], basis_x.pinv[:k], basis_y.pinv[:k]
+    search_y = phi_y.to(dtype)
+    search_x = phi_x.to(dtype)
+    p2p_xy = inverse_map(p2p_yx, neighbours_x)
+    C_fwd, C_bwd = pullback_fmap(pinv_y, phi_x, p2p_yx), pullback_fmap(pinv_x, phi_y, p2p_xy)  # C_xy, C_yx
+    for _ in range(n_iter):
+        keys = search_x @ (0.5 * (C_fwd + C_bwd.T)).T.to(dtype)  # (n_x, k): x in y's coordinates
+        new_yx = _local_step(search_y, keys, neighbours_x[p2p_yx], p2p_yx, edge_lengths, edge_weight)
+        new_xy = nearest_among(keys, search_y, neighbours_y[p2p_xy])
+        if torch.equal(new_yx, p2p_yx) and torch.equal(new_xy, p2p_xy):
+            break
+        C_fwd = repulled_fmap(C_fwd, pinv_y, phi_x, p2p_yx, new_yx)
+        C_bwd = repulled_fmap(C_bwd, pinv_x, phi_y, p2p_xy, new_xy)
+        p2p_yx, p2p_xy = new_yx, new_xy
+    return RefinedMap(0.5 * (C_fwd + C_bwd.T), p2p_yx)
 
