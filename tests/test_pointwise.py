@@ -30,7 +30,7 @@ from torch_fmaps.pointwise import (
 )
 from torch_fmaps.pointwise.convert import pullback_fmap, repulled_fmap
 from torch_fmaps.pointwise.nearest import candidate_scores
-from torch_fmaps.pointwise.refine import inverse_map
+from torch_fmaps.pointwise.refine import inverse_map, inverse_start
 
 from conftest import bumpy_sphere, random_rotation
 
@@ -450,6 +450,15 @@ def test_inverse_map_inverts_a_bijection_and_covers_every_vertex_of_x(iso_pair):
     for i in torch.nonzero(~hit).squeeze(1).tolist():
         nearest_hit = next(j for j in neighbours_x[i].tolist() if hit[j])
         assert int(squeezed[start[i]]) == nearest_hit
+    # y matched to one vertex only: the rest of x is reached in rounds, each vertex taking what its
+    # nearest neighbour took in the round before; a vertex cut off from every hit one gets -1
+    one = torch.zeros_like(perm)  # every vertex of y matched to vertex 0 of x
+    reached = inverse_map(one, neighbours_x)
+    assert bool((reached >= 0).all()) and bool((reached < perm.numel()).all())
+    assert int((neighbours_x[:, 1:] == 0).any(1).sum()) < mesh_x.n_verts // 10  # most are many rounds away
+    isolated = neighbours_x.clone()
+    isolated[5] = 5  # vertex 5 sees only itself
+    assert int(inverse_map(one, isolated)[5]) == -1
 
 
 def test_polish_both_ways_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair):
@@ -469,6 +478,18 @@ def test_polish_both_ways_keeps_the_exact_map_and_repairs_a_locally_perturbed_on
     assert int((p2p != perm).sum()) <= int((start != perm).sum()) // 10
     with pytest.raises(MapError, match="neighbours_y"):
         polish(start, basis_x, basis_y, neighbours_x, k=K, n_iter=1, neighbours_y=neighbours_y[:10])
+    # x's vertices that no hit vertex reaches start at their nearest vertex of y in the embedding:
+    # 20 vertices of y moved onto others, x's neighbours cut to themselves, the exact embedding
+    inverse = torch.empty_like(perm)
+    inverse[perm] = torch.arange(perm.numel())
+    moved = perm.clone()
+    moved[:20] = perm[20:40]
+    keys = basis_x.evecs[:, :K] @ p2p_to_fmap(perm, basis_x, basis_y, k_x=K, k_y=K).T
+    start = inverse_start(moved, neighbours_x[:, :1], keys, basis_y.evecs[:, :K])
+    assert torch.equal(start[perm[:20]], inverse[perm[:20]])  # unhit, unreached: their true preimage
+    hit = torch.zeros(perm.numel(), dtype=torch.bool)
+    hit[moved] = True
+    assert torch.equal(moved[start[hit]], torch.nonzero(hit).squeeze(1))
 
 
 def test_edge_lengths_vanish_on_the_exact_map_and_are_rigid_and_scale_invariant(iso_pair):

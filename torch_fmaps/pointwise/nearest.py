@@ -95,7 +95,7 @@ def candidate_scores(query: torch.Tensor, ref: torch.Tensor, candidates: torch.T
         distances: ``False`` leaves out each row's constant ``‖q‖²`` (the same ranking).
     """
     if candidates.ndim != 2 or candidates.shape[0] != query.shape[0]:
-        raise MapError(f"nearest_among: candidates {tuple(candidates.shape)} must be (n_q, m) with "
+        raise MapError(f"candidate_scores: candidates {tuple(candidates.shape)} must be (n_q, m) with "
                        f"n_q = {query.shape[0]} query rows.")
     if query.ndim != 2 or ref.ndim != 2 or query.shape[1] != ref.shape[1] or query.dtype != ref.dtype:
         raise MapError(f"candidate_scores: query {tuple(query.shape)} {query.dtype} and ref {tuple(ref.shape)} "

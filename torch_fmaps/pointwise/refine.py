@@ -25,7 +25,7 @@ from ..spectral import SpectralBasis
 from .convert import (_check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap, pullback_fmap,
                       repulled_fmap)
 from .isometry import EdgeLengths
-from .nearest import candidate_scores, nearest_among, pick_candidates
+from .nearest import candidate_scores, nearest_among, nearest_neighbour, pick_candidates
 
 
 class RefinedMap(NamedTuple):
@@ -361,13 +361,13 @@ def polish(
     if neighbours_y is not None and (neighbours_y.ndim != 2 or neighbours_y.shape[0] != basis_y.n):
         raise MapError(f"polish: neighbours_y {tuple(neighbours_y.shape)} must be (n_y, m) with "
                        f"n_y = {basis_y.n}.")
-    phi_x, pinv_y = basis_x.evecs[:, :k], basis_y.pinv[:k]
-    dtype = search_dtype or phi_x.dtype
-    query, phi_x_search = basis_y.evecs[:, :k].to(dtype), phi_x.to(dtype)  # the embedding, as ZoomOut's, in the search dtype
+    dtype = search_dtype or basis_x.dtype
     edges = edge_lengths if edge_lengths is not None and edge_weight > 0 else None
     if neighbours_y is not None:
         return _polish_both_ways(p2p_yx, basis_x, basis_y, neighbours_x, neighbours_y, k=k, n_iter=n_iter,
                                  dtype=dtype, edge_lengths=edges, edge_weight=edge_weight)
+    phi_x, pinv_y = basis_x.evecs[:, :k], basis_y.pinv[:k]
+    query, phi_x_search = basis_y.evecs[:, :k].to(dtype), phi_x.to(dtype)  # the embedding, as ZoomOut's, in the search dtype
     C_xy = pullback_fmap(pinv_y, phi_x, p2p_yx)
     for _ in range(n_iter):
         keys = phi_x_search @ C_xy.T.to(dtype)
@@ -396,16 +396,37 @@ def _local_step(query: torch.Tensor, keys: torch.Tensor, candidates: torch.Tenso
 
 def inverse_map(p2p_yx: torch.Tensor, neighbours_x: torch.Tensor) -> torch.Tensor:
     """``(n_x,)`` a map x → y that starts a polish of the inverse of ``p2p_yx`` ``(n_y,)``: a vertex
-    of x that some vertex of y is matched to takes one such vertex, any other the one of its
-    nearest ``neighbours_x`` ``(n_x, m)`` that is taken (or vertex 0 of y where none is within
-    reach; the polish moves it only within its own neighbourhood)."""
+    of x that some vertex of y is matched to takes one such vertex; any other takes the preimage
+    of the nearest such vertex along ``neighbours_x`` ``(n_x, m)`` (nearest first), found in rounds
+    of one neighbourhood each, as many as it takes: a 52.6k-vertex x against a 5k y has 30k
+    vertices with no hit vertex among their 16 nearest. ``-1`` where no hit vertex can be
+    reached at all."""
     n_x = neighbours_x.shape[0]
     inv = torch.full((n_x,), -1, dtype=torch.int64, device=p2p_yx.device)
     inv[p2p_yx] = torch.arange(p2p_yx.numel(), device=p2p_yx.device)
-    hit = inv[neighbours_x] >= 0  # (n_x, m), nearest first
-    first = torch.where(hit.any(1), hit.to(torch.int8).argmax(1), 0)
-    filled = inv[neighbours_x.gather(1, first[:, None]).squeeze(1)]
-    return torch.where(inv >= 0, inv, filled.clamp_min(0))
+    missing = torch.nonzero(inv < 0).squeeze(1)
+    while missing.numel():
+        around = inv[neighbours_x[missing]]  # (r, m): last round's preimages of the neighbours
+        found = around >= 0
+        reached = found.any(1)
+        if not bool(reached.any()):
+            break
+        first = found.to(torch.int8).argmax(1, keepdim=True)
+        inv[missing[reached]] = around.gather(1, first).squeeze(1)[reached]
+        missing = missing[~reached]
+    return inv
+
+
+def inverse_start(p2p_yx: torch.Tensor, neighbours_x: torch.Tensor, keys_x: torch.Tensor,
+                  search_y: torch.Tensor) -> torch.Tensor:
+    """``(n_x,)`` the map x → y that the polish both ways starts from: :func:`inverse_map`, and
+    for the vertices of x that no hit vertex reaches, their nearest vertex of y in the embedding
+    (``keys_x`` ``(n_x, k)``, x in y's coordinates, against ``search_y`` ``(n_y, k)``)."""
+    p2p_xy = inverse_map(p2p_yx, neighbours_x)
+    unreached = torch.nonzero(p2p_xy < 0).squeeze(1)
+    if unreached.numel():
+        p2p_xy[unreached] = nearest_neighbour(keys_x[unreached], search_y)
+    return p2p_xy
 
 
 def _polish_both_ways(p2p_yx: torch.Tensor, basis_x: SpectralBasis, basis_y: SpectralBasis,
@@ -419,10 +440,10 @@ def _polish_both_ways(p2p_yx: torch.Tensor, basis_x: SpectralBasis, basis_y: Spe
     candidate of y nearest to its row of ``Φ_x C_xyᵀ`` (embedding only). Stops when neither map
     moves. Returns the fit and the map y → x."""
     phi_x, phi_y, pinv_x, pinv_y = basis_x.evecs[:, :k], basis_y.evecs[:, :k], basis_x.pinv[:k], basis_y.pinv[:k]
-    search_y = phi_y.to(dtype)
-    search_x = phi_x.to(dtype)
-    p2p_xy = inverse_map(p2p_yx, neighbours_x)
-    C_fwd, C_bwd = pullback_fmap(pinv_y, phi_x, p2p_yx), pullback_fmap(pinv_x, phi_y, p2p_xy)  # C_xy, C_yx
+    search_x, search_y = phi_x.to(dtype), phi_y.to(dtype)  # the embeddings, in the search dtype
+    C_fwd = pullback_fmap(pinv_y, phi_x, p2p_yx)  # C_xy
+    p2p_xy = inverse_start(p2p_yx, neighbours_x, search_x @ C_fwd.T.to(dtype), search_y)
+    C_bwd = pullback_fmap(pinv_x, phi_y, p2p_xy)  # C_yx
     for _ in range(n_iter):
         keys = search_x @ (0.5 * (C_fwd + C_bwd.T)).T.to(dtype)  # (n_x, k): x in y's coordinates
         new_yx = _local_step(search_y, keys, neighbours_x[p2p_yx], p2p_yx, edge_lengths, edge_weight)
