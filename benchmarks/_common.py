@@ -39,7 +39,20 @@ def bumpy_torus(n_verts: int, seed: int = 0) -> TriangleMesh:
 
 
 def peak_rss_mb() -> float:
-    """Peak resident memory of this process so far, in MB (Linux reports KB)."""
+    """Peak resident memory of this process so far, in MB.
+
+    On Linux the high-water mark of this process's own memory (``VmHWM``). Not ``ru_maxrss``:
+    Linux carries that across ``fork`` and ``exec``, so a worker started by a large parent
+    (:func:`run_worker` from a benchmark holding geodesics of 52k-vertex meshes) reported the
+    parent's 1.5 GB for a match that peaked lower. ``ru_maxrss`` where there is no ``/proc``.
+    """
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
