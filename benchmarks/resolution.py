@@ -4,7 +4,9 @@ For every class of ``TOSCA_fullres`` and every pair of its shapes, four runs of 
 
 - ``r-r``: both shapes from TOSCA_r (the baseline of this run);
 - ``full-full``: both at full resolution;
-- ``full-r`` / ``r-full``: full resolution against TOSCA_r, in both directions.
+- ``full-r`` / ``r-full``: full resolution against TOSCA_r, in both directions;
+- ``own-r`` / ``r-own``: one side remeshed here, on its own, to its TOSCA_r vertex count, against
+  the other from TOSCA_r (the controls of ``r-r``, below).
 
 Ground truth (data README): row ``i`` of ``TOSCA_r/corres/<shape>.vts`` is the same point on every
 shape of a class; on a full-resolution shape it is the full-resolution vertex nearest to that
@@ -18,6 +20,17 @@ the share of the ``full-r`` ratio that is the change of evaluation, not of match
 table measures every group against the full-resolution identity instead (:func:`_identity_error`:
 the point of x a vertex of y stands for is the same index as its nearest full-resolution vertex of
 y), on full-resolution x, free of the TOSCA_r ground truth's own quantisation.
+
+Why ``own-r``: TOSCA_r's remeshings of one class are not independent. Of the vertices of TOSCA_r
+horse0, 63 % have the same nearest full-resolution vertex as a vertex of horse5 (a random 5k of
+the 19k would share 26 %; michael 48 % against 10 %), so an ``r-r`` map can land on exactly the
+right vertex (horse0 -> horse6: over half of them), which no other mesh of the shape offers.
+``own-r`` keeps ``r-r``'s resolution and drops that: x is a remeshing of the (hole-filled)
+full-resolution shape by the library's mesh route (``synthetic.mesh_remesh.remesh_mesh``, fixed
+seed), a mesh nobody tuned for, as users' meshes come. It is measured on full-resolution x (each
+matched vertex moved to its nearest full-resolution vertex, as ``r-r on full x``), and
+``full-r / own-r`` compares two sides that differ in resolution only; ``r-own`` does the same for
+y (its rows: the own vertices nearest to the TOSCA_r ones), against ``r-full``.
 
 Each match runs in a fresh process without a spectral cache (cold), so peak RSS is that of one
 match; the stage times are ``MatchResult.timings`` (wall clock), beside the process CPU time of
@@ -47,12 +60,54 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import print_table, run_worker  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
-GROUPS = ("r-r", "full-full", "full-r", "r-full")
+BASE_GROUPS = ("r-r", "full-full", "full-r", "r-full")
+GROUPS = BASE_GROUPS + ("own-r", "r-own")
+#: seed of the ``own-r`` remeshing (the next ones are tried if decimation fails)
+OWN_REMESH_SEED = 0
 STAGES = ("simplify", "basis", "descriptors", "solve", "refine", "guard", "lift", "total")
 
 
 def _mesh_path(data: Path, name: str, res: str) -> Path:
     return data / ("TOSCA_fullres" if res == "full" else "TOSCA_r") / "off" / f"{name}.off"
+
+
+class NoRemeshError(RuntimeError):
+    """:func:`own_remesh` found no closed genus-0 remeshing of a shape."""
+
+
+def own_remesh(full_path: Path, n_verts: int, out: Path) -> Path:
+    """``out``: the shape of ``full_path`` remeshed on its own to ``n_verts`` vertices (made once).
+
+    The full-resolution mesh is prepared as ``match`` prepares it (openings filled), then remeshed
+    by :func:`torch_fmaps.synthetic.mesh_remesh.remesh_mesh` with seed :data:`OWN_REMESH_SEED`
+    (the next seeds when its decimation fails); the new vertices lie on the prepared surface.
+    Raises :class:`NoRemeshError` when none works (the full-resolution cats: quadric decimation
+    pinches them into an edge of four faces whatever the seed or vertex count).
+    """
+    if out.exists():
+        return out
+    import warnings
+
+    from torch_fmaps.mesh import TriangleMesh
+    from torch_fmaps.prepare import prepare_mesh
+    from torch_fmaps.synthetic.mesh_remesh import remesh_mesh
+    from torch_fmaps.synthetic.remesh import NotASphereError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the repair warnings of the full-resolution mesh
+        prepared = prepare_mesh(TriangleMesh.load(full_path)).mesh
+    verts, faces = prepared.verts.numpy().astype(np.float64), prepared.faces.numpy()
+    for seed in range(OWN_REMESH_SEED, OWN_REMESH_SEED + 5):
+        try:
+            new_faces, face, bary = remesh_mesh(verts, faces, n_verts, np.random.default_rng(seed))
+            break
+        except NotASphereError:
+            continue
+    else:
+        raise NoRemeshError(f"{full_path.name}: no remeshing in 5 seeds (decimation left non-manifold edges)")
+    new_verts = np.einsum("qc,qcd->qd", bary, verts[faces[face]])
+    TriangleMesh(torch.from_numpy(new_verts), torch.from_numpy(new_faces), name=f"{full_path.stem} (own)").save(out)
+    return out
 
 
 def _worker(argv: list[str]) -> None:
@@ -82,29 +137,40 @@ class GroundTruth:
     """The ``rows`` of the TOSCA_r ground truth, as vertex indices of either resolution; the meshes
     (read once each) and the move of TOSCA_r vertices to their nearest full-resolution vertex."""
 
-    def __init__(self, data: Path, n_points: int) -> None:
+    def __init__(self, data: Path, n_points: int, own_dir: Path | None = None) -> None:
         self.data = data
+        self.own_dir = own_dir
         self.rows = np.unique(np.linspace(0, 4999, n_points).round().astype(np.int64))
         self._cache: dict[tuple[str, str], torch.Tensor] = {}
         self._meshes: dict[tuple[str, str], Any] = {}
         self._trees: dict[str, Any] = {}
 
+    def path(self, name: str, res: str) -> Path:
+        """The mesh file of shape ``name`` at ``res``: ``"r"``, ``"full"`` or ``"own"`` (made on first use)."""
+        if res != "own":
+            return _mesh_path(self.data, name, res)
+        n_verts = self.mesh(name, "r").n_verts
+        return own_remesh(_mesh_path(self.data, name, "full"), n_verts, self.own_dir / f"{name}-{n_verts}.off")
+
     def mesh(self, name: str, res: str):
-        """The ``TriangleMesh`` of shape ``name`` at resolution ``res`` (``"r"`` or ``"full"``)."""
+        """The ``TriangleMesh`` of shape ``name`` at resolution ``res`` (``"r"``, ``"full"``, ``"own"``)."""
         if (name, res) not in self._meshes:
             from torch_fmaps.mesh import TriangleMesh
 
-            self._meshes[name, res] = TriangleMesh.load(_mesh_path(self.data, name, res))
+            self._meshes[name, res] = TriangleMesh.load(self.path(name, res))
         return self._meshes[name, res]
 
-    def to_full(self, name: str, vertices_r: torch.Tensor) -> torch.Tensor:
-        """The full-resolution vertex nearest to each TOSCA_r vertex ``vertices_r`` of ``name``."""
-        if name not in self._trees:
+    def nearest(self, name: str, res: str, points: np.ndarray) -> torch.Tensor:
+        """The vertex of ``name`` at ``res`` nearest to each of ``points`` ``(q, 3)``."""
+        if (name, res) not in self._trees:
             from scipy.spatial import cKDTree
 
-            self._trees[name] = cKDTree(self.mesh(name, "full").verts.numpy())
-        low = self.mesh(name, "r").verts[vertices_r].numpy()
-        return torch.from_numpy(self._trees[name].query(low)[1].astype(np.int64))
+            self._trees[name, res] = cKDTree(self.mesh(name, res).verts.numpy())
+        return torch.from_numpy(self._trees[name, res].query(points)[1].astype(np.int64))
+
+    def to_full(self, name: str, vertices: torch.Tensor, res: str = "r") -> torch.Tensor:
+        """The full-resolution vertex nearest to each vertex ``vertices`` of ``name`` at ``res``."""
+        return self.nearest(name, "full", self.mesh(name, res).verts[vertices].numpy())
 
     def __call__(self, name: str, res: str) -> torch.Tensor:
         key = (name, res)
@@ -113,7 +179,8 @@ class GroundTruth:
 
             low = self.mesh(name, "r")
             gt = read_vts(self.data / "TOSCA_r" / "corres" / f"{name}.vts", low.n_verts)[self.rows]
-            self._cache[key] = self.to_full(name, gt) if res == "full" else gt
+            # at another resolution: the vertex nearest to the TOSCA_r one
+            self._cache[key] = gt if res == "r" else self.nearest(name, res, low.verts[gt].numpy())
         return self._cache[key]
 
 
@@ -177,7 +244,7 @@ def main() -> None:
     groups = args.groups.split(",")
     if set(descriptors) - {"learned", "wks", "auto"} or set(groups) - set(GROUPS):
         sys.exit(f"--descriptor takes learned, wks, auto; --groups takes {', '.join(GROUPS)}")
-    gt = GroundTruth(data, args.gt_points)
+    gt = GroundTruth(data, args.gt_points, own_dir=Path(args.cache) / "own_remesh")
     geodesics = GeodesicCache(Path(args.cache) / "geodesics", max_shapes_in_memory=2)
     Path(args.cache).mkdir(parents=True, exist_ok=True)
     map_path = str(Path(args.cache) / f"map-{os.getpid()}.npy")
@@ -185,21 +252,29 @@ def main() -> None:
     runs = [(d, *r) for d in descriptors for r in _runs(classes, args.max_pairs) if r[3] in groups]
     for desc, cls, x, y, group in tqdm(runs, desc="matches", unit="match"):
         res_x, res_y = group.split("-")
-        out = run_worker(__file__, [str(_mesh_path(data, x, res_x)), str(_mesh_path(data, y, res_y)), desc,
-                                    str(max_verts), map_path] + ([args.model] if args.model else []))
+        try:
+            paths = [str(gt.path(x, res_x)), str(gt.path(y, res_y))]
+        except NoRemeshError as exc:  # the control is left out for this shape, and said so
+            out = {"error": str(exc)}
+        else:
+            out = run_worker(__file__, paths + [desc, str(max_verts), map_path] + ([args.model] if args.model else []))
         rec = {"descriptor": desc, "class": cls, "x": x, "y": y, "group": group, "max_verts": max_verts,
                "gt_rows": len(gt.rows), **out}
         if "error" not in out:
             mesh_x = gt.mesh(x, res_x)
             p2p = torch.from_numpy(np.load(map_path))
-            gt_x = gt(x, res_x)
-            gt_y = gt_x if group == "full-full" else gt(y, res_y)  # identity within a class at full resolution
             t0 = time.perf_counter()
-            dist = geodesics.distances(mesh_x, gt_x, p2p[gt_y]) / mesh_x.area ** 0.5
-            rec.update(error_x100=100.0 * float(dist.mean()), eval_s=time.perf_counter() - t0,
+            if res_x == "own":  # no TOSCA_r rows on x: measured on full-resolution x (as r-r on full x)
+                error = _mean_error_on_full_x(x, gt, gt(x, "full"), gt.to_full(x, p2p[gt(y, res_y)], "own"),
+                                              geodesics)
+            else:
+                gt_x = gt(x, res_x)
+                gt_y = gt_x if group == "full-full" else gt(y, res_y)  # identity within a class at full resolution
+                error = (geodesics.distances(mesh_x, gt_x, p2p[gt_y]) / mesh_x.area ** 0.5).mean()
+            rec.update(error_x100=100.0 * float(error), eval_s=time.perf_counter() - t0,
                        n_x=mesh_x.n_verts, n_y=int(p2p.numel()))
             if group == "r-r":  # the same map measured as full-r is: x moved to full resolution
-                rec["error_at_full_x100"] = 100.0 * float(_error_at_full_x(x, gt, p2p[gt_y], geodesics))
+                rec["error_at_full_x100"] = 100.0 * float(_error_at_full_x(x, gt, p2p[gt(y, res_y)], geodesics))
             rec["error_identity_x100"] = 100.0 * float(_identity_error(x, res_x, y, res_y, gt, p2p, geodesics))
         else:
             tqdm.write(f"{desc} {group} {x}-{y}: {out['error']}")
@@ -246,14 +321,19 @@ def _identity_error(x: str, res_x: str, y: str, res_y: str, gt: GroundTruth, p2p
     so only the matching differs between them.
     """
     rows_y = gt(y, res_y)  # the rows' vertices of y at its resolution
-    true_x = gt(y, "full")  # their nearest full-resolution vertices of y = vertices of full x
+    # their nearest full-resolution vertices of y = vertices of full x
+    true_x = rows_y if res_y == "full" else gt.to_full(y, rows_y, res_y)
     matched = p2p[rows_y]
-    matched_full = gt.to_full(x, matched) if res_x == "r" else matched
+    matched_full = matched if res_x == "full" else gt.to_full(x, matched, res_x)
     return _mean_error_on_full_x(x, gt, true_x, matched_full, geodesics)
 
 
 def _mean(values: list[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
+
+
+def _ratio(value: float, base: float) -> float:
+    return value / base if base == base and base > 0 else float("nan")
 
 
 def _report(records: list[dict], descriptors: list[str], classes: list[str], max_verts: int, n_rows: int) -> None:
@@ -268,11 +348,11 @@ def _report(records: list[dict], descriptors: list[str], classes: list[str], max
             base = _mean([r["error_x100"] for r in sel if r["group"] == "r-r"])
             base_full = _mean([r["error_at_full_x100"] for r in sel if "error_at_full_x100" in r])
             cells = [cls, len({(r['x'], r['y']) for r in sel}), base, base_full]
-            for g in GROUPS[1:]:
+            for g in BASE_GROUPS[1:]:
                 e = _mean([r["error_x100"] for r in sel if r["group"] == g])
-                cells += [e, e / base if base == base and base > 0 else float("nan")]
+                cells += [e, _ratio(e, base)]
                 if g == "full-r":
-                    cells.append(e / base_full if base_full == base_full and base_full > 0 else float("nan"))
+                    cells.append(_ratio(e, base_full))
             rows.append(cells)
         print_table(["class", "pairs", "r-r", "r-r on full x", "full-full", "ratio", "full-r", "ratio",
                      "ratio to r-r on full x", "r-full", "ratio"], rows)
@@ -288,13 +368,15 @@ def _report(records: list[dict], descriptors: list[str], classes: list[str], max
                    and "error_identity_x100" in r]
             base = _mean([r["error_identity_x100"] for r in sel if r["group"] == "r-r"])
             cells = [cls, len({(r['x'], r['y']) for r in sel}), base]
-            for g in GROUPS[1:]:
+            for g in BASE_GROUPS[1:]:
                 e = _mean([r["error_identity_x100"] for r in sel if r["group"] == g])
-                cells += [e, e / base if base == base and base > 0 else float("nan")]
+                cells += [e, _ratio(e, base)]
             rows.append(cells)
         if any("error_identity_x100" in r for r in ok if r["descriptor"] == desc):  # older --json files lack it
             print(f"\n### {desc}: error x100 against the full-resolution identity, every group on full-resolution x")
             print_table(["class", "pairs", "r-r", "full-full", "ratio", "full-r", "ratio", "r-full", "ratio"], rows)
+        if any(r["group"] in ("own-r", "r-own") for r in ok if r["descriptor"] == desc):
+            _report_controls([r for r in ok if r["descriptor"] == desc], desc, classes)
         print(f"\n### {desc}: seconds per match by stage (mean), peak RSS (max)")
         rows = []
         for g in GROUPS:
@@ -312,6 +394,36 @@ def _report(records: list[dict], descriptors: list[str], classes: list[str], max
                     [[r["descriptor"], f"{r['x']}-{r['y']}", r["group"], f"{r['n_x']}-{r['n_y']}"]
                      + [r["timings"].get(s, 0.0) for s in STAGES] + [r.get("cpu_s", float("nan")), r["peak_rss_mb"]]
                      for r in largest])
+
+
+def _report_controls(records: list[dict], desc: str, classes: list[str]) -> None:
+    """The cross-resolution groups against the same-resolution controls (``own-r``, ``r-own``)."""
+    rows = []
+    for cls in classes + ["overall"]:
+        sel = [r for r in records if cls == "overall" or r["class"] == cls]
+        cells: list = [cls, len({(r['x'], r['y']) for r in sel})]
+        for key in ("error_x100", "error_identity_x100"):
+            by_pair = defaultdict(dict)
+            for r in sel:
+                if key in r:
+                    by_pair[r["x"], r["y"]][r["group"]] = r[key]
+
+            def paired(a: str, b: str) -> tuple[float, float]:
+                """Means of groups ``a`` and ``b`` over the pairs that have both."""
+                both = [v for v in by_pair.values() if a in v and b in v]
+                return _mean([v[a] for v in both]), _mean([v[b] for v in both])
+
+            full_r, own_r = paired("full-r", "own-r")
+            r_full, r_own = paired("r-full", "r-own")
+            cells += [_mean([v["r-r"] for v in by_pair.values() if "r-r" in v]), own_r, full_r,
+                      _ratio(full_r, own_r), r_own, r_full, _ratio(r_full, r_own)]
+        rows.append(cells)
+    print(f"\n### {desc}: against the same-resolution controls (a side remeshed here on its own)")
+    cols = ["r-r", "own-r", "full-r", "full-r / own-r", "r-own", "r-full", "r-full / r-own"]
+    print_table(["class", "pairs"] + cols + [f"{c} (identity)" for c in cols], rows)
+    print("(own-r: x remeshed here on its own, measured on full-resolution x as full-r is; r-own: y remeshed; "
+          "full-r, own-r, r-full and r-own over the pairs that have the control; the first seven columns "
+          "against the TOSCA_r ground truth, the last seven against the identity)")
 
 
 def _plot(records: list[dict], descriptors: list[str], classes: list[str], path: str) -> None:
