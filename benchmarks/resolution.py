@@ -1,6 +1,6 @@
 """Matching across resolutions: TOSCA_fullres (4.3k–52.6k vertices) against TOSCA_r (5k remeshings).
 
-For every class of ``TOSCA_fullres`` and every pair of its shapes, four runs of the same pipeline:
+For every class of ``TOSCA_fullres`` and every pair of its shapes, six runs of the same pipeline:
 
 - ``r-r``: both shapes from TOSCA_r (the baseline of this run);
 - ``full-full``: both at full resolution;
@@ -81,8 +81,8 @@ def own_remesh(full_path: Path, n_verts: int, out: Path) -> Path:
     The full-resolution mesh is prepared as ``match`` prepares it (openings filled), then remeshed
     by :func:`torch_fmaps.synthetic.mesh_remesh.remesh_mesh` with seed :data:`OWN_REMESH_SEED`
     (the next seeds when its decimation fails); the new vertices lie on the prepared surface.
-    Raises :class:`NoRemeshError` when none works (the full-resolution cats: quadric decimation
-    pinches them into an edge of four faces whatever the seed or vertex count).
+    Raises :class:`NoRemeshError` when none works (TOSCA_fullres cat1 and cat2: quadric decimation
+    pinches a thin part of the head into an edge of four faces, for every seed and vertex count tried).
     """
     if out.exists():
         return out
@@ -143,7 +143,7 @@ class GroundTruth:
         self.rows = np.unique(np.linspace(0, 4999, n_points).round().astype(np.int64))
         self._cache: dict[tuple[str, str], torch.Tensor] = {}
         self._meshes: dict[tuple[str, str], Any] = {}
-        self._trees: dict[str, Any] = {}
+        self._trees: dict[tuple[str, str], Any] = {}
 
     def path(self, name: str, res: str) -> Path:
         """The mesh file of shape ``name`` at ``res``: ``"r"``, ``"full"`` or ``"own"`` (made on first use)."""
