@@ -11,7 +11,7 @@ import torch
 import torch_fmaps as tf
 from torch_fmaps.pipeline import MatchConfig, match, wks_descriptor
 from torch_fmaps.pointwise import EdgeLengths
-from torch_fmaps.safeguard import MapScorer, MapScores, pick_best, rivals
+from torch_fmaps.safeguard import MapScorer, MapScores, map_agreement, pick_best, rivals
 
 from layer_helpers import bumpy_sphere, rotation
 
@@ -188,8 +188,12 @@ def test_auto_returns_the_picked_candidates_map():
     assert set(auto.candidates) == {"learned", "wks"} and auto.picked in single
     learned, wks = auto.candidates["learned"].score, auto.candidates["wks"].score
     first_pick = "wks" if wks > learned + SMALL.safeguard_margin else "learned"
-    assert auto.picked == first_pick and not auto.rivals  # by default the safeguard's pick is kept
+    # both maps are exact on this isometric copy, so by default they are rivals (rival_agreement)
+    assert auto.picked == (min(auto.rivals, key=auto.rivals.get) if auto.rivals else first_pick)
     assert torch.equal(auto.p2p_yx, single[auto.picked].p2p_yx)
+    off = match(mesh_x, mesh_y, config=replace(SMALL, rival_agreement=0.0))
+    assert off.picked == first_pick and not off.rivals  # without the tie-break the safeguard's pick is kept
+    assert torch.equal(off.p2p_yx, single[first_pick].p2p_yx)
     assert torch.equal(auto.C_xy, single[auto.picked].C_xy)
     assert all(not r.candidates and r.picked == name for name, r in single.items())
     assert "safeguard" in auto.timings
@@ -255,3 +259,49 @@ def test_polish_rivals_flag():
     parse = build_parser().parse_args
     assert not match_config(parse(["match", "x", "y"])).polish_rivals
     assert match_config(parse(["match", "x", "y", "--polish-rivals"])).polish_rivals
+
+
+def test_map_agreement_is_the_mean_distance_in_vertex_spacings():
+    """Closed form on a chain of points ``h`` apart: a map moved by one vertex everywhere is ``h``
+    away, i.e. ``h / sqrt(area / n)`` spacings; the same map is 0 away."""
+    n, h, area = 50, 0.1, 2.0
+    verts = torch.zeros(n, 3, dtype=torch.float64)
+    verts[:, 0] = h * torch.arange(n, dtype=torch.float64)
+    p2p = torch.arange(n - 1)
+    assert map_agreement(verts, area, p2p, p2p) == 0.0
+    assert map_agreement(verts, area, p2p, p2p + 1) == pytest.approx(h / (area / n) ** 0.5, rel=1e-12)
+    half = p2p.clone()
+    half[::2] += 1  # 25 of the 49 moved by one vertex
+    assert map_agreement(verts, area, p2p, half) == pytest.approx(h * 25 / 49 / (area / n) ** 0.5, rel=1e-12)
+    with pytest.raises(tf.ShapeError, match="index x's 50 vertices"):
+        map_agreement(verts, area, p2p, p2p + 2)
+    with pytest.raises(tf.ShapeError, match="two \\(n_y,\\) index vectors"):
+        map_agreement(verts, area, p2p, p2p[:-1])
+    with pytest.raises(tf.ShapeError, match="area_x must be positive"):
+        map_agreement(verts, 0.0, p2p, p2p)
+
+
+def test_by_default_only_rivals_whose_maps_agree_are_polished(monkeypatch):
+    """Two candidates with the same descriptor give the same map: by default each is polished and
+    the result is that map; when the maps are reported far apart (above ``rival_agreement``) no
+    rival is polished unless ``polish_rivals`` asks for all of them."""
+    import torch_fmaps.pipeline as pipeline
+
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(3))
+    mesh_y = _moved(mesh_x, 7).permuted(perm)
+    candidates = {"a": wks_descriptor(30), "b": wks_descriptor(30)}
+    alone = match(mesh_x, mesh_y, config=SMALL, descriptor={"a": wks_descriptor(30)})
+    same = match(mesh_x, mesh_y, config=SMALL, descriptor=candidates)
+    assert set(same.rivals) == {"a", "b"} and same.picked == "a"  # equal stretch: the safeguard's pick
+    assert torch.equal(same.p2p_yx, alone.p2p_yx)
+    monkeypatch.setattr(pipeline, "map_agreement", lambda *args: SMALL.rival_agreement * 1.01)
+    apart = match(mesh_x, mesh_y, config=SMALL, descriptor=candidates)
+    assert not apart.rivals and apart.picked == "a" and torch.equal(apart.p2p_yx, alone.p2p_yx)
+    every = match(mesh_x, mesh_y, config=replace(SMALL, polish_rivals=True), descriptor=candidates)
+    assert set(every.rivals) == {"a", "b"}
+
+
+def test_rival_agreement_must_be_non_negative():
+    with pytest.raises(tf.ShapeError, match="rival_agreement must be >= 0"):
+        MatchConfig(rival_agreement=-0.1)

@@ -44,6 +44,14 @@ def check_denoise(policy: str) -> None:
 #: 1.966 -> 1.982, the dropped WKS picks all ties (WKS ahead by at most 0.0031).
 SAFEGUARD_MARGIN = 0.02
 
+#: A rival whose map is this close to the safeguard's pick (mean distance between the points of x
+#: the two give y's vertices, in vertex spacings ``sqrt(area / n)`` of x) is polished beside it
+#: by default (``MatchConfig.rival_agreement``). Measured (mean over y, refined maps): the model's
+#: and WKS's maps of TOSCA_r's wolf pairs, three shapes on one mesh, 0.014-0.042 apart; the rivals
+#: on 48 held-out synthetic Anny pairs (clean, damaged, two people, two people on one mesh) 0.2-5,
+#: the four where the less stretched map was the worse one 0.2-0.4; 0.1 lies between.
+RIVAL_AGREEMENT = 0.1
+
 #: How much lower the geodesic distortion of the map before ZoomOut must be than after it for the
 #: map before to be kept (:mod:`torch_fmaps.distortion`; distortion is a fraction of the mean
 #: distance). Chosen on 24 held-out synthetic pairs of two people far apart (Anny, phenotypes
@@ -154,6 +162,11 @@ class MatchConfig:
             (wolf 0.067 -> 0.048, 18 of 27 changed pairs better), but 4 held-out synthetic human
             pairs changed, all for the worse (clean, damaged, two people, two people on one mesh:
             +0.02 each set), and none of 95 TOSCA_r_nonisometric pairs.
+        rival_agreement: without ``polish_rivals``, such a rival is still polished (and the less
+            stretched map kept) when its refined map is within this many vertex spacings of the
+            kept one's (:func:`~torch_fmaps.safeguard.map_agreement`): two maps that differ only
+            vertex by vertex, as on shapes that share one mesh, where the edge term decides well
+            (:data:`RIVAL_AGREEMENT`); 0 turns it off.
         unit_area: scale each shape to unit surface area before matching (the default), so the
             map does not depend on either shape's units; ``False`` scales both by x's factor,
             keeping their relative size (for shapes known to share units: 32 TOSCA_r pairs, WKS
@@ -216,6 +229,7 @@ class MatchConfig:
     safeguard_before_refine: bool = False
     safeguard_margin: float = SAFEGUARD_MARGIN
     polish_rivals: bool = False
+    rival_agreement: float = RIVAL_AGREEMENT
     unit_area: bool = True
     solve_dtype: Literal["auto", "float64", "float32"] = "auto"
     max_verts: int = 10000
@@ -251,6 +265,8 @@ class MatchConfig:
                              f"got {self.zoomout_guard!r}.")
         if not self.polish_edges >= 0:
             raise ShapeError(f"polish_edges must be >= 0 (0 = no edge-length term), got {self.polish_edges!r}.")
+        if not self.rival_agreement >= 0:
+            raise ShapeError(f"rival_agreement must be >= 0 vertex spacings (0 = off), got {self.rival_agreement!r}.")
         if not isinstance(self.polish_neighbours, int) or self.polish_neighbours < 1:
             raise ShapeError(f"polish_neighbours must be a positive integer, got {self.polish_neighbours!r}.")
         if self.solver.dtype is not None:

@@ -33,7 +33,7 @@ from .multires import check_budget, lift_map, lift_nearest, lifted_basis, make_p
 from .pointwise import EdgeLengths, farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
-from .safeguard import MapScorer, MapScores, pick_best, rivals
+from .safeguard import MapScorer, MapScores, map_agreement, pick_best, rivals
 from .spectral import SpectralBasis
 from .threads import both, each, split_threads, thread_budget
 
@@ -76,7 +76,8 @@ class MatchResult:
         zoomout_kept: whether ZoomOut's map was kept; ``False`` when the guard kept the map from
             before (then ``C_xy`` is ``C_xy_init``) or there is no ZoomOut.
         rivals: when candidates other than the safeguard's pick were polished too
-            (``MatchConfig.polish_rivals``), the stretch of each polished map by name
+            (``MatchConfig.polish_rivals``, or a rival's map within ``rival_agreement``), the
+            stretch of each polished map by name
             (:meth:`~torch_fmaps.pointwise.isometry.EdgeLengths.stretch`), the safeguard's pick
             first; ``picked`` is the least stretched. Empty otherwise.
     """
@@ -348,15 +349,21 @@ def _polished(kept: _CandidateMap, cfg: MatchConfig, aids: _RefineAids,
 
 
 def _rival_names(cfg: MatchConfig, scores: dict[str, MapScores], picked: str, maps: dict[str, _CandidateMap],
-                 aids: _RefineAids, zoomout_kept: bool) -> list[str]:
-    """The candidates polished beside the safeguard's ``picked`` one (:func:`~torch_fmaps.safeguard.rivals`):
-    none unless ``cfg.polish_rivals``, the polish has its edge term, and ``picked``'s ZoomOut map
-    was kept (the scores are of the refined maps)."""
-    if not (cfg.polish_rivals and scores and zoomout_kept and aids.edge_lengths is not None):
+                 aids: _RefineAids, zoomout_kept: bool, mesh_x: TriangleMesh) -> list[str]:
+    """The candidates polished beside the safeguard's ``picked`` one (:func:`~torch_fmaps.safeguard.rivals`),
+    if the polish has its edge term and ``picked``'s ZoomOut map was kept (the scores are of the
+    refined maps): all of them with ``cfg.polish_rivals``, else those whose refined map is within
+    ``cfg.rival_agreement`` vertex spacings of ``picked``'s (on ``mesh_x``, which the maps index)."""
+    wanted = cfg.polish_rivals or cfg.rival_agreement > 0
+    if not (wanted and scores and zoomout_kept and aids.edge_lengths is not None):
         return []
     names = list(scores)
-    found = rivals([scores[n] for n in names], names.index(picked), margin=cfg.safeguard_margin)
-    return [names[i] for i in found if maps[names[i]].p2p_yx is not None]
+    found = [names[i] for i in rivals([scores[n] for n in names], names.index(picked), margin=cfg.safeguard_margin)
+             if maps[names[i]].p2p_yx is not None]
+    if cfg.polish_rivals:
+        return found
+    return [name for name in found if map_agreement(mesh_x.verts, mesh_x.area, maps[name].p2p_yx,
+                                                    maps[picked].p2p_yx) <= cfg.rival_agreement]
 
 
 def match(
@@ -507,7 +514,7 @@ def match(
             timer.lap("lift", t)
         return _polished(m, cfg, aids, full_bases, timer)
 
-    contenders = [picked] + _rival_names(cfg, scores, picked, maps, aids, zoomout_kept)
+    contenders = [picked] + _rival_names(cfg, scores, picked, maps, aids, zoomout_kept, mesh_x)
     finals = dict(zip(contenders, each(finished, [maps[n] for n in contenders], threads=threads)))
     stretch: dict[str, float] = {}
     if len(contenders) > 1:  # the least stretched polished map; the safeguard's pick on a tie

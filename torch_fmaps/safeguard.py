@@ -173,6 +173,29 @@ def pick_best(scores: list[MapScores], margin: float = SAFEGUARD_MARGIN) -> int:
     return max(eligible, key=lambda i: (scores[i].score, -i), default=0)
 
 
+def map_agreement(verts_x: torch.Tensor, area_x: float, p2p_a: torch.Tensor, p2p_b: torch.Tensor) -> float:
+    """How far apart two maps y → x are: the mean distance between the points of x they give
+    each vertex of y, in vertex spacings ``sqrt(area_x / n_x)`` of x (0 for the same map; about
+    1 when they differ by a neighbouring vertex everywhere).
+
+    Args:
+        verts_x: ``(n_x, 3)`` vertices of x.
+        area_x: surface area of x.
+        p2p_a, p2p_b: ``(n_y,)`` vertex indices of x.
+    """
+    n_x = verts_x.shape[0]
+    if p2p_a.shape != p2p_b.shape or p2p_a.ndim != 1:
+        raise ShapeError(f"map_agreement: the maps must be two (n_y,) index vectors, got shapes "
+                         f"{tuple(p2p_a.shape)} and {tuple(p2p_b.shape)}.")
+    if p2p_a.numel() and (int(torch.minimum(p2p_a.min(), p2p_b.min())) < 0
+                          or int(torch.maximum(p2p_a.max(), p2p_b.max())) >= n_x):
+        raise ShapeError(f"map_agreement: the maps must index x's {n_x} vertices.")
+    if not area_x > 0:
+        raise ShapeError(f"map_agreement: area_x must be positive, got {area_x!r}.")
+    spacing = (area_x / n_x) ** 0.5
+    return float((verts_x[p2p_a] - verts_x[p2p_b]).norm(dim=1).mean()) / spacing
+
+
 def rivals(scores: list[MapScores], kept: int, *, margin: float = SAFEGUARD_MARGIN,
            orientation_tol: float = RIVAL_ORIENTATION) -> list[int]:
     """The candidates that may still replace the ``kept`` one (:func:`pick_best`'s pick) once all
@@ -190,7 +213,10 @@ def rivals(scores: list[MapScores], kept: int, *, margin: float = SAFEGUARD_MARG
     had scored 0.04-0.09 lower; with it the mean is 2.080 and wolf 0.067 -> 0.048 (WKS 0.052).
     On held-out synthetic humans, though, the less stretched map was the worse one on all 4 pairs
     where it changed the pick (0.92 -> 1.24 on one; twists and slides along limbs keep lengths
-    too), so ``match`` asks for this only with ``MatchConfig.polish_rivals``.
+    too), so ``match`` asks for this only with ``MatchConfig.polish_rivals``, or by default for
+    a rival whose map agrees with the kept one vertex by vertex (``MatchConfig.rival_agreement``,
+    :func:`map_agreement`; on those 4 pairs the two maps were 0.2-0.4 vertex spacings apart,
+    on TOSCA_r's wolf 0.014-0.042).
     """
     if not 0 <= kept < len(scores):
         raise ShapeError(f"rivals: kept must index one of the {len(scores)} candidates, got {kept}.")

@@ -35,9 +35,10 @@ def print_result(result: "MatchResult", config: "MatchConfig", label: str = "") 
               f"orientation near 0")
     if result.rivals:  # candidates were polished beside the pick
         stretches = ", ".join(f"{name} {value:.4f}" for name, value in result.rivals.items())
-        print(f"{label}rivals: polished {' and '.join(result.rivals)} (close in score and orientation) and "
-              f"kept {result.picked}'s map, which keeps y's edge lengths best: stretch {stretches} "
-              f"(without --polish-rivals the safeguard's pick is kept)")
+        why = ("close in score and orientation" if config.polish_rivals else
+               f"close in score and orientation, maps within {config.rival_agreement:g} vertex spacings")
+        print(f"{label}rivals: polished {' and '.join(result.rivals)} ({why}) and "
+              f"kept {result.picked}'s map, which keeps y's edge lengths best: stretch {stretches}")
     if result.distortion:  # the ZoomOut guard ran
         before, after = result.distortion["initial"], result.distortion["zoomout"]
         kept = ("ZoomOut's map" if result.zoomout_kept else

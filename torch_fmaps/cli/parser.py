@@ -50,8 +50,9 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="polish the map y -> x alone (default: beside the map x -> y, each fit the mean of the two)")
     p.add_argument("--polish-rivals", action="store_true",
                    help="when the safeguard cannot tell the candidates apart (scores within its margin, the same "
-                        "orientation), polish each and keep the map that keeps the edge lengths best (default off: "
-                        "better on TOSCA_r, worse on held-out synthetic humans)")
+                        "orientation), polish each and keep the map that keeps the edge lengths best (by default "
+                        "only when their maps agree vertex by vertex, within 0.1 vertex spacings: better on "
+                        "TOSCA_r, worse on held-out synthetic humans)")
     p.add_argument("--zoomout-guard", type=_guard_margin, default=None, metavar="M|off",
                    help="keep the map from before ZoomOut when its geodesic distortion is lower than ZoomOut's "
                         f"by more than M, as between shapes far from isometric (default {d.zoomout_guard}; "
