@@ -144,13 +144,20 @@ class GroundTruth:
         self._cache: dict[tuple[str, str], torch.Tensor] = {}
         self._meshes: dict[tuple[str, str], Any] = {}
         self._trees: dict[tuple[str, str], Any] = {}
+        self._no_remesh: dict[str, NoRemeshError] = {}
 
     def path(self, name: str, res: str) -> Path:
         """The mesh file of shape ``name`` at ``res``: ``"r"``, ``"full"`` or ``"own"`` (made on first use)."""
         if res != "own":
             return _mesh_path(self.data, name, res)
+        if name in self._no_remesh:  # tried once: every run of this shape would redo the same 5 seeds
+            raise self._no_remesh[name]
         n_verts = self.mesh(name, "r").n_verts
-        return own_remesh(_mesh_path(self.data, name, "full"), n_verts, self.own_dir / f"{name}-{n_verts}.off")
+        try:
+            return own_remesh(_mesh_path(self.data, name, "full"), n_verts, self.own_dir / f"{name}-{n_verts}.off")
+        except NoRemeshError as exc:
+            self._no_remesh[name] = exc
+            raise
 
     def mesh(self, name: str, res: str):
         """The ``TriangleMesh`` of shape ``name`` at resolution ``res`` (``"r"``, ``"full"``, ``"own"``)."""
