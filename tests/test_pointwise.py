@@ -30,7 +30,7 @@ from torch_fmaps.pointwise import (
 )
 from torch_fmaps.pointwise.convert import pullback_fmap, repulled_fmap
 from torch_fmaps.pointwise.nearest import candidate_scores
-from torch_fmaps.pointwise.refine import inverse_map, inverse_start
+from torch_fmaps.pointwise.refine import _polish_both_ways, backward_rows, inverse_map, inverse_start
 
 from conftest import bumpy_sphere, random_rotation
 
@@ -490,6 +490,41 @@ def test_polish_both_ways_keeps_the_exact_map_and_repairs_a_locally_perturbed_on
     hit = torch.zeros(perm.numel(), dtype=torch.bool)
     hit[moved] = True
     assert torch.equal(moved[start[hit]], torch.nonzero(hit).squeeze(1))
+
+
+def _perturbed(perm: torch.Tensor, neighbours_x: torch.Tensor, seed: int, share: float = 0.3) -> torch.Tensor:
+    """``perm`` with a share of its matches moved to one of their 1st-3rd spatial neighbours."""
+    g = torch.Generator().manual_seed(seed)
+    moved = torch.rand(perm.shape[0], generator=g) < share
+    return torch.where(moved, neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)], perm)
+
+
+def test_polish_both_ways_on_sampled_vertices_of_x(iso_pair):
+    mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
+    neighbours_x, neighbours_y = spatial_neighbours(mesh_x.verts, 8), spatial_neighbours(mesh_y.verts, 8)
+    edges = EdgeLengths(mesh_x.verts, mesh_y.verts, mesh_y.faces)
+    start = _perturbed(perm, neighbours_x, seed=5)
+    options = dict(k=K, n_iter=6, dtype=torch.float64, edge_lengths=edges, edge_weight=1.0)
+    # every vertex as the sample: the candidates' keys and the reweighted fit give the whole-mesh polish
+    whole = _polish_both_ways(start, basis_x, basis_y, neighbours_x, neighbours_y, **options)
+    every = _polish_both_ways(start, basis_x, basis_y, neighbours_x, neighbours_y, **options,
+                              rows_x=torch.arange(mesh_x.n_verts))
+    assert torch.equal(every.p2p_yx, whole.p2p_yx)
+    assert torch.allclose(every.C_xy, whole.C_xy, atol=1e-10)
+    # a third of x: still a repair of the perturbed map, the same one as polish() picks above the budget
+    rows = backward_rows(mesh_x.n_verts, mesh_x.n_verts // 3)
+    assert rows.numel() == mesh_x.n_verts // 3 and torch.equal(rows, rows.unique())
+    assert torch.equal(rows, backward_rows(mesh_x.n_verts, mesh_x.n_verts // 3))  # fixed: seed 0
+    assert backward_rows(mesh_x.n_verts, mesh_x.n_verts) is None and backward_rows(mesh_x.n_verts, 0) is None
+    sampled = polish(start, basis_x, basis_y, neighbours_x, k=K, n_iter=20, neighbours_y=neighbours_y,
+                     search_dtype=torch.float64, backward_max_verts=mesh_x.n_verts // 3)
+    assert int((start != perm).sum()) > 150
+    assert int((sampled.p2p_yx != perm).sum()) <= int((start != perm).sum()) // 10
+    exact = polish(perm, basis_x, basis_y, neighbours_x, k=K, n_iter=5, neighbours_y=neighbours_y,
+                   edge_lengths=edges, edge_weight=1.0, backward_max_verts=mesh_x.n_verts // 3)
+    assert torch.equal(exact.p2p_yx, perm)  # the exact map stays a fixed point
+    # the reweighted sampled fit of the exact inverse is close to the whole fit (an area integral)
+    assert torch.allclose(exact.C_xy, p2p_to_fmap(perm, basis_x, basis_y, k_x=K, k_y=K), atol=0.15)
 
 
 def test_edge_lengths_vanish_on_the_exact_map_and_are_rigid_and_scale_invariant(iso_pair):

@@ -302,6 +302,30 @@ def zoomout_from_p2p(
 EDGE_CANDIDATES = 4
 
 
+#: Above this many vertices of x, the polish both ways keeps its map x → y on this many of them
+#: (:func:`backward_rows`): the fit of ``C_yx`` is an integral over x, which a fixed random sample
+#: reweighted by area estimates, and y's map, the one returned, still takes its matches among
+#: every vertex of x. The benchmark meshes (up to 52.6k vertices) are polished on every vertex.
+#: TOSCA_fullres shapes subdivided against TOSCA_r (``benchmarks/scale.py``): david0 at 840k
+#: vertices, the refine stage 29.8 -> 11.2 s, error ×100 1.62 either way; david0, michael0,
+#: victoria0 at 180k-210k vertices 1.49 / 1.88 / 1.72 -> 1.53 / 1.86 / 1.73.
+BACKWARD_MAX_VERTS = 60000
+
+
+def backward_rows(n_x: int, max_verts: int = BACKWARD_MAX_VERTS) -> torch.Tensor | None:
+    """``(max_verts,)`` sorted vertices of x, a fixed random sample (seed 0), that the polish both
+    ways keeps its map x → y on, or ``None`` (every vertex) when ``n_x <= max_verts`` or ``max_verts`` is 0."""
+    if max_verts <= 0 or n_x <= max_verts:
+        return None
+    generator = torch.Generator().manual_seed(0)
+    return torch.randperm(n_x, generator=generator)[:max_verts].sort().values
+
+
+def _keys(phi_x: torch.Tensor, rows: torch.Tensor, C_xy: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``(r, k)`` the embedding of the vertices ``rows`` of x in y's coordinates, ``Φ_x[rows] C_xyᵀ``."""
+    return phi_x[rows].to(dtype) @ C_xy.T.to(dtype)
+
+
 def polish(
     p2p_yx: torch.Tensor,
     basis_x: SpectralBasis,
@@ -314,6 +338,7 @@ def polish(
     edge_lengths: EdgeLengths | None = None,
     edge_weight: float = 0.0,
     neighbours_y: torch.Tensor | None = None,
+    backward_max_verts: int = BACKWARD_MAX_VERTS,
 ) -> RefinedMap:
     """Spectral ICP at a fixed size on every vertex, with local searches.
 
@@ -336,6 +361,9 @@ def polish(
     With ``neighbours_y`` the polish runs both ways (:func:`_polish_both_ways`): a map x → y is
     polished beside the map y → x and every fit is the mean of the two maps' fits, so a slide of
     the matches along a limb, which keeps edge lengths but not the inverse map, is pulled back.
+    Above ``backward_max_verts`` vertices of x (0: never) that map x → y is kept on a fixed random
+    sample of that many (:data:`BACKWARD_MAX_VERTS`): the polish's time and memory then grow with
+    y's vertices, not with x's.
 
     Args:
         p2p_yx: ``(n_y,)`` point map to start from, e.g. ZoomOut's.
@@ -348,6 +376,7 @@ def polish(
         search_dtype: dtype of the searches (default: the bases').
         edge_lengths: y's edges and x's positions, for the local isometry term (default none).
         edge_weight: its weight (0: the embedding distance alone).
+        backward_max_verts: most vertices of x the map x → y is kept on (0: every vertex).
 
     Returns:
         :class:`RefinedMap` with the ``(k, k)`` map fitted to the returned ``(n_y,)`` point map.
@@ -365,7 +394,8 @@ def polish(
     edges = edge_lengths if edge_lengths is not None and edge_weight > 0 else None
     if neighbours_y is not None:
         return _polish_both_ways(p2p_yx, basis_x, basis_y, neighbours_x, neighbours_y, k=k, n_iter=n_iter,
-                                 dtype=dtype, edge_lengths=edges, edge_weight=edge_weight)
+                                 dtype=dtype, edge_lengths=edges, edge_weight=edge_weight,
+                                 rows_x=backward_rows(basis_x.n, backward_max_verts))
     phi_x, pinv_y = basis_x.evecs[:, :k], basis_y.pinv[:k]
     query, phi_x_search = basis_y.evecs[:, :k].to(dtype), phi_x.to(dtype)  # the embedding, as ZoomOut's, in the search dtype
     C_xy = pullback_fmap(pinv_y, phi_x, p2p_yx)
@@ -380,16 +410,21 @@ def polish(
 
 
 def _local_step(query: torch.Tensor, keys: torch.Tensor, candidates: torch.Tensor, p2p: torch.Tensor,
-                edge_lengths: EdgeLengths | None, edge_weight: float) -> torch.Tensor:
+                edge_lengths: EdgeLengths | None, edge_weight: float, rows: torch.Tensor | None = None) -> torch.Tensor:
     """Each query row's new match among its ``candidates`` ``(n_q, m)`` rows of ``keys``: the nearest
     in the embedding, or, with ``edge_lengths``, the best of the :data:`EDGE_CANDIDATES` nearest by
     embedding distance (normalised by its mean at the best candidates) plus ``edge_weight`` times
-    the edge-length scores, the neighbours taken at their current matches ``p2p`` ``(n_q,)``."""
+    the edge-length scores, the neighbours taken at their current matches ``p2p`` ``(n_q,)``.
+
+    ``rows`` ``(r,)``: the vertices that the ``r`` rows of ``keys`` stand for, when ``candidates``
+    index those rows (``keys`` computed for the candidates only); the result is in vertices."""
     if edge_lengths is None:
-        return nearest_among(query, keys, candidates)
+        picked = nearest_among(query, keys, candidates)
+        return picked if rows is None else rows[picked]
     spectral, best = candidate_scores(query, keys, candidates).to(torch.float64).topk(
         min(EDGE_CANDIDATES, candidates.shape[1]), dim=1, largest=False, sorted=True)
     nearest = candidates.gather(1, best)
+    nearest = nearest if rows is None else rows[nearest]
     scale = spectral[:, 0].mean().clamp_min(torch.finfo(torch.float64).tiny)
     return pick_candidates(spectral / scale + edge_weight * edge_lengths.scores(p2p, nearest), nearest)
 
@@ -418,11 +453,13 @@ def inverse_map(p2p_yx: torch.Tensor, neighbours_x: torch.Tensor) -> torch.Tenso
 
 
 def inverse_start(p2p_yx: torch.Tensor, neighbours_x: torch.Tensor, keys_x: torch.Tensor,
-                  search_y: torch.Tensor) -> torch.Tensor:
+                  search_y: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
     """``(n_x,)`` the map x → y that the polish both ways starts from: :func:`inverse_map`, and
     for the vertices of x that no hit vertex reaches, their nearest vertex of y in the embedding
-    (``keys_x`` ``(n_x, k)``, x in y's coordinates, against ``search_y`` ``(n_y, k)``)."""
+    (``keys_x`` ``(n_x, k)``, x in y's coordinates, against ``search_y`` ``(n_y, k)``). With
+    ``rows`` ``(s,)``, on those vertices of x only: ``(s,)``, and ``keys_x`` ``(s, k)`` is theirs."""
     p2p_xy = inverse_map(p2p_yx, neighbours_x)
+    p2p_xy = p2p_xy if rows is None else p2p_xy[rows]
     unreached = torch.nonzero(p2p_xy < 0).squeeze(1)
     if unreached.numel():
         p2p_xy[unreached] = nearest_neighbour(keys_x[unreached], search_y)
@@ -431,23 +468,42 @@ def inverse_start(p2p_yx: torch.Tensor, neighbours_x: torch.Tensor, keys_x: torc
 
 def _polish_both_ways(p2p_yx: torch.Tensor, basis_x: SpectralBasis, basis_y: SpectralBasis,
                       neighbours_x: torch.Tensor, neighbours_y: torch.Tensor, *, k: int, n_iter: int,
-                      dtype: torch.dtype, edge_lengths: EdgeLengths | None, edge_weight: float) -> RefinedMap:
+                      dtype: torch.dtype, edge_lengths: EdgeLengths | None, edge_weight: float,
+                      rows_x: torch.Tensor | None = None) -> RefinedMap:
     """:func:`polish` of ``p2p_yx`` beside a map x → y started at its :func:`inverse_map`.
 
     Each iteration fits ``C_xy = ½ (Φ_y⁺ Π_yx Φ_x + (Φ_x⁺ Π_xy Φ_y)ᵀ)`` (an isometry's map is
     orthogonal, so ``C_yx ≈ C_xyᵀ``), then moves every vertex of y to the local candidate nearest
     to it in ``Φ_x C_xyᵀ`` (with the edge term) and every vertex of x, in turn, to the local
     candidate of y nearest to its row of ``Φ_x C_xyᵀ`` (embedding only). Stops when neither map
-    moves. Returns the fit and the map y → x."""
-    phi_x, phi_y, pinv_x, pinv_y = basis_x.evecs[:, :k], basis_y.evecs[:, :k], basis_x.pinv[:k], basis_y.pinv[:k]
-    search_x, search_y = phi_x.to(dtype), phi_y.to(dtype)  # the embeddings, in the search dtype
+    moves. Returns the fit and the map y → x.
+
+    With ``rows_x`` ``(s,)`` (:func:`backward_rows`) the map x → y is kept on those vertices only,
+    its fit ``Φ_x⁺ Π_xy Φ_y`` summed over them with their pseudo-inverse columns scaled by x's
+    area over theirs, and ``Φ_x C_xyᵀ`` is computed on them and on y's candidates only, so an
+    iteration costs ``O((s + n_y m) k²)`` instead of ``O(n_x k²)``."""
+    phi_x, phi_y, pinv_y = basis_x.evecs[:, :k], basis_y.evecs[:, :k], basis_y.pinv[:k]
+    search_y = phi_y.to(dtype)  # y's embedding, in the search dtype
     C_fwd = pullback_fmap(pinv_y, phi_x, p2p_yx)  # C_xy
-    p2p_xy = inverse_start(p2p_yx, neighbours_x, search_x @ C_fwd.T.to(dtype), search_y)
+    if rows_x is None:
+        pinv_x, search_x = basis_x.pinv[:k], phi_x.to(dtype)
+        p2p_xy = inverse_start(p2p_yx, neighbours_x, search_x @ C_fwd.T.to(dtype), search_y)
+    else:  # Φ_x⁺'s columns of the sample, scaled to x's area (not the whole (k, n_x) Φ_x⁺)
+        mass = basis_x.mass
+        pinv_x = (phi_x[rows_x] * (mass[rows_x] * (mass.sum() / mass[rows_x].sum()))[:, None]).T
+        p2p_xy = inverse_start(p2p_yx, neighbours_x, _keys(phi_x, rows_x, C_fwd, dtype), search_y, rows=rows_x)
     C_bwd = pullback_fmap(pinv_x, phi_y, p2p_xy)  # C_yx
     for _ in range(n_iter):
-        keys = search_x @ (0.5 * (C_fwd + C_bwd.T)).T.to(dtype)  # (n_x, k): x in y's coordinates
-        new_yx = _local_step(search_y, keys, neighbours_x[p2p_yx], p2p_yx, edge_lengths, edge_weight)
-        new_xy = nearest_among(keys, search_y, neighbours_y[p2p_xy])
+        C_xy = 0.5 * (C_fwd + C_bwd.T)
+        if rows_x is None:
+            keys = search_x @ C_xy.T.to(dtype)  # (n_x, k): x in y's coordinates
+            new_yx = _local_step(search_y, keys, neighbours_x[p2p_yx], p2p_yx, edge_lengths, edge_weight)
+            new_xy = nearest_among(keys, search_y, neighbours_y[p2p_xy])
+        else:
+            hit, local = torch.unique(neighbours_x[p2p_yx], return_inverse=True)  # y's candidates, as rows of ``hit``
+            new_yx = _local_step(search_y, _keys(phi_x, hit, C_xy, dtype), local, p2p_yx, edge_lengths, edge_weight,
+                                 rows=hit)
+            new_xy = nearest_among(_keys(phi_x, rows_x, C_xy, dtype), search_y, neighbours_y[p2p_xy])
         if torch.equal(new_yx, p2p_yx) and torch.equal(new_xy, p2p_xy):
             break
         C_fwd = repulled_fmap(C_fwd, pinv_y, phi_x, p2p_yx, new_yx)
