@@ -59,6 +59,29 @@ def test_projection_finds_the_closest_point(mesh_and_proxy):
     assert float(proj.bary.min()) >= -1e-12
 
 
+def test_projection_in_blocks_is_the_projection_at_once(mesh_and_proxy):
+    mesh, proxy = mesh_and_proxy
+    whole = multires.project_to_surface(mesh.verts, proxy.mesh, block=mesh.n_verts)
+    for block in (1, 7, 1000):
+        parts = multires.project_to_surface(mesh.verts, proxy.mesh, block=block)
+        assert all(torch.equal(a, b) for a, b in zip(parts, whole))
+
+
+def test_lift_scores_only_the_candidates_yet_picks_the_whole_embeddings_best(mesh_and_proxy):
+    """lift_map embeds x on y's candidates only: the map of the whole embedding's search."""
+    mesh, proxy = mesh_and_proxy
+    basis = tf.SpectralBasis.from_mesh(proxy.mesh, 30)
+    lifted = multires.lifted_basis(basis, proxy, mesh)
+    C = torch.linalg.qr(torch.randn(30, 30, generator=torch.Generator().manual_seed(2), dtype=torch.float64))[0]
+    p2p_proxy = torch.randperm(proxy.mesh.n_verts, generator=torch.Generator().manual_seed(3))
+    got = multires.lift_map(C, lifted, lifted, p2p_proxy, mesh.verts, proxy, proxy, n_candidates=8)
+    matched = p2p_proxy[multires._proxy_vertex(mesh.n_verts, proxy)]
+    candidates = multires.spatial_neighbours(mesh.verts, 8, queries=proxy.mesh.verts[matched])
+    emb_x = lifted.evecs @ C.T
+    scores = ((lifted.evecs[:, None, :] - emb_x[candidates]) ** 2).sum(-1)
+    assert torch.equal(got, candidates.gather(1, scores.argmin(1, keepdim=True)).squeeze(1))
+
+
 def test_lifting_a_mesh_to_itself_is_near_identity(mesh_and_proxy):
     """Identity on the proxy (C = I, its own basis) lifts to (almost) the identity of the mesh."""
     mesh, proxy = mesh_and_proxy

@@ -86,11 +86,15 @@ class SurfaceProjection(NamedTuple):
         """``(n, d)`` values at the closest points from per-proxy-vertex ``values (n_p, d)``."""
         corners = faces[self.face]  # (n, 3)
         bary = self.bary.to(values.dtype)
-        # corner by corner: an (n, 3, d) gather and product would peak at 7 times the output
-        # (1.5 GB for 150 eigenvectors on 210k vertices); this holds the output and one corner
-        out = values[corners[:, 0]] * bary[:, :1]
-        for i in (1, 2):
-            out.addcmul_(values[corners[:, i]], bary[:, i : i + 1])
+        # corner by corner and PROJECT_BLOCK rows at a time: an (n, 3, d) gather and product would
+        # peak at 7 times the output (1.5 GB for 150 eigenvectors on 210k vertices), whole
+        # columns of corners at 3 times (3 GB on 840k); this holds the output and one block
+        out = values.new_empty((corners.shape[0],) + tuple(values.shape[1:]))
+        for s in range(0, corners.shape[0], PROJECT_BLOCK):
+            rows = slice(s, s + PROJECT_BLOCK)
+            torch.mul(values[corners[rows, 0]], bary[rows, :1], out=out[rows])
+            for i in (1, 2):
+                out[rows].addcmul_(values[corners[rows, i]], bary[rows, i : i + 1])
         return out
 
     def nearest_corner(self, faces: torch.Tensor) -> torch.Tensor:
@@ -133,7 +137,12 @@ def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     return np.where(inside, sq_inside, best_sq), best_bary
 
 
-def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidates: int = 12) -> SurfaceProjection:
+#: Points projected together by :func:`project_to_surface` (its temporaries: about 2 kB a point).
+PROJECT_BLOCK = 1 << 16
+
+
+def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidates: int = 12,
+                       block: int = PROJECT_BLOCK) -> SurfaceProjection:
     """Closest point on ``proxy`` of every row of ``points``, among the faces of nearest centroids.
 
     Args:
@@ -143,6 +152,9 @@ def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidate
             (``O(n log m)``); each is projected on exactly only when its bounding sphere comes
             closer than the nearest centroid's face (about 5 of 12 on decimated meshes). 12 is exact
             on decimated meshes up to rare slivers, where the error is a fraction of an edge.
+        block: points projected at a time; the result does not depend on it, the memory does
+            (all 840k vertices of a mesh at once: 2.3 GB above the mesh, 8.8 s; in blocks of 65536:
+            see :data:`PROJECT_BLOCK`).
 
     Returns:
         :class:`SurfaceProjection` of the ``n`` points.
@@ -153,8 +165,20 @@ def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidate
     tri = verts[faces]  # (m, 3, 3)
     centroids = tri.mean(axis=1)
     radius = np.linalg.norm(tri - centroids[:, None], axis=2).max(axis=1)  # (m,) bounding sphere
+    tree = _kd_tree(centroids)
     m = min(n_candidates, faces.shape[0])
-    centre_dist, cand = _kd_tree(centroids).query(pts, k=m)
+    face, bary, dist = np.empty(n, dtype=np.int64), np.empty((n, 3)), np.empty(n)
+    for s in range(0, n, max(1, block)):
+        e = min(n, s + max(1, block))
+        face[s:e], bary[s:e], dist[s:e] = _project_block(pts[s:e], tri, radius, tree, m)
+    return SurfaceProjection(torch.from_numpy(face), torch.from_numpy(bary), torch.from_numpy(dist))
+
+
+def _project_block(pts: np.ndarray, tri: np.ndarray, radius: np.ndarray, tree: "cKDTree", m: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`project_to_surface` of ``pts (b, 3)`` on the triangles ``tri (m, 3, 3)``: face, bary, distance."""
+    n = pts.shape[0]
+    centre_dist, cand = tree.query(pts, k=m)
     centre_dist, cand = centre_dist.reshape(n, m), cand.reshape(n, m)
     # exact on the nearest centroid's face, then only on faces whose bounding sphere comes closer
     sq = np.full((n, m), np.inf)
@@ -167,8 +191,7 @@ def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidate
     sq[row, slot], bary[row, slot] = _closest_on_triangles(pts[row], *(tri[face, c] for c in range(3)))
     best = sq.argmin(axis=1)
     rows = np.arange(n)
-    return SurfaceProjection(torch.from_numpy(cand[rows, best].astype(np.int64)),
-                             torch.from_numpy(bary[rows, best]), torch.from_numpy(np.sqrt(sq[rows, best])))
+    return cand[rows, best].astype(np.int64), bary[rows, best], np.sqrt(sq[rows, best])
 
 
 # --------------------------------------------------------------------- proxies
@@ -320,10 +343,13 @@ def lift_map(
         ``(n_y,)`` int64 ``p2p_yx`` on the original vertices.
     """
     k_y, k_x = C_xy.shape
-    emb_x = basis_x.evecs[:, :k_x] @ C_xy.T.to(basis_x.evecs.dtype)  # (n_x, k_y)
     emb_y = basis_y.evecs[:, :k_y]  # (n_y, k_y)
     matched = p2p_proxy_yx[_proxy_vertex(basis_y.n, proxy_y)]  # (n_y,) proxy vertex of x
     centres_x = verts_x if proxy_x is None else proxy_x.mesh.verts
     used, inverse = torch.unique(matched, return_inverse=True)
     cand_used = spatial_neighbours(verts_x, n_candidates, queries=centres_x[used])  # (u, m)
-    return nearest_among(emb_y, emb_x, cand_used[inverse])
+    # x's embedding on the candidates only (a 5k y's 32 candidates reach 60k vertices of an
+    # 840k-vertex x, whose whole (n_x, k) embedding took 1 GB)
+    rows, local = torch.unique(cand_used, return_inverse=True)
+    emb_x = basis_x.evecs[rows, :k_x] @ C_xy.T.to(basis_x.evecs.dtype)  # (r, k_y)
+    return rows[nearest_among(emb_y, emb_x, local[inverse])]
