@@ -79,6 +79,7 @@ def main() -> None:
     from scipy.spatial import cKDTree
 
     from _common import print_table
+    from torch_fmaps.geometry import random_rotation
     from torch_fmaps.mesh import TriangleMesh
     from torch_fmaps.metrics import geodesic_errors
 
@@ -92,7 +93,7 @@ def main() -> None:
         rows = np.linspace(0, full_x.n_verts - 1, args.gt_points).round().astype(np.int64)
         gt = cKDTree(r_y.verts.numpy()).query(full_y.verts.numpy()[rows])[1]
     rng = np.random.default_rng(args.seed)
-    rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    rotation = random_rotation(rng)  # proper: a reflection would hand the pipeline a mirror image
     scale = float(10.0 ** rng.uniform(-2, 2))
     records = []
     with tempfile.TemporaryDirectory() as tmp:

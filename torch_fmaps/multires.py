@@ -31,6 +31,7 @@ import torch
 from .errors import MeshError, TorchFmapsError
 from .geometry import face_edges, midpoint_refine
 from .mesh import TriangleMesh
+from .pointwise.convert import embedded_rows
 from .pointwise.nearest import nearest_among, spatial_neighbours
 from .prepare import MeshRepairWarning, prepare_mesh
 from .spectral import SpectralBasis
@@ -168,9 +169,9 @@ def project_to_surface(points: torch.Tensor, proxy: TriangleMesh, *, n_candidate
     tree = _kd_tree(centroids)
     m = min(n_candidates, faces.shape[0])
     face, bary, dist = np.empty(n, dtype=np.int64), np.empty((n, 3)), np.empty(n)
-    for s in range(0, n, max(1, block)):
-        e = min(n, s + max(1, block))
-        face[s:e], bary[s:e], dist[s:e] = _project_block(pts[s:e], tri, radius, tree, m)
+    step = max(1, block)
+    for s in range(0, n, step):
+        face[s:s + step], bary[s:s + step], dist[s:s + step] = _project_block(pts[s:s + step], tri, radius, tree, m)
     return SurfaceProjection(torch.from_numpy(face), torch.from_numpy(bary), torch.from_numpy(dist))
 
 
@@ -351,5 +352,5 @@ def lift_map(
     # x's embedding on the candidates only (a 5k y's 32 candidates reach 60k vertices of an
     # 840k-vertex x, whose whole (n_x, k) embedding took 1 GB)
     rows, local = torch.unique(cand_used, return_inverse=True)
-    emb_x = basis_x.evecs[rows, :k_x] @ C_xy.T.to(basis_x.evecs.dtype)  # (r, k_y)
+    emb_x = embedded_rows(basis_x.evecs[:, :k_x], rows, C_xy)  # (r, k_y)
     return rows[nearest_among(emb_y, emb_x, local[inverse])]

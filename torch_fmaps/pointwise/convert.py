@@ -136,6 +136,14 @@ def p2p_to_fmap(
     return pullback_fmap(pinv_y, basis_x.evecs[:, :k_x].to(pinv_y.dtype), p2p_yx)
 
 
+def embedded_rows(phi_x: torch.Tensor, rows: torch.Tensor, C_xy: torch.Tensor,
+                  dtype: torch.dtype | None = None) -> torch.Tensor:
+    """``(r, k_y)`` x's vertices ``rows`` in y's coordinates, ``Φ_x[rows] C_xyᵀ`` (in ``dtype``,
+    default ``phi_x``'s): the rows a search among candidates reads, without x's whole embedding."""
+    dtype = dtype or phi_x.dtype
+    return phi_x[rows].to(dtype) @ C_xy.T.to(dtype)
+
+
 def pullback_fmap(pinv_y: torch.Tensor, phi_x: torch.Tensor, p2p_yx: torch.Tensor) -> torch.Tensor:
     """``(k_y, k_x)`` ``C_xy = Φ_y⁺ Π_yx Φ_x`` from ``pinv_y (k_y, n_y)``, the rows ``phi_x (n_x, k_x)``
     and ``p2p_yx (n_y,)`` (a row of ``phi_x`` for each vertex of y), without checks.

@@ -22,8 +22,8 @@ import torch
 
 from ..errors import MapError
 from ..spectral import SpectralBasis
-from .convert import (_check_basis_size, _check_fmap, _embedding_p2p, check_p2p, fmap_to_p2p, p2p_to_fmap, pullback_fmap,
-                      repulled_fmap)
+from .convert import (_check_basis_size, _check_fmap, _embedding_p2p, check_p2p, embedded_rows, fmap_to_p2p, p2p_to_fmap,
+                      pullback_fmap, repulled_fmap)
 from .isometry import EdgeLengths
 from .nearest import candidate_scores, nearest_among, nearest_neighbour, pick_candidates
 
@@ -321,11 +321,6 @@ def backward_rows(n_x: int, max_verts: int = BACKWARD_MAX_VERTS) -> torch.Tensor
     return torch.randperm(n_x, generator=generator)[:max_verts].sort().values
 
 
-def _keys(phi_x: torch.Tensor, rows: torch.Tensor, C_xy: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """``(r, k)`` the embedding of the vertices ``rows`` of x in y's coordinates, ``Φ_x[rows] C_xyᵀ``."""
-    return phi_x[rows].to(dtype) @ C_xy.T.to(dtype)
-
-
 def polish(
     p2p_yx: torch.Tensor,
     basis_x: SpectralBasis,
@@ -491,7 +486,7 @@ def _polish_both_ways(p2p_yx: torch.Tensor, basis_x: SpectralBasis, basis_y: Spe
     else:  # Φ_x⁺'s columns of the sample, scaled to x's area (not the whole (k, n_x) Φ_x⁺)
         mass = basis_x.mass
         pinv_x = (phi_x[rows_x] * (mass[rows_x] * (mass.sum() / mass[rows_x].sum()))[:, None]).T
-        p2p_xy = inverse_start(p2p_yx, neighbours_x, _keys(phi_x, rows_x, C_fwd, dtype), search_y, rows=rows_x)
+        p2p_xy = inverse_start(p2p_yx, neighbours_x, embedded_rows(phi_x, rows_x, C_fwd, dtype), search_y, rows=rows_x)
     C_bwd = pullback_fmap(pinv_x, phi_y, p2p_xy)  # C_yx
     for _ in range(n_iter):
         C_xy = 0.5 * (C_fwd + C_bwd.T)
@@ -501,9 +496,9 @@ def _polish_both_ways(p2p_yx: torch.Tensor, basis_x: SpectralBasis, basis_y: Spe
             new_xy = nearest_among(keys, search_y, neighbours_y[p2p_xy])
         else:
             hit, local = torch.unique(neighbours_x[p2p_yx], return_inverse=True)  # y's candidates, as rows of ``hit``
-            new_yx = _local_step(search_y, _keys(phi_x, hit, C_xy, dtype), local, p2p_yx, edge_lengths, edge_weight,
+            new_yx = _local_step(search_y, embedded_rows(phi_x, hit, C_xy, dtype), local, p2p_yx, edge_lengths, edge_weight,
                                  rows=hit)
-            new_xy = nearest_among(_keys(phi_x, rows_x, C_xy, dtype), search_y, neighbours_y[p2p_xy])
+            new_xy = nearest_among(embedded_rows(phi_x, rows_x, C_xy, dtype), search_y, neighbours_y[p2p_xy])
         if torch.equal(new_yx, p2p_yx) and torch.equal(new_xy, p2p_xy):
             break
         C_fwd = repulled_fmap(C_fwd, pinv_y, phi_x, p2p_yx, new_yx)
