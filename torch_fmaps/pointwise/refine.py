@@ -307,8 +307,9 @@ EDGE_CANDIDATES = 4
 #: reweighted by area estimates, and y's map, the one returned, still takes its matches among
 #: every vertex of x. The benchmark meshes (up to 52.6k vertices) are polished on every vertex.
 #: TOSCA_fullres shapes subdivided against TOSCA_r (``benchmarks/scale.py``): david0 at 840k
-#: vertices, the refine stage 29.8 -> 11.2 s, error ×100 1.62 either way; david0, michael0,
-#: victoria0 at 180k-210k vertices 1.49 / 1.88 / 1.72 -> 1.53 / 1.86 / 1.73.
+#: vertices, the refine stage 29.8 -> 11.2 s, error ×100 1.62 either way (1.53 -> 1.50 under
+#: another rotation); david0, michael0, victoria0 at 180k-210k vertices 1.49 / 1.88 / 1.72 ->
+#: 1.53 / 1.86 / 1.73.
 BACKWARD_MAX_VERTS = 60000
 
 
