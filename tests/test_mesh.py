@@ -239,8 +239,13 @@ def test_fast_off_reader_matches_trimesh(tmp_path):
     assert torch.equal(TriangleMesh.load(path).faces, mesh.faces)
     quad = write(tmp_path, "quad.off", "OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
     coff = write(tmp_path, "c.off", "COFF\n3 1 0\n0 0 0 1 1 1 1\n1 0 0 1 1 1 1\n0 1 0 1 1 1 1\n3 0 1 2\n")
-    for p in (quad, coff):
+    four = "OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n"
+    mixed = write(tmp_path, "mixed.off", four + "3 0 1 2\n4 0 1 2 3\n")  # ragged face rows
+    coloured = write(tmp_path, "col.off", four + "3 0 1 2 255 0 0\n3 0 2 3 0 255 0\n")
+    for p in (quad, coff, mixed, coloured):
         assert _read_ascii_off(p) is None
+    one = _read_ascii_off(write(tmp_path, "one.off", "OFF\n3 1 0\n" + TRI + "3 2 0 1\n"))
+    assert one[1].tolist() == [[2, 0, 1]]  # a single face is still (1, 3)
     short = write(tmp_path, "short.off", "OFF\n3 2 0\n" + TRI + "3 0 1 2\n")
     with pytest.raises(MeshError, match="truncated OFF file: header declares 2 faces, file has 1"):
         _read_ascii_off(short)  # refused before trimesh, which would read one face
