@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 from .errors import ShapeError
-from .fmap.config import MATCHING_ENERGY, EnergyConfig, SolverConfig
+from .fmap.config import MATCHING_ENERGY, MATCHING_SOLVER, EnergyConfig, SolverConfig
 
 #: Several connected components: match the largest (the others get their nearest vertex's match) or refuse.
 ComponentsPolicy = Literal["largest", "error"]
@@ -84,8 +84,9 @@ class MatchConfig:
         energy: the layer's energy (:class:`~torch_fmaps.fmap.config.EnergyConfig`; weights
             normalised: only ratios matter), :data:`~torch_fmaps.fmap.config.MATCHING_ENERGY`:
             the paper's terms and orientation operators at weight 1.
-        solver: how the layer solves it (:class:`~torch_fmaps.fmap.config.SolverConfig`); its
-            ``dtype`` is left ``None``: ``solve_dtype`` picks it per descriptor.
+        solver: how the layer solves it (:class:`~torch_fmaps.fmap.config.SolverConfig`),
+            :data:`~torch_fmaps.fmap.config.MATCHING_SOLVER`: to the precision a start of ZoomOut
+            needs; its ``dtype`` is left ``None``: ``solve_dtype`` picks it per descriptor.
         zoomout: refine with ZoomOut.
         zoomout_step: basis functions added per ZoomOut iteration. With the samples of y
             matched to every vertex of x (``zoomout_targets``), 40 evenly spaced TOSCA_r pairs
@@ -209,7 +210,7 @@ class MatchConfig:
     k_final: int = 150
     n_descriptors: int = 100
     energy: EnergyConfig = MATCHING_ENERGY
-    solver: SolverConfig = SolverConfig()
+    solver: SolverConfig = MATCHING_SOLVER
     zoomout: bool = True
     zoomout_step: int = 5
     zoomout_samples: int = 1000

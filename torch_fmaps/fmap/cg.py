@@ -339,9 +339,10 @@ class CGSolve(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, tol: float, max_iter: int, x0: torch.Tensor | None, info: dict | None,
-                mixed: bool | str, *tensors: torch.Tensor) -> torch.Tensor:
+                mixed: bool | str, cross_rtol: float | None, *tensors: torch.Tensor) -> torch.Tensor:
         S_x, S_y, Q, left, right, rhs = tensors
-        left_c, right_c = compress_cross_terms(left, right, compression_rtol(rhs.dtype))
+        rtol = compression_rtol(rhs.dtype) if cross_rtol is None else cross_rtol
+        left_c, right_c = compress_cross_terms(left, right, rtol)
         solver_tensors = (S_x, S_y, Q, left_c, right_c, rhs)
         precond = SeparablePreconditioner(solver_tensors)
         low = None
@@ -374,4 +375,4 @@ class CGSolve(torch.autograd.Function):
         _warn_if_unconverged(rel, ctx.tol, ctx.max_iter, "adjoint")
         if ctx.info is not None:
             ctx.info.update(adjoint_iterations=iters, adjoint_residual=rel)
-        return (None, None, None, None, None) + system_vjp(tensors, C, adj, ctx.needs_input_grad[5:])
+        return (None,) * 6 + system_vjp(tensors, C, adj, ctx.needs_input_grad[6:])

@@ -199,7 +199,8 @@ def energy_terms(feat_x: torch.Tensor, feat_y: torch.Tensor, basis_x: BasisLike,
 def _solve(terms: EnergyTerms, weights: Weights, sx: _Shape, sy: _Shape, energy_cfg: EnergyConfig,
            solver: SolverConfig, info: dict) -> torch.Tensor:
     system, _ = build_system(terms, weights, energy_cfg.eps)
-    options = dict(tol=solver.tol, max_iter=solver.max_iter, info=info, mixed_precision=solver.mixed_precision)
+    options = dict(tol=solver.tol, max_iter=solver.max_iter, info=info, mixed_precision=solver.mixed_precision,
+                   cross_rtol=solver.cross_rtol)
     if not energy_cfg.fix_constant:
         return solve_system(system, solver.solver, **options)
     c0 = torch.zeros_like(system.rhs[:, :, 0])

@@ -74,7 +74,7 @@ def solve_rows(system: QuadraticSystem) -> torch.Tensor | None:
 
 def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: float | None = None,
                  max_iter: int = 1000, x0: torch.Tensor | None = None, info: dict | None = None,
-                 mixed_precision: bool | str = "auto") -> torch.Tensor:
+                 mixed_precision: bool | str = "auto", cross_rtol: float | None = None) -> torch.Tensor:
     """Differentiable minimiser ``C`` ``(B, k_y, k_x)`` of the system's energy.
 
     Args:
@@ -91,6 +91,9 @@ def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: f
             (:func:`~torch_fmaps.fmap.cg.pcg_mixed`; same float64 tolerance on the true residual).
             ``"auto"``: for float64 systems of at least
             :data:`~torch_fmaps.fmap.cg.MIXED_MIN_UNKNOWNS` unknowns.
+        cross_rtol: CG's threshold for compressing the cross terms (default
+            :func:`~torch_fmaps.fmap.system.compression_rtol`); the dense solver compresses
+            at that default always.
         info: optional dict that receives ``solver`` and, for CG, ``iterations``/``residual``,
             ``preconditioner`` (``"kronecker"`` or ``"separable"``), ``mixed_precision`` (and
             ``adjoint_*`` after the backward pass).
@@ -111,4 +114,4 @@ def solve_system(system: QuadraticSystem, solver: SolverKind = "auto", *, tol: f
         return DenseSolve.apply(*system.tensors)
     tol = default_tol(system.rhs.dtype) if tol is None else tol
     x0 = None if x0 is None else x0.detach().to(system.rhs)
-    return CGSolve.apply(tol, max_iter, x0, info, mixed_precision, *system.tensors)
+    return CGSolve.apply(tol, max_iter, x0, info, mixed_precision, cross_rtol, *system.tensors)
