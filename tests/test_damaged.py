@@ -258,10 +258,10 @@ def test_a_hole_never_leaves_a_part_hanging_on_by_one_vertex(data_dir):
 
 
 #: Most a damage may add to the clean error in the test below: 10 % (issue 12's bound for a hole),
-#: 25 % for scan holes, which cost +19.7 % over 48 damaged matches (16 pairs × 3 seeds, stop 40;
-#: +24.9 % with stop 39's solve). This pair's scan holes were +14 % from the one-way polish (stop
-#: 25) to stop 36, +9.4 % with the polish both ways (stop 37) and +12.0 % with stop 40's solve,
-#: whose other settings moved it by -0.2 to +2.5 points: single pairs move that much with any change.
+#: 25 % for scan holes, which cost +20-25 % over 48 damaged matches (16 pairs × 3 seeds,
+#: benchmarks/damaged.py, stops 39-40). This pair's scan holes were +14 % from the one-way polish
+#: (stop 25) to stop 36 and +9.5 % in stop 39; stop 40's solver settings put them between +9.3 %
+#: and +12.0 % (the shipped +11.2 %): a single pair moves that much with any change.
 ALLOWED = {"scan_holes": 1.25}
 
 

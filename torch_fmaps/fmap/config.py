@@ -155,13 +155,13 @@ MATCHING_ENERGY = EnergyConfig(w_orient=1.0)
 
 
 #: The solver of :func:`~torch_fmaps.match`: the layer's ``C`` only starts ZoomOut, which refits
-#: it from point maps, so it is solved to a relative residual of 1e-3 with the cross terms
-#: compressed at 1e-5, instead of the layer's 1e-5 and 1e-7 in float32 (kept for training and
-#: gradients). On TOSCA_r cat0 -> cat1 ``C`` moves by 1 % and the shipped model's solve takes 0.93 s
-#: instead of 1.24 s (one thread, median of 12 solves on three TOSCA_r pairs; the compression keeps
-#: 65 of 192 pairs instead of 128, CG needs 22 iterations instead of 44). The refined maps differ in
-#: 8-12 % of the rows, as they do for any small change of the start, and are as good: strict error
-#: ×100 on 48 TOSCA_r pairs 2.470 / 2.276 -> 2.454 / 2.246 (two sets of 24), on 12 held-out
-#: synthetic humans clean / damaged / two people 1.015 / 1.713 / 1.852 -> 1.009 / 1.697 / 1.829.
-#: Compressing at 1e-4 as well broke one damaged pair (3.19 -> 9.99) and is not used.
-MATCHING_SOLVER = SolverConfig(tol=1e-3, cross_rtol=1e-5)
+#: it from point maps, so the cross terms are compressed at 1e-5 instead of the layer's 1e-7 in
+#: float32 (kept for training and gradients). The shipped model's system on TOSCA_r cat0 -> cat1
+#: then keeps 65 of its 192 pairs instead of 128 and its solve, the longer of the two candidates,
+#: takes 1.06 s instead of 1.30 s (one thread, median of 12 solves on three TOSCA_r pairs); ``C``
+#: moves by 0.3 %, WKS's (21 pairs instead of 27) by 0.05 %. Refined maps differ in 4-7 % of the
+#: rows and are as good: strict error ×100 2.470 -> 2.469 on 24 evenly spaced TOSCA_r pairs, 1.015
+#: -> 1.012 on 12 held-out synthetic humans (docs/results.md, stop 40). CG's tolerance stays:
+#: 1e-3 as well saved 0.1 s more but moved WKS's ``C`` by 1.4-2.4 % and flipped the safeguard's
+#: pick on TOSCA_r centaur0 -> centaur5 to a mirrored map (1.29 -> 5.27).
+MATCHING_SOLVER = SolverConfig(cross_rtol=1e-5)
