@@ -267,18 +267,17 @@ def test_cg_warns_when_the_iteration_cap_is_hit(other_pair):
         layer(p["fx"], p["fy"], p["bx"], p["by"]).C_xy
 
 
-
 def test_cross_rtol_trades_cross_term_pairs_for_a_bounded_change(other_pair):
-    """A looser ``cross_rtol`` keeps fewer cross-term pairs in CG and moves ``C`` more, by about the
-    dropped share at 1e-5 (WKS channels are redundant); 0 keeps every pair, the default only round-off."""
+    """A looser ``cross_rtol`` keeps fewer cross-term pairs in CG (WKS channels are redundant) and
+    moves ``C`` further from the exact solve; 0 keeps every pair, the default drops only round-off."""
     p = other_pair
     args = (wks(p["bx"], 16), wks(p["by"], 16), p["bx"], p["by"])
     C_dense = fmap_layer(solver="dense")(*args).C_xy
     pairs, change = {}, {}
     for rtol in (0.0, None, 1e-5, 1e-1):
-        info = fmap_layer(solver="cg", tol=1e-12, cross_rtol=rtol)(*args)
-        pairs[rtol], change[rtol] = info.info["xy"]["compressed_pairs"], rel(info.C_xy, C_dense)
-    assert pairs[0.0] == info.info["xy"]["pairs"] > pairs[None] > pairs[1e-5] > pairs[1e-1]
+        sol = fmap_layer(solver="cg", tol=1e-12, cross_rtol=rtol)(*args)
+        pairs[rtol], change[rtol] = sol.info["xy"]["compressed_pairs"], rel(sol.C_xy, C_dense)
+    assert pairs[0.0] == sol.info["xy"]["pairs"] > pairs[None] > pairs[1e-5] > pairs[1e-1]
     assert change[0.0] < 1e-9 and change[None] < 1e-9
     assert 1e-6 < change[1e-5] < 1e-2 < change[1e-1]
     with pytest.raises(ShapeError, match="cross_rtol"):

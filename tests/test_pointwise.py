@@ -461,6 +461,13 @@ def test_inverse_map_inverts_a_bijection_and_covers_every_vertex_of_x(iso_pair):
     assert int(inverse_map(one, isolated)[5]) == -1
 
 
+def _perturbed(perm: torch.Tensor, neighbours_x: torch.Tensor, seed: int, share: float = 0.3) -> torch.Tensor:
+    """``perm`` with a share of its matches moved to one of their 1st-3rd spatial neighbours."""
+    g = torch.Generator().manual_seed(seed)
+    moved = torch.rand(perm.shape[0], generator=g) < share
+    return torch.where(moved, neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)], perm)
+
+
 def test_polish_both_ways_keeps_the_exact_map_and_repairs_a_locally_perturbed_one(iso_pair):
     mesh_x, mesh_y, basis_x, basis_y, perm = iso_pair
     neighbours_x, neighbours_y = spatial_neighbours(mesh_x.verts, 8), spatial_neighbours(mesh_y.verts, 8)
@@ -470,9 +477,7 @@ def test_polish_both_ways_keeps_the_exact_map_and_repairs_a_locally_perturbed_on
     assert torch.equal(p2p, perm)  # both the map and its inverse are fixed points
     # the mean of the two fits: the inverse permutation's fit of y is the transposed fit here
     assert torch.allclose(C, p2p_to_fmap(perm, basis_x, basis_y, k_x=K, k_y=K), atol=1e-8)
-    g = torch.Generator().manual_seed(4)
-    moved = torch.rand(perm.shape[0], generator=g) < 0.3
-    start = torch.where(moved, neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)], perm)
+    start = _perturbed(perm, neighbours_x, seed=4)
     _, p2p = polish(start, basis_x, basis_y, neighbours_x, k=K, n_iter=20, neighbours_y=neighbours_y)
     assert int((start != perm).sum()) > 150
     assert int((p2p != perm).sum()) <= int((start != perm).sum()) // 10
@@ -490,13 +495,6 @@ def test_polish_both_ways_keeps_the_exact_map_and_repairs_a_locally_perturbed_on
     hit = torch.zeros(perm.numel(), dtype=torch.bool)
     hit[moved] = True
     assert torch.equal(moved[start[hit]], torch.nonzero(hit).squeeze(1))
-
-
-def _perturbed(perm: torch.Tensor, neighbours_x: torch.Tensor, seed: int, share: float = 0.3) -> torch.Tensor:
-    """``perm`` with a share of its matches moved to one of their 1st-3rd spatial neighbours."""
-    g = torch.Generator().manual_seed(seed)
-    moved = torch.rand(perm.shape[0], generator=g) < share
-    return torch.where(moved, neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)], perm)
 
 
 def test_polish_both_ways_on_sampled_vertices_of_x(iso_pair):
@@ -565,9 +563,7 @@ def test_polish_edge_term_keeps_the_exact_map_and_repairs_more_on_a_near_isometr
     twisted = TriangleMesh(torch.stack([v[:, 0] * angle.cos() - v[:, 1] * angle.sin(),
                                         v[:, 0] * angle.sin() + v[:, 1] * angle.cos(), v[:, 2]], 1), mesh_y.faces)
     basis_t = SpectralBasis.from_mesh(twisted, K)
-    g = torch.Generator().manual_seed(4)
-    moved = torch.rand(perm.shape[0], generator=g) < 0.3
-    start = torch.where(moved, neighbours_x[perm, torch.randint(1, 4, (perm.shape[0],), generator=g)], perm)
+    start = _perturbed(perm, neighbours_x, seed=4)
     _, plain = polish(start, basis_x, basis_t, neighbours_x, k=K, n_iter=20)
     twisted_edges = EdgeLengths(mesh_x.verts, twisted.verts, twisted.faces)
     _, off = polish(start, basis_x, basis_t, neighbours_x, k=K, n_iter=20, edge_lengths=twisted_edges,

@@ -162,6 +162,6 @@ MATCHING_ENERGY = EnergyConfig(w_orient=1.0)
 #: moves by 0.3 %, WKS's (21 pairs instead of 27) by 0.05 %. Refined maps differ in 4-7 % of the
 #: rows and are as good: strict error ×100 2.470 -> 2.469 on 24 evenly spaced TOSCA_r pairs, 1.015
 #: -> 1.012 on 12 held-out synthetic humans (docs/results.md, stop 40). CG's tolerance stays:
-#: 1e-3 as well saved 0.1 s more but moved WKS's ``C`` by 1.4-2.4 % and flipped the safeguard's
+#: 1e-3 as well saved 0.07 s more but moved WKS's ``C`` by 1.4-2.4 % and flipped the safeguard's
 #: pick on TOSCA_r centaur0 -> centaur5 to a mirrored map (1.29 -> 5.27).
 MATCHING_SOLVER = SolverConfig(cross_rtol=1e-5)
