@@ -64,7 +64,7 @@ BASE_GROUPS = ("r-r", "full-full", "full-r", "r-full")
 GROUPS = BASE_GROUPS + ("own-r", "r-own")
 #: seed of the ``own-r`` remeshing (the next ones are tried if decimation fails)
 OWN_REMESH_SEED = 0
-STAGES = ("simplify", "basis", "descriptors", "solve", "refine", "guard", "lift", "total")
+STAGES = ("prepare", "simplify", "basis", "descriptors", "solve", "refine", "guard", "lift", "total")
 
 
 def _mesh_path(data: Path, name: str, res: str) -> Path:

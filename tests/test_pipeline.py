@@ -33,7 +33,7 @@ def test_pipeline_recovers_exact_permutation(permuted_pair):
     # vertex j of y is vertex perm[j] of x
     assert torch.equal(result.p2p_yx, perm)
     assert result.errors.strict_x100 == 0.0
-    assert set(result.timings) >= {"basis", "descriptors", "solve", "refine", "total"}
+    assert set(result.timings) >= {"prepare", "basis", "descriptors", "solve", "refine", "total"}
 
 
 def test_initial_point_map_is_converted_when_first_read(permuted_pair):
@@ -120,7 +120,7 @@ def test_cli_match_end_to_end(tmp_path, permuted_pair, capsys):
     lines = out.read_text().splitlines()
     assert [int(s) for s in lines] == perm.tolist()
     printed = capsys.readouterr().out
-    assert "mean geodesic error x100: 0.00" in printed and "timings: subdivide" in printed  # 642 vertices: refined
+    assert "mean geodesic error x100: 0.00" in printed and "timings: prepare " in printed and ", subdivide " in printed  # 642 vertices: refined
     assert "safeguard: picked " in printed  # the default runs both candidates and says which it kept
     assert png.stat().st_size > 10_000
 
