@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from torch_fmaps.denoise import ROUGHNESS_THRESHOLD, NoiseWarning, denoised, roughness, taubin_smooth
+from torch_fmaps.denoise import (FLAT_EDGES_FRACTION, ROUGHNESS_THRESHOLD, NoiseWarning, denoised,
+                                 flat_edge_fraction, roughness, taubin_smooth)
 from torch_fmaps.errors import ShapeError
-from torch_fmaps.geometry import unique_edges
+from torch_fmaps.mesh import TriangleMesh
+from torch_fmaps.geometry import midpoint_refine, unique_edges
 from torch_fmaps.synthetic.damage import add_noise
 
 from conftest import icosphere, random_rotation
@@ -99,6 +101,44 @@ def test_denoised_smooths_rough_meshes_only_and_says_so():
         assert not torch.equal(denoised(clean, "always").verts, clean.verts)
     with pytest.raises(ShapeError, match="'auto', 'always' or 'off'"):
         denoised(clean, "yes")
+
+
+def irregular_bumpy_sphere(n: int = 800, seed: int = 0) -> TriangleMesh:
+    """The convex hull of random points on the unit sphere, moved radially by smooth bumps: an
+    irregular triangulation (an icosphere's regular one reads smooth even when subdivided)."""
+    from scipy.spatial import ConvexHull
+
+    p = np.random.default_rng(seed).normal(size=(n, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    faces = ConvexHull(p).simplices
+    tri = p[faces]
+    inward = (np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) * tri.mean(1)).sum(1) < 0
+    faces[inward] = faces[inward][:, ::-1]
+    verts = p * (1 + 0.2 * np.sin(3 * p[:, 0]) * np.cos(2 * p[:, 1]) + 0.1 * p[:, 2] ** 3)[:, None]
+    return TriangleMesh(torch.from_numpy(verts), torch.from_numpy(faces.astype(np.int64)), name="bumpy")
+
+
+def test_the_flat_facets_of_a_refined_mesh_are_not_noise():
+    mesh = irregular_bumpy_sphere()
+    v, f, _ = midpoint_refine(mesh.verts.numpy(), mesh.faces.numpy())  # new vertices on the old triangles
+    faceted = TriangleMesh(torch.from_numpy(v), torch.from_numpy(f), name="faceted")
+    # the three inner edges of each split triangle are flat, its six outer halves are not
+    assert flat_edge_fraction(v, f) == pytest.approx(0.5, abs=1e-3)
+    assert flat_edge_fraction(mesh.verts.numpy(), mesh.faces.numpy()) < 0.01
+    noisy = add_noise(faceted, 0.2, seed=2)
+    assert flat_edge_fraction(noisy.verts.numpy(), noisy.faces.numpy()) < 1e-3 < FLAT_EDGES_FRACTION
+    R = random_rotation(4).numpy()
+    perm = np.random.default_rng(5).permutation(len(v))
+    assert flat_edge_fraction(2.0 * v[perm] @ R.T + 1.0, np.argsort(perm)[f]) == flat_edge_fraction(v, f)
+    # the roughness test reads the facets as rough; the flat edges say they are not noise
+    assert roughness(v, f) > ROUGHNESS_THRESHOLD
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert denoised(faceted) is faceted
+    with pytest.warns(NoiseWarning, match="roughness"):
+        assert denoised(noisy) is not noisy
+    with pytest.warns(NoiseWarning, match="denoise='always'"):
+        assert not torch.equal(denoised(faceted, "always").verts, faceted.verts)
 
 
 def test_match_solves_on_the_filtered_mesh_and_evaluates_on_the_input():

@@ -195,8 +195,10 @@ class MatchConfig:
             error 5.42 -> 5.35 with float64's 'auto' before, the default match's the same on all
             24, 2.085).
         denoise: vertex noise: ``"auto"`` matches a rough mesh (noise-like roughness above
-            :data:`~torch_fmaps.denoise.ROUGHNESS_THRESHOLD`) on a Taubin-smoothed copy of its
-            positions, with a warning; ``"always"`` smooths every mesh, ``"off"`` none
+            :data:`~torch_fmaps.denoise.ROUGHNESS_THRESHOLD`, and not the flat facets of a mesh
+            refined without moving its surface: :func:`~torch_fmaps.denoise.flat_edge_fraction`)
+            on a Taubin-smoothed copy of its positions, with a warning; ``"always"`` smooths
+            every mesh, ``"off"`` none
             (:mod:`torch_fmaps.denoise`). The map is on the same vertices and evaluated on the input
             geometry; a mesh whose basis is given is not smoothed. No clean mesh of TOSCA_r,
             TOSCA_fullres or the synthetic humans is rough, so their maps are unchanged; noise of

@@ -22,6 +22,18 @@ on synthetic humans. :data:`ROUGHNESS_THRESHOLD` sits between the roughest clean
 of 0.1; noise of 0.05, which it mostly lets through, did not change the error of six held-out
 human pairs (1.12 with and without the filter).
 
+A mesh refined without moving its surface (midpoint subdivision, or edges split where they lie,
+as an up-sampled low-poly mesh or a registration refined to more vertices comes) reads as rough
+too: its new vertices sit on the old triangles, whose facets the umbrella vector sees as an
+alternating pattern (0.86-0.95 on TOSCA_r shapes with a quarter of their faces split or more). Such
+a mesh has many exactly flat edges (:func:`flat_edge_fraction`; half of them when subdivided once)
+where noise leaves none, so ``"auto"`` leaves it as it is. On 6 held-out synthetic human pairs
+whose full-resolution sides are the 5k shapes subdivided (``benchmarks/human_resolution.py --pairs 6
+--facets subdivided``), full-r / r-full / full-full went 1.16 / 1.23 / 1.12 smoothed to
+1.11 / 1.04 / 1.08 as given (r-r 1.06), and with those shapes decimated back to twice their vertices
+(``--facets decimated``, 9.3k-11k) 1.14 / 1.18 / 1.13 to 1.09 / 1.04 / 1.10; on 16 TOSCA_r pairs with 40 % of each side's faces split
+flat (11k vertices, a one-off script) 2.272 smoothed and 2.294 as given (clean 2.186).
+
 Only the positions the spectral solve sees are filtered; the map is on the same vertices, and
 :func:`torch_fmaps.match` evaluates it on the input geometry.
 """
@@ -35,7 +47,7 @@ import torch
 
 from .config import DenoisePolicy, check_denoise
 from .errors import ShapeError
-from .geometry import unique_edges, vertex_adjacency, vertex_normals
+from .geometry import edge_sides, face_cross, face_edges, unique_edges, vertex_adjacency, vertex_normals
 from .mesh import TriangleMesh
 from .prepare import MeshRepairWarning
 
@@ -46,6 +58,15 @@ TAUBIN_MU = -0.53
 DENOISE_STEPS = 3
 #: ``"auto"`` smooths a mesh whose :func:`roughness` exceeds this (see the module's figures).
 ROUGHNESS_THRESHOLD = 0.85
+#: ... unless at least this share of its interior edges is flat (:func:`flat_edge_fraction`):
+#: then the roughness is that of flat facets, not noise. A mesh refined without moving its
+#: surface (midpoint subdivision, edges split where they are) reads as rough, 0.86-0.95 with a
+#: quarter of TOSCA_r michael1's faces split or more, and has 29-50 % flat edges; the 124
+#: benchmark meshes have at most 0.44 % (TOSCA_fullres), TOSCA_r shapes with noise of 0.05-0.2
+#: edge lengths at most 0.02 %.
+FLAT_EDGES_FRACTION = 0.05
+#: Two faces are coplanar when their unit normals have ``1 - |cos|`` below this (rounding only).
+FLAT_COS_TOL = 1e-10
 
 
 class NoiseWarning(MeshRepairWarning):
@@ -97,6 +118,28 @@ def roughness(verts: np.ndarray, faces: np.ndarray) -> float:
     return _Umbrella(faces, verts.shape[0]).roughness(verts, faces)
 
 
+def flat_edge_fraction(verts: np.ndarray, faces: np.ndarray) -> float:
+    """Share of the interior edges (those of two faces) whose two faces lie in one plane, up to
+    rounding (:data:`FLAT_COS_TOL`): 0 on scanned, remeshed and noisy surfaces, a third or more
+    where a mesh was refined without moving its surface (each split triangle's pieces are
+    coplanar; half the edges of a midpoint-subdivided mesh).
+
+    Args:
+        verts: ``(n, 3)`` positions; faces: ``(m, 3)`` triangles.
+    """
+    verts, faces = np.asarray(verts, dtype=np.float64), np.asarray(faces)
+    _, edge_id, counts = face_edges(faces)
+    sides, first = edge_sides(edge_id, counts)
+    interior = np.nonzero(counts == 2)[0]
+    if interior.size == 0:
+        return 0.0
+    normals = face_cross(verts, faces)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    face_a, face_b = sides[first[interior]] // 3, sides[first[interior] + 1] // 3
+    cos = (normals[face_a] * normals[face_b]).sum(axis=1)
+    return float(np.mean(1.0 - np.abs(cos) < FLAT_COS_TOL))
+
+
 def taubin_smooth(verts: np.ndarray, faces: np.ndarray, steps: int = DENOISE_STEPS, *,
                   lam: float = TAUBIN_LAMBDA, mu: float = TAUBIN_MU) -> np.ndarray:
     """``verts`` after ``steps`` λ|μ steps of Taubin smoothing with umbrella weights.
@@ -128,8 +171,9 @@ def denoised(mesh: TriangleMesh, policy: DenoisePolicy = "auto") -> TriangleMesh
     """``mesh`` itself, or, when ``policy`` asks for it, a copy with :func:`taubin_smooth`'s
     positions (same vertices and faces) and a :class:`NoiseWarning` that names the roughness.
 
-    ``"auto"`` smooths when :func:`roughness` exceeds :data:`ROUGHNESS_THRESHOLD`, ``"always"``
-    smooths, ``"off"`` never does.
+    ``"auto"`` smooths when :func:`roughness` exceeds :data:`ROUGHNESS_THRESHOLD` and fewer than
+    :data:`FLAT_EDGES_FRACTION` of the edges are flat (:func:`flat_edge_fraction`: a refined
+    mesh's facets, which read as rough), ``"always"`` smooths, ``"off"`` never does.
     """
     check_denoise(policy)
     if policy == "off":
@@ -137,8 +181,8 @@ def denoised(mesh: TriangleMesh, policy: DenoisePolicy = "auto") -> TriangleMesh
     verts, faces = mesh.verts.numpy(), mesh.faces.numpy()
     umbrella = _Umbrella(faces, mesh.n_verts)  # one operator for the test and the filter
     rough = umbrella.roughness(verts, faces)
-    if policy == "auto" and rough <= ROUGHNESS_THRESHOLD:
-        return mesh
+    if policy == "auto" and (rough <= ROUGHNESS_THRESHOLD or flat_edge_fraction(verts, faces) >= FLAT_EDGES_FRACTION):
+        return mesh  # smooth, or rough from the flat facets of a refined mesh, not from noise
     why = "denoise='always'" if policy == "always" else \
         f"roughness {rough:.3f} > {ROUGHNESS_THRESHOLD}, as from scanner noise; denoise='off' keeps it"
     warnings.warn(f"{mesh.name}: matched on a smoothed copy of its positions ({DENOISE_STEPS} Taubin "

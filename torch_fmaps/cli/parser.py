@@ -65,8 +65,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                         "this many vertices while within --max-verts, and the map lifted back to their own vertices; "
                         f"0 = never (default {d.min_verts})")
     p.add_argument("--denoise", choices=DENOISE_POLICIES, default=d.denoise,
-                   help="vertex noise: match a rough mesh (noise-like roughness) on a smoothed copy of its "
-                        f"positions, every mesh, or none; the map is on the same vertices (default {d.denoise})")
+                   help="vertex noise: match a rough mesh (noise-like roughness, not flat facets) on a smoothed copy "
+                        f"of its positions, every mesh, or none; the map is on the same vertices (default {d.denoise})")
     p.add_argument("--components", choices=["largest", "error"], default=d.components,
                    help="several connected components: match the largest and give the other vertices their "
                         f"nearest vertex's match, or refuse (default {d.components})")
