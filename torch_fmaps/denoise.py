@@ -31,8 +31,9 @@ where noise leaves none, so ``"auto"`` leaves it as it is. On 6 held-out synthet
 whose full-resolution sides are the 5k shapes subdivided (``benchmarks/human_resolution.py --pairs 6
 --facets subdivided``), full-r / r-full / full-full went 1.16 / 1.23 / 1.12 smoothed to
 1.11 / 1.04 / 1.08 as given (r-r 1.06), and with those shapes decimated back to twice their vertices
-(``--facets decimated``, 9.3k-11k) 1.14 / 1.18 / 1.13 to 1.09 / 1.04 / 1.10; on 16 TOSCA_r pairs with 40 % of each side's faces split
-flat (11k vertices, a one-off script) 2.272 smoothed and 2.294 as given (clean 2.186).
+(``--facets decimated``, 9.3k-11k) 1.14 / 1.18 / 1.13 to 1.09 / 1.04 / 1.10; on 16 TOSCA_r pairs
+with 40 % of each side's faces split flat (11k vertices, a one-off script) 2.272 smoothed and 2.294
+as given (clean 2.186).
 
 Only the positions the spectral solve sees are filtered; the map is on the same vertices, and
 :func:`torch_fmaps.match` evaluates it on the input geometry.
