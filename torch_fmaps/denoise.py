@@ -25,7 +25,7 @@ human pairs (1.12 with and without the filter).
 A mesh refined without moving its surface (midpoint subdivision, or edges split where they lie,
 as an up-sampled low-poly mesh or a registration refined to more vertices comes) reads as rough
 too: its new vertices sit on the old triangles, whose facets the umbrella vector sees as an
-alternating pattern (0.86-0.95 on TOSCA_r shapes with a quarter of their faces split or more). Such
+alternating pattern (0.83-0.95 on TOSCA_r shapes with a quarter of their faces split or more). Such
 a mesh has many exactly flat edges (:func:`flat_edge_fraction`; half of them when subdivided once)
 where noise leaves none, so ``"auto"`` leaves it as it is. On 6 held-out synthetic human pairs
 whose full-resolution sides are the 5k shapes subdivided (``benchmarks/human_resolution.py --pairs 6
@@ -61,8 +61,8 @@ DENOISE_STEPS = 3
 ROUGHNESS_THRESHOLD = 0.85
 #: ... unless at least this share of its interior edges is flat (:func:`flat_edge_fraction`):
 #: then the roughness is that of flat facets, not noise. A mesh refined without moving its
-#: surface (midpoint subdivision, edges split where they are) reads as rough, 0.86-0.95 with a
-#: quarter of TOSCA_r michael1's faces split or more, and has 29-50 % flat edges; the 124
+#: surface (midpoint subdivision, edges split where they are) reads as rough, 0.83-0.95 with a
+#: quarter of a TOSCA_r shape's faces split or more, and has 29-50 % flat edges; the 124
 #: benchmark meshes have at most 0.44 % (TOSCA_fullres), TOSCA_r shapes with noise of 0.05-0.2
 #: edge lengths at most 0.02 %.
 FLAT_EDGES_FRACTION = 0.05
