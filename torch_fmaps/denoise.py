@@ -48,7 +48,7 @@ import torch
 
 from .config import DenoisePolicy, check_denoise
 from .errors import ShapeError
-from .geometry import edge_sides, face_cross, face_edges, unique_edges, vertex_adjacency, vertex_normals
+from .geometry import face_cross, face_edges, interior_edge_sides, unique_edges, vertex_adjacency, vertex_normals
 from .mesh import TriangleMesh
 from .prepare import MeshRepairWarning
 
@@ -130,14 +130,12 @@ def flat_edge_fraction(verts: np.ndarray, faces: np.ndarray) -> float:
     """
     verts, faces = np.asarray(verts, dtype=np.float64), np.asarray(faces)
     _, edge_id, counts = face_edges(faces)
-    sides, first = edge_sides(edge_id, counts)
-    interior = np.nonzero(counts == 2)[0]
-    if interior.size == 0:
+    inner, side_a, side_b = interior_edge_sides(edge_id, counts)
+    if inner.size == 0:
         return 0.0
     normals = face_cross(verts, faces)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    face_a, face_b = sides[first[interior]] // 3, sides[first[interior] + 1] // 3
-    cos = (normals[face_a] * normals[face_b]).sum(axis=1)
+    cos = (normals[side_a // 3] * normals[side_b // 3]).sum(axis=1)
     return float(np.mean(1.0 - np.abs(cos) < FLAT_COS_TOL))
 
 

@@ -71,6 +71,15 @@ def edge_sides(edge_id: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.
     return np.argsort(edge_id.ravel(), kind="stable"), np.concatenate([[0], np.cumsum(counts)[:-1]])
 
 
+def interior_edge_sides(edge_id: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The edges of :func:`face_edges` with exactly two faces and the two face sides on each:
+    ``inner (e2,)`` edge indices, ``side_a, side_b (e2,)`` flat side indices ``3 * face + i``, in
+    face order (``side // 3`` is the face)."""
+    sides, first = edge_sides(edge_id, counts)
+    inner = np.flatnonzero(counts == 2)
+    return inner, sides[first[inner]], sides[first[inner] + 1]
+
+
 def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges ``(e, 2)`` (sorted pairs) and the number of faces using each ``(e,)``."""
     edges, _, counts = face_edges(faces)

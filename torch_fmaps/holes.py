@@ -25,7 +25,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .geometry import edge_keys, edge_sides, face_edges, unique_edges, unique_values, vertex_adjacency
+from .geometry import (edge_keys, edge_sides, face_edges, interior_edge_sides, unique_edges, unique_values,
+                       vertex_adjacency)
 from .spectral.laplacian import cotangent_laplacian
 
 #: Rounds of fairing and splitting at most (each split triples a triangle). A 122-vertex hole
@@ -52,9 +53,7 @@ def _flip_to_delaunay(verts: np.ndarray, tris: np.ndarray, frozen: np.ndarray) -
     tris = tris.copy()
     for _ in range(MAX_FLIP_SWEEPS):
         edges, edge_id, counts = face_edges(tris)
-        sides, first = edge_sides(edge_id, counts)
-        inner = np.flatnonzero(counts == 2)
-        s1, s2 = sides[first[inner]], sides[first[inner] + 1]  # flat 3 * face + i, face order
+        _, s1, s2 = interior_edge_sides(edge_id, counts)  # flat 3 * face + i, face order
         # side i of a triangle runs from corner i + 1 to corner i + 2, opposite corner i
         t1, i1, t2, i2 = s1 // 3, s1 % 3, s2 // 3, s2 % 3
         a, b, c, d = tris[t1, (i1 + 1) % 3], tris[t1, (i1 + 2) % 3], tris[t1, i1], tris[t2, i2]

@@ -62,7 +62,7 @@ class MatchResult:
             nearest-neighbour search over every vertex, 0.16 s of the 2.5 s of a 5k pair, which a
             match without ground truth does not need).
         timings: seconds per stage (``prepare``: repairs and the noise test, ``basis``,
-            ``descriptors``, ``solve``, ``refine``, ...; ``total``: the whole call).
+            ``descriptors``, ``solve``, ``refine``, ...; ``total``: from the repairs on).
         errors: geodesic errors of ``p2p_yx`` when ground truth was given.
         errors_init: the same for ``p2p_yx_init``.
         picked: name of the candidate descriptor whose map this is (``"learned"``, ``"wks"``, ...).
@@ -434,7 +434,7 @@ def match(
     mesh_x, mesh_y = _rescaled(mesh_x, s_x), _rescaled(mesh_y, s_y)
     basis_x = None if basis_x is None else basis_x.scaled(s_x)
     basis_y = None if basis_y is None else basis_y.scaled(s_y)
-    t = timer.lap("prepare", t)  # the repairs and the noise test: 0.4-0.5 s for a 52.6k and a 5k mesh
+    t = timer.lap("prepare", t)  # the repairs and the noise test: 0.3-0.7 s for a 52.6k and a 5k mesh
     # Above the budget the spectral part runs on simplified proxies (given bases do not fit them),
     # below cfg.min_verts on subdivided ones (unless a basis is given: it fixes the discretisation).
     full_x, full_y = mesh_x, mesh_y
