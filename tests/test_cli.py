@@ -57,6 +57,24 @@ def test_help_does_not_import_torch(command):
     assert proc.returncode == 0, proc.stderr
     assert "usage: torch-fmaps" in proc.stdout
 
+@pytest.mark.parametrize("problem", ["missing", "suffix", "empty"])
+@pytest.mark.parametrize("command", ["match", "info"])
+def test_a_bad_mesh_path_is_refused_before_torch_is_imported(problem, command, pair_files, tmp_path):
+    """A mistyped path costs no 1.5 s of imports: the file checks of ``TriangleMesh.load`` run first."""
+    x, _ = pair_files
+    bad = {"missing": tmp_path / "nofile.off", "suffix": tmp_path / "notes.txt", "empty": tmp_path / "empty.off"}[problem]
+    if problem != "missing":
+        bad.write_text("" if problem == "empty" else "not a mesh\n")
+    argv = ["match", str(x), str(bad), "--out", str(tmp_path / "map.txt")] if command == "match" else ["info", str(bad)]
+    code = ("import sys\nfrom torch_fmaps.cli import main\nrc = main(sys.argv[1:])\n"
+            "assert rc == 2, rc\nassert 'torch' not in sys.modules, 'torch imported'\n")
+    proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    reason = {"missing": "no such file", "suffix": "unsupported mesh format '.txt'", "empty": "the file is empty"}[problem]
+    assert proc.stderr.startswith(f"torch-fmaps {command}: error: {bad}: {reason}") and proc.stderr.count("\n") == 1
+    assert not (tmp_path / "map.txt").exists()
+
+
 
 def test_package_import_is_lazy_but_complete():
     code = ("import sys, torch_fmaps as tf\nassert 'torch' not in sys.modules\n"

@@ -25,7 +25,7 @@ _EXPORTS = {
     "zoomout": ".pointwise",
     "match": ".pipeline", "MatchResult": ".pipeline", "MatchConfig": ".config",
     "DescriptorModel": ".nn.model", "load_default_model": ".nn.model",
-    "prepare_mesh": ".prepare", "PreparedMesh": ".prepare", "MeshRepairWarning": ".prepare",
+    "prepare_mesh": ".prepare", "PreparedMesh": ".prepare", "MeshRepairWarning": ".errors",
     "TorchFmapsError": ".errors", "MeshError": ".errors", "BasisError": ".errors",
     "ShapeError": ".errors", "CheckpointError": ".errors",
 }
@@ -48,7 +48,7 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # static type checkers and IDEs see the real names
     from .config import MatchConfig
     from .descriptors import hks, l2_normalise, wks
-    from .errors import BasisError, CheckpointError, MeshError, ShapeError, TorchFmapsError
+    from .errors import BasisError, CheckpointError, MeshError, MeshRepairWarning, ShapeError, TorchFmapsError
     from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, FMapSolution, commutative_fmap, pad_features
     from .fmap.config import MATCHING_ENERGY, EnergyConfig, SolverConfig
     from .mesh import TriangleMesh
@@ -56,5 +56,5 @@ if TYPE_CHECKING:  # static type checkers and IDEs see the real names
     from .fmap.operators import multiplicative_operators, orientation_operators
     from .pipeline import MatchResult, match
     from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
-    from .prepare import MeshRepairWarning, PreparedMesh, prepare_mesh
+    from .prepare import PreparedMesh, prepare_mesh
     from .spectral import SpectralBasis, cotangent_laplacian, eigenbasis

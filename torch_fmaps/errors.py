@@ -1,4 +1,5 @@
-"""Library exceptions. All subclass :class:`ValueError`, so ``except ValueError`` catches them."""
+"""Library exceptions and warnings. The exceptions all subclass :class:`ValueError`, so ``except ValueError``
+catches them. Nothing here imports torch or numpy: the command line words them before the heavy imports."""
 
 
 class TorchFmapsError(ValueError):
@@ -23,3 +24,8 @@ class ShapeError(TorchFmapsError):
 
 class MapError(TorchFmapsError):
     """A functional or point map whose shape, dtype or indices do not fit the shapes it maps."""
+
+
+class MeshRepairWarning(UserWarning):
+    """A mesh was repaired before matching (one warning per mesh, summarising the repairs;
+    :func:`torch_fmaps.prepare.prepare_pair`)."""

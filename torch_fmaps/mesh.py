@@ -24,6 +24,7 @@ import torch
 from ._io import atomic_write
 from .errors import MeshError
 from .geometry import unique_edges, unique_values
+from .mesh_file import FORMATS_READ, mesh_file_format
 
 ComponentPolicy = Literal["error", "warn", "largest"]
 
@@ -31,10 +32,6 @@ ComponentPolicy = Literal["error", "warn", "largest"]
 DEGENERATE_REL_AREA = 1e-12
 
 
-#: The mesh formats :meth:`TriangleMesh.load` reads, by file suffix (read by trimesh except plain
-#: ASCII ``OFF``). STL works but stores each triangle's corners separately (no shared vertices).
-MESH_FORMATS = {".off": "OFF", ".obj": "OBJ", ".ply": "PLY", ".stl": "STL"}
-_FORMATS_READ = "OFF, OBJ, PLY or STL"
 
 #: ``OFF`` header keywords whose files hold one vertex line and one face line per declared item
 #: (texture coordinates, colours, normals or a homogeneous coordinate add columns, not lines);
@@ -45,7 +42,7 @@ _OFF_KEYWORDS = re.compile(r"(ST)?C?N?4?OFF")
 def _unreadable(path: Path, reason: str) -> MeshError:
     """The error for a file that is not a mesh in any format :meth:`TriangleMesh.load` reads."""
     return MeshError(f"{path}: could not be read as a mesh ({reason}); torch_fmaps reads triangle "
-                     f"meshes in {_FORMATS_READ}: check that the file is one, or re-export it.")
+                     f"meshes in {FORMATS_READ}: check that the file is one, or re-export it.")
 
 
 def _reader_reason(exc: Exception, fmt: str) -> str:
@@ -206,7 +203,7 @@ class TriangleMesh:
         components: ComponentPolicy | None = None,
         allow_nonmanifold: bool | None = None,
     ) -> "TriangleMesh":
-        """Read an OFF, OBJ, PLY or STL triangle mesh (:data:`MESH_FORMATS`) without touching vertex order.
+        """Read an OFF, OBJ, PLY or STL triangle mesh (:data:`~torch_fmaps.mesh_file.MESH_FORMATS`) without touching vertex order.
 
         Args:
             path: mesh file.
@@ -222,15 +219,7 @@ class TriangleMesh:
         """
         path = Path(path)
         name = path.name
-        if not path.is_file():
-            raise MeshError(f"{path}: no such file; check the path.")
-        fmt = MESH_FORMATS.get(path.suffix.lower())
-        if fmt is None:
-            suffix = f"'{path.suffix}'" if path.suffix else "(no file suffix)"
-            raise MeshError(f"{path}: unsupported mesh format {suffix}: use {_FORMATS_READ} (files ending "
-                            f"{', '.join(MESH_FORMATS)}); convert the mesh to one of them.")
-        if path.stat().st_size == 0:
-            raise MeshError(f"{path}: the file is empty; re-export the mesh.")
+        fmt = mesh_file_format(path)
         arrays = _read_ascii_off(path) if fmt == "OFF" else None
         verts, faces = arrays if arrays is not None else _read_with_trimesh(path, fmt)
         strict = components is not None or allow_nonmanifold is not None

@@ -47,7 +47,7 @@ import scipy.sparse as sp
 import torch
 
 from .config import ComponentsPolicy, HandlesPolicy, HolesPolicy, NonmanifoldPolicy
-from .errors import MeshError
+from .errors import MeshError, MeshRepairWarning
 from .geometry import consistently_wound, face_components, face_cross, face_edges, unique_edges, unique_values
 from .handles import HANDLE_CUT_MAX_LOOP, cut_handles
 from .holes import fill_holes
@@ -65,10 +65,6 @@ HOLE_FILL_MAX_PERIMETER = 1.0
 #: 2.2e-3 of its mesh's median, of the 48 held-out synthetic humans 6.9e-4; the needles that
 #: quadric decimation leaves on flat facets are 0-1.3e-4 (mostly exactly 0).
 SHORT_EDGE_REL = 1e-4
-
-
-class MeshRepairWarning(UserWarning):
-    """A mesh was repaired before matching (one warning per mesh, summarising the repairs)."""
 
 
 @dataclass(frozen=True)

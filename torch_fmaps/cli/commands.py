@@ -10,6 +10,7 @@ import argparse
 import time
 from typing import TYPE_CHECKING
 
+from ..mesh_file import mesh_file_format
 from .options import DescriptorChoice, FlagError, match_config
 from .outputs import check_distinct, check_output_dir, check_output_file, write_map
 
@@ -56,6 +57,7 @@ def print_result(result: "MatchResult", config: "MatchConfig", label: str = "") 
 
 # ------------------------------------------------------------------ commands
 def cmd_info(args: argparse.Namespace) -> int:
+    mesh_file_format(args.mesh)  # a mistyped path fails before the imports below (1.5 s)
     import numpy as np
 
     from ..config import MatchConfig
@@ -136,6 +138,8 @@ def cmd_match(args: argparse.Namespace) -> int:
         outputs["--png"] = check_output_file(args.png, "--png")
     check_distinct(outputs)
     config, descriptor = match_config(args), DescriptorChoice.from_args(args)
+    for path in (args.x, args.y):  # a mistyped path fails before the imports below (1.5 s)
+        mesh_file_format(path)
 
     from ..data import read_vts
     from ..mesh import TriangleMesh

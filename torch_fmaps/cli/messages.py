@@ -6,6 +6,8 @@ import re
 import sys
 import warnings
 
+from ..errors import MeshRepairWarning
+
 #: Python keywords that library messages name, and the flags that set them here.
 FLAGS = {"components": "--components", "nonmanifold": "--nonmanifold", "holes": "--holes", "handles": "--handles",
          "laplacian": "--laplacian", "max_verts": "--max-verts", "min_verts": "--min-verts", "k_final": "--k-final", "k": "--k",
@@ -19,12 +21,10 @@ def cli_wording(message: str) -> str:
 
 
 def one_line_repair_warnings(command: str) -> None:
-    """From now on, print each :class:`~torch_fmaps.prepare.MeshRepairWarning` as one line on stderr.
+    """From now on, print each :class:`~torch_fmaps.errors.MeshRepairWarning` as one line on stderr.
 
     Other warnings keep Python's format. Call it inside ``warnings.catch_warnings()`` to undo it.
     """
-    from ..prepare import MeshRepairWarning
-
     warnings.simplefilter("always", MeshRepairWarning)
     show = warnings.showwarning
 

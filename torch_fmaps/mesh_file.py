@@ -1,0 +1,38 @@
+"""Mesh files before they are read: the formats :meth:`TriangleMesh.load` reads, and the checks
+that need no reader (the file exists, has a known suffix, is not empty).
+
+This module imports neither torch nor numpy, so the command line checks its input files in a
+fraction of a second before the heavy imports of a match (about 1.5 s).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .errors import MeshError
+
+#: The mesh formats :meth:`TriangleMesh.load` reads, by file suffix (read by trimesh except plain
+#: ASCII ``OFF``). STL works but stores each triangle's corners separately (no shared vertices).
+MESH_FORMATS = {".off": "OFF", ".obj": "OBJ", ".ply": "PLY", ".stl": "STL"}
+#: The formats, as the error messages name them.
+FORMATS_READ = "OFF, OBJ, PLY or STL"
+
+
+def mesh_file_format(path: str | os.PathLike) -> str:
+    """The format of mesh file ``path`` (a value of :data:`MESH_FORMATS`), after checking that it can be read.
+
+    Raises:
+        MeshError: no such file, an unsupported suffix, or an empty file, each naming the fix.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MeshError(f"{path}: no such file; check the path.")
+    fmt = MESH_FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        suffix = f"'{path.suffix}'" if path.suffix else "(no file suffix)"
+        raise MeshError(f"{path}: unsupported mesh format {suffix}: use {FORMATS_READ} (files ending "
+                        f"{', '.join(MESH_FORMATS)}); convert the mesh to one of them.")
+    if path.stat().st_size == 0:
+        raise MeshError(f"{path}: the file is empty; re-export the mesh.")
+    return fmt
