@@ -57,6 +57,7 @@ def test_help_does_not_import_torch(command):
     assert proc.returncode == 0, proc.stderr
     assert "usage: torch-fmaps" in proc.stdout
 
+
 @pytest.mark.parametrize("problem", ["missing", "suffix", "empty"])
 @pytest.mark.parametrize("command", ["match", "info"])
 def test_a_bad_mesh_path_is_refused_before_torch_is_imported(problem, command, pair_files, tmp_path):
@@ -73,7 +74,6 @@ def test_a_bad_mesh_path_is_refused_before_torch_is_imported(problem, command, p
     reason = {"missing": "no such file", "suffix": "unsupported mesh format '.txt'", "empty": "the file is empty"}[problem]
     assert proc.stderr.startswith(f"torch-fmaps {command}: error: {bad}: {reason}") and proc.stderr.count("\n") == 1
     assert not (tmp_path / "map.txt").exists()
-
 
 
 def test_package_import_is_lazy_but_complete():

@@ -24,14 +24,12 @@ import torch
 from ._io import atomic_write
 from .errors import MeshError
 from .geometry import unique_edges, unique_values
-from .mesh_file import FORMATS_READ, mesh_file_format
+from .mesh_file import FORMATS_READ, MESH_FORMATS, mesh_file_format  # MESH_FORMATS: here as before
 
 ComponentPolicy = Literal["error", "warn", "largest"]
 
 #: Relative area below which a face counts as degenerate (times the mean face area).
 DEGENERATE_REL_AREA = 1e-12
-
-
 
 #: ``OFF`` header keywords whose files hold one vertex line and one face line per declared item
 #: (texture coordinates, colours, normals or a homogeneous coordinate add columns, not lines);
@@ -203,7 +201,7 @@ class TriangleMesh:
         components: ComponentPolicy | None = None,
         allow_nonmanifold: bool | None = None,
     ) -> "TriangleMesh":
-        """Read an OFF, OBJ, PLY or STL triangle mesh (:data:`~torch_fmaps.mesh_file.MESH_FORMATS`) without touching vertex order.
+        """Read an OFF, OBJ, PLY or STL triangle mesh (:data:`MESH_FORMATS`) without touching vertex order.
 
         Args:
             path: mesh file.
