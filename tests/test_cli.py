@@ -76,6 +76,25 @@ def test_a_bad_mesh_path_is_refused_before_torch_is_imported(problem, command, p
     assert not (tmp_path / "map.txt").exists()
 
 
+@pytest.mark.parametrize("problem", ["gt", "dataset", "empty_dataset"])
+def test_a_bad_ground_truth_or_dataset_path_is_refused_before_torch_is_imported(problem, pair_files, tmp_path):
+    """A mistyped --gt-x or dataset folder is refused as a mistyped mesh path is: before the imports."""
+    x, y = pair_files
+    (tmp_path / "empty" / "off").mkdir(parents=True)
+    argv, reason = {
+        "gt": (["match", str(x), str(y), "--out", str(tmp_path / "map.txt"), "--gt-x", str(tmp_path / "x.vts"),
+                "--gt-y", str(tmp_path / "y.vts")], f"{tmp_path / 'x.vts'}: no such ground-truth file"),
+        "dataset": (["eval", str(tmp_path / "nodata")], f"{tmp_path / 'nodata'}: no 'off/' folder of meshes"),
+        "empty_dataset": (["eval", str(tmp_path / "empty")], f"{tmp_path / 'empty' / 'off'}: no '*.off' meshes"),
+    }[problem]
+    code = ("import sys\nfrom torch_fmaps.cli import main\nrc = main(sys.argv[1:])\n"
+            "assert rc == 2, rc\nassert 'torch' not in sys.modules, 'torch imported'\n")
+    proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.startswith(f"torch-fmaps {argv[0]}: error: {reason}") and proc.stderr.count("\n") == 1
+    assert not (tmp_path / "map.txt").exists()
+
+
 def test_package_import_is_lazy_but_complete():
     code = ("import sys, torch_fmaps as tf\nassert 'torch' not in sys.modules\n"
             "missing = [n for n in tf.__all__ if getattr(tf, n, None) is None]\nassert not missing, missing\n"

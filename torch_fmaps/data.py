@@ -27,12 +27,9 @@ import numpy as np
 import torch
 
 from ._io import atomic_write
-from .errors import TorchFmapsError
+from .errors import DatasetError
 from .mesh import TriangleMesh
-
-
-class DatasetError(TorchFmapsError):
-    """A ground-truth file or dataset folder that cannot be used as it is."""
+from .mesh_file import dataset_mesh_dir, ground_truth_file
 
 
 # --------------------------------------------------------------------- .vts files
@@ -51,9 +48,7 @@ def read_vts(path: str | os.PathLike, n_verts: int | None = None) -> torch.Tenso
         DatasetError: missing or empty file, a line that is not one integer, or an index out of
             range (e.g. a 0-based file, or the ground truth of another mesh).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such ground-truth file; check the path.")
+    path = ground_truth_file(path)
     lines = path.read_text().split("\n")
     values = []
     for lineno, line in enumerate(lines, start=1):
@@ -129,14 +124,9 @@ class ShapeDataset:
 
     def __init__(self, root: str | os.PathLike, *, mesh_suffix: str = ".off") -> None:
         self.root = Path(root)
-        self.mesh_dir = self.root / "off"
+        self.mesh_dir = dataset_mesh_dir(self.root, mesh_suffix)
         self.corres_dir = self.root / "corres"
         self.mesh_suffix = mesh_suffix
-        if not self.mesh_dir.is_dir():
-            raise DatasetError(f"{self.root}: no 'off/' folder of meshes; a dataset folder holds off/, "
-                               "corres/ and test_pairs.txt (see torch_fmaps.data).")
-        if not self.shapes:
-            raise DatasetError(f"{self.mesh_dir}: no '*{mesh_suffix}' meshes found.")
         self._meshes: dict[str, TriangleMesh] = {}
         self._gt: dict[tuple[str, bool], torch.Tensor | None] = {}
 

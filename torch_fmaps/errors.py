@@ -26,6 +26,10 @@ class MapError(TorchFmapsError):
     """A functional or point map whose shape, dtype or indices do not fit the shapes it maps."""
 
 
+class DatasetError(TorchFmapsError):
+    """A ground-truth file or dataset folder that cannot be used as it is (:mod:`torch_fmaps.data`)."""
+
+
 class MeshRepairWarning(UserWarning):
     """A mesh was repaired before matching (one warning per mesh, summarising the repairs;
     :func:`torch_fmaps.prepare.prepare_pair`)."""

@@ -10,7 +10,7 @@ import argparse
 import time
 from typing import TYPE_CHECKING
 
-from ..mesh_file import mesh_file_format
+from ..mesh_file import dataset_mesh_dir, ground_truth_file, mesh_file_format
 from .options import DescriptorChoice, FlagError, match_config
 from .outputs import check_distinct, check_output_dir, check_output_file, write_map
 
@@ -140,6 +140,9 @@ def cmd_match(args: argparse.Namespace) -> int:
     config, descriptor = match_config(args), DescriptorChoice.from_args(args)
     for path in (args.x, args.y):  # a mistyped path fails before the imports below (1.5 s)
         mesh_file_format(path)
+    for path in (args.gt_x, args.gt_y, args.sym_gt_x):
+        if path is not None:
+            ground_truth_file(path)
 
     from ..data import read_vts
     from ..mesh import TriangleMesh
@@ -190,6 +193,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
+    dataset_mesh_dir(args.dataset)  # a mistyped folder fails before the imports of a run (1.5-3 s)
     from .batch import evaluate_dataset
 
     return evaluate_dataset(args)
