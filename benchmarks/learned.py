@@ -253,7 +253,10 @@ def main() -> None:
     parser.add_argument("--synthetic-damaged", type=int, default=0, metavar="N",
                         help="also evaluate the first N of those pairs damaged (holes, noise; filled as match does)")
     parser.add_argument("--synthetic-people", type=int, default=0, metavar="N",
-                        help=f"also evaluate N held-out pairs of two people (phenotypes moved by N(0, {PEOPLE_NOISE}))")
+                        help=f"also evaluate N held-out pairs of two people (phenotypes moved by N(0, SIGMA))")
+    parser.add_argument("--people-noise", type=float, default=PEOPLE_NOISE, metavar="SIGMA",
+                        help=f"phenotype noise of --synthetic-people (default {PEOPLE_NOISE}: related builds; "
+                             "1: unrelated people, children against adults)")
     parser.add_argument("--human-relax", type=int, default=None, metavar="R",
                         help="relaxation rounds of the synthetic humans' remeshing (default 3; 0: the "
                              "anisotropic triangles of quadric decimation, as artist and decimated meshes come)")
@@ -333,8 +336,8 @@ def main() -> None:
         sections.append(("damaged synthetic humans",
                          synthetic_human_jobs(args.synthetic_damaged, args.cache, True, **meshing), lambda n: "human"))
     if args.synthetic_people:
-        sections.append(("synthetic pairs of two people",
-                         synthetic_human_jobs(args.synthetic_people, args.cache, human_noise=PEOPLE_NOISE, **meshing),
+        sections.append((f"synthetic pairs of two people (sigma {args.people_noise:g})",
+                         synthetic_human_jobs(args.synthetic_people, args.cache, human_noise=args.people_noise, **meshing),
                          lambda n: "human"))
 
     for title, jobs, group in sections:

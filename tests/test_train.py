@@ -234,6 +234,26 @@ def test_damage_section_augments_training_and_doubles_the_validation(cfg):
         datasets({**cfg, "data": {**cfg["data"], "val_damage": True}})
 
 
+def test_also_adds_pair_sets_told_apart_in_the_validation(cfg):
+    """data.also concatenates more pair sets, each overriding keys of data; a set's label names
+    its families in the validation tables; a malformed entry is refused."""
+    also_cfg = {**cfg, "data": {**cfg["data"], "also": [{"train_seeds": [50, 52], "val_seeds": [2000, 2001],
+                                                         "n_verts": 600, "label": "small"}]}}
+    train_set, val_set = datasets(also_cfg)
+    base_train, base_val = datasets(cfg)
+    assert len(train_set) == len(base_train) + 2 and len(val_set) == len(base_val) + 1
+    assert train_set[len(base_train)]["seed"] == 50 and val_set[len(base_val)]["seed"] == 2000
+    assert train_set[0]["kind"] == base_train[0]["kind"]
+    assert val_set[len(base_val)]["kind"].endswith("_small")
+    assert abs(train_set[len(base_train)]["x"].n_verts - 600) < abs(train_set[0]["x"].n_verts - 600)
+    model, layer, k = DescriptorModel(ModelConfig(**cfg["model"])), make_layer(cfg), cfg["layer"]["k"]
+    per_kind: dict = {}
+    validate(val_set, model, layer, k, None, per_kind)
+    assert sorted(per_kind) == sorted({base_val[0]["kind"], val_set[len(base_val)]["kind"]})
+    with pytest.raises(ValueError, match="data.also must be a list of mappings"):
+        datasets({**cfg, "data": {**cfg["data"], "also": {"train_seeds": [0, 1]}}})
+
+
 def test_fill_only_then_validation_at_start(tmp_path, cfg):
     """--fill-only makes every pair, basis and operator of a run; with train.val_at_start the
     initial model is validated (step 0) and is model_best.pt until a later one beats it."""

@@ -97,23 +97,61 @@ def damage_config(dc: dict[str, Any]) -> DamageAugment | None:
     return DamageAugment(p=float(spec.get("p", 0.5)), kinds=tuple(spec.get("kinds", DamageAugment.kinds)))
 
 
-def datasets(cfg: dict[str, Any]) -> tuple[SyntheticPairDataset, Dataset]:
-    """The training and validation pairs of a run. With ``data.damage``, training pairs are
-    augmented; with ``data.val_damage: true`` too, the validation set is the clean pairs followed
-    by the same seeds with both sides damaged (``p = 1``), so a model is chosen by both."""
-    dc = cfg["data"]
+class Labelled(Dataset):
+    """A pair set whose items' family reads ``<family>_<label>`` in the validation tables, so that
+    the sets of ``data.also`` are told apart (one person against two people, say)."""
+
+    def __init__(self, dataset: Dataset, label: str):
+        self.dataset, self.label = dataset, label
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        item = dict(self.dataset[i])
+        item["kind"] = f"{item['kind']}_{self.label}"
+        return item
+
+
+def _pair_sets(dc: dict[str, Any], k_basis: int) -> tuple[Dataset, Dataset]:
+    """The training and validation pairs of one data mapping (see :func:`datasets`)."""
     cache_dir = Path(dc["cache_dir"]).expanduser()
     pair_cfg, damage = pair_config(dc), damage_config(dc)
-    k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
-    train_set = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir,
-                                     damage=damage)
+    train_set: Dataset = SyntheticPairDataset(_seeds(dc["train_seeds"]), pair_cfg, k=k_basis,
+                                              cache_dir=cache_dir, damage=damage)
     val_set: Dataset = SyntheticPairDataset(_seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir)
     if dc.get("val_damage"):
         if damage is None:
             raise ValueError("data.val_damage needs data.damage (the kinds to damage the validation pairs with).")
         val_set = ConcatDataset([val_set, SyntheticPairDataset(
             _seeds(dc["val_seeds"]), pair_cfg, k=k_basis, cache_dir=cache_dir, damage=replace(damage, p=1.0))])
+    if dc.get("label"):
+        train_set, val_set = Labelled(train_set, str(dc["label"])), Labelled(val_set, str(dc["label"]))
     return train_set, val_set
+
+
+def data_sections(cfg: dict[str, Any]) -> list[dict[str, Any]]:
+    """The ``data`` section and one mapping per entry of its optional ``data.also`` list: each
+    entry overrides keys of ``data`` (its own ``train_seeds``, ``val_seeds``, ``human_noise``,
+    ``kinds``, ``label`` ...) to add another set of pairs to the same run."""
+    dc = {k: v for k, v in cfg["data"].items() if k != "also"}
+    extra = cfg["data"].get("also") or []
+    if not isinstance(extra, list) or not all(isinstance(e, dict) for e in extra):
+        raise ValueError("data.also must be a list of mappings, each overriding keys of data "
+                         "(e.g. [{human_noise: 0.0, train_seeds: [300000, 300100], label: one}]).")
+    return [dc] + [{**dc, "label": None, **e} for e in extra]
+
+
+def datasets(cfg: dict[str, Any]) -> tuple[Dataset, Dataset]:
+    """The training and validation pairs of a run. With ``data.damage``, training pairs are
+    augmented; with ``data.val_damage: true`` too, the validation set is the clean pairs followed
+    by the same seeds with both sides damaged (``p = 1``), so a model is chosen by both. With
+    ``data.also`` (:func:`data_sections`), the sets of every mapping are concatenated."""
+    k_basis = max(int(cfg["model"]["k_diffusion"]), int(cfg["layer"]["k"]))
+    sets = [_pair_sets(dc, k_basis) for dc in data_sections(cfg)]
+    if len(sets) == 1:
+        return sets[0]
+    return ConcatDataset([t for t, _ in sets]), ConcatDataset([v for _, v in sets])
 
 
 def learning_rate(tc: dict[str, Any], step: int) -> float:
@@ -485,10 +523,10 @@ def main(argv: list[str] | None = None) -> int:
         fill_caches(cfg)
         return 0
     if args.fill_workers:
-        dc = cfg["data"]
-        pc = pair_config(dc)
-        for spec in (dc["train_seeds"], dc["val_seeds"]):
-            SyntheticPairDataset(_seeds(spec), pc, cache_dir=Path(dc["cache_dir"]).expanduser()).fill_cache(args.fill_workers)
+        for dc in data_sections(cfg):
+            pc = pair_config(dc)
+            for spec in (dc["train_seeds"], dc["val_seeds"]):
+                SyntheticPairDataset(_seeds(spec), pc, cache_dir=Path(dc["cache_dir"]).expanduser()).fill_cache(args.fill_workers)
     summary = train(cfg, Path(args.out), resume=args.resume, budget_minutes=args.budget_minutes,
                     threads=args.threads)
     if summary.get("pairs_per_second") is not None:
