@@ -202,9 +202,11 @@ def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
     assert SHIPPED_MODEL.is_file() and SHIPPED_MODEL.stat().st_size < 5_000_000
     model = load_default_model()
     assert not model.training
-    meta = model.meta  # the recipe travels with the weights: train/configs/humans_supervised.yaml, best step
+    meta = model.meta  # the recipe travels with the weights: train/configs/humans_mixed_gt.yaml, best step
     assert meta["config"]["data"]["train_seeds"] == [0, 204] and meta["step"] == meta["val"]["step"]
-    assert "human" in meta["config"]["data"]["kinds"] and meta["config"]["loss"]["fmap_supervision"] > 0
+    assert "human" in meta["config"]["data"]["kinds"] and meta["config"]["loss"]["soft_correspondence"] > 0
+    assert [extra["label"] for extra in meta["config"]["data"]["also"]] == ["one", "far"]
+    assert model.trained_with is not None and model.trained_with.k == meta["config"]["layer"]["k"]
     assert cli.DEFAULT_DESCRIPTOR == "auto"
     mesh_x, mesh_y, perm = permuted_pair
     result = match(mesh_x, mesh_y, config=SMALL, descriptor=model, gt=(perm, torch.arange(mesh_y.n_verts)))
