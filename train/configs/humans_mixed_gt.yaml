@@ -7,6 +7,8 @@
 #   two unrelated people (human_noise 1: children against adults, as mixed-source sets pair them)
 #   beside the 204 of the tenth run, with 8 validation pairs of each (human_one, human_far);
 # - 1500 steps, validation every 250.
+# init_from is the model shipped when the run was made (the sixth run's, commit 068cf14); since
+# this run's model was shipped, reproduce it with --set train.init_from=<068cf14's default.pt>.
 data:
   n_verts: 4500
   n_verts_jitter: 0.33
