@@ -25,11 +25,11 @@ vertices of y (side label ±1) mapped to the other side. ``--synthetic-damaged N
 those pairs with both sides damaged (one hole, scan holes, noise, or noise and scan holes, sizes
 drawn from the seed; ``torch_fmaps.synthetic.augment``), filled as ``match`` fills them.
 ``--synthetic-people N``: N pairs of the same seeds made of two people (each shape's phenotype moved
-by ``N(0, PEOPLE_NOISE)`` from the subject's, ``PairConfig.human_noise``), as real benchmarks pair
-different people. ``--human-relax 0`` keeps quadric decimation's anisotropic triangles (artist and
-decimated meshes), ``--human-shared-mesh`` gives both sides of a pair one connectivity (as
-registrations to a template have), ``--human-verts LO,HI`` sets the vertex counts; each applies to
-every synthetic section and is named in the pairs' names. ``--descriptors auto`` adds ``match``'s
+by ``N(0, PEOPLE_NOISE)`` from the subject's, ``PairConfig.human_noise``; ``--people-noise 1``:
+unrelated people, children against adults), as real benchmarks pair different people.
+``--human-relax 0`` keeps quadric decimation's anisotropic triangles (artist and decimated meshes),
+``--human-shared-mesh`` gives both sides of a pair one connectivity (as registrations to a template have),
+``--human-verts LO,HI`` sets the vertex counts; each applies to every synthetic section and is named in the pairs' names. ``--descriptors auto`` adds ``match``'s
 default (model and WKS, the safeguard keeps one; its pick and both scores are stored per pair).
 
 Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
@@ -253,7 +253,7 @@ def main() -> None:
     parser.add_argument("--synthetic-damaged", type=int, default=0, metavar="N",
                         help="also evaluate the first N of those pairs damaged (holes, noise; filled as match does)")
     parser.add_argument("--synthetic-people", type=int, default=0, metavar="N",
-                        help=f"also evaluate N held-out pairs of two people (phenotypes moved by N(0, SIGMA))")
+                        help="also evaluate N held-out pairs of two people (phenotypes moved by N(0, SIGMA))")
     parser.add_argument("--people-noise", type=float, default=PEOPLE_NOISE, metavar="SIGMA",
                         help=f"phenotype noise of --synthetic-people (default {PEOPLE_NOISE}: related builds; "
                              "1: unrelated people, children against adults)")
