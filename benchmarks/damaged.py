@@ -52,7 +52,7 @@ from _common import print_table  # noqa: E402
 
 import torch_fmaps as tf  # noqa: E402
 from torch_fmaps.data import ShapeDataset  # noqa: E402
-from torch_fmaps.pipeline import MatchConfig, wks_descriptor  # noqa: E402
+from torch_fmaps.pipeline import MatchConfig, auto_candidates, wks_descriptor  # noqa: E402
 from torch_fmaps.prepare import MeshRepairWarning  # noqa: E402
 from torch_fmaps.synthetic.damage import DAMAGE_KINDS, damage  # noqa: E402
 
@@ -115,7 +115,8 @@ def main() -> None:
     dataset = ShapeDataset(TOSCA)
     pairs = dataset.pairs[:: max(1, len(dataset.pairs) // args.pairs)][: args.pairs]
     model = tf.DescriptorModel.load(args.model) if args.model else tf.load_default_model()
-    descriptors = {"wks": wks_descriptor(), "learned": model, "auto": {"learned": model, "wks": wks_descriptor()}}
+    descriptors = {"wks": wks_descriptor(), "learned": model,
+                   "auto": auto_candidates(model if args.model else None, MatchConfig())}
     if args.study == "nonmanifold":
         variants = NONMANIFOLD_VARIANTS
         kinds = [k for k in args.kinds if k in ("duplicate_faces", "fins")]

@@ -30,7 +30,8 @@ unrelated people, children against adults), as real benchmarks pair different pe
 ``--human-relax 0`` keeps quadric decimation's anisotropic triangles (artist and decimated meshes),
 ``--human-shared-mesh`` gives both sides of a pair one connectivity (as registrations to a template have),
 ``--human-verts LO,HI`` sets the vertex counts; each applies to every synthetic section and is named in the pairs' names. ``--descriptors auto`` adds ``match``'s
-default (model and WKS, the safeguard keeps one; its pick and both scores are stored per pair).
+default (model and WKS, the safeguard keeps one, and the reserve model when neither map scores well;
+``--reserve none`` leaves it out; the pick and the scores are stored per pair).
 
 Results are kept per descriptor (WKS, or the model file's hash) and pair in ``--results`` and
 reused by later runs, so a new model costs only its own half.
@@ -230,8 +231,8 @@ def synthetic_human_jobs(n: int, cache_dir: str | None, damaged: bool = False, *
 def main() -> None:
     from torch_fmaps.data import ShapeDataset
     from torch_fmaps.metrics import pck_curve
-    from torch_fmaps.nn.model import SHIPPED_MODEL, DescriptorModel
-    from torch_fmaps.pipeline import MatchConfig, wks_descriptor
+    from torch_fmaps.nn.model import RESERVE_MODEL, SHIPPED_MODEL, DescriptorModel
+    from torch_fmaps.pipeline import Candidates, MatchConfig, wks_descriptor
     from torch_fmaps.viz import plot_pck
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -248,6 +249,9 @@ def main() -> None:
     parser.add_argument("--descriptors", default="wks,learned",
                         help="comma list of wks, learned, auto (match's default: both, the safeguard keeps one)")
     parser.add_argument("--adapt", type=int, default=0, help="also run with this many adaptation steps")
+    parser.add_argument("--reserve", default=None,
+                        help="auto's reserve model, run when no map scores above MatchConfig.reserve_below "
+                             "(default: the shipped one with the shipped model, none with --model, as match does)")
     parser.add_argument("--synthetic-humans", type=int, default=0, metavar="N",
                         help="also evaluate N held-out synthetic human pairs (the anny family)")
     parser.add_argument("--synthetic-damaged", type=int, default=0, metavar="N",
@@ -295,9 +299,14 @@ def main() -> None:
             if args.adapt:
                 runs[f"learned + {args.adapt} adapt"] = (f"{descriptor_key(model_path)}-adapt{args.adapt}",
                                                          replace(config, adapt_steps=args.adapt), model)
-        elif name == "auto":
-            runs["auto"] = (f"auto-{descriptor_key(model_path)}", config,
-                            {"learned": model, "wks": wks_descriptor(config.n_descriptors)})
+        elif name == "auto":  # match's default: the model, WKS, and the reserve when no map scores well
+            candidates = {"learned": model, "wks": wks_descriptor(config.n_descriptors)}
+            key = f"auto-{descriptor_key(model_path)}"
+            reserve = args.reserve or ("none" if args.model else str(RESERVE_MODEL))
+            if reserve != "none" and config.reserve_below is not None:
+                candidates = Candidates(candidates, {"reserve": DescriptorModel.load(reserve).eval()})
+                key += f"-reserve-{descriptor_key(reserve)}-{config.reserve_below:g}-{config.reserve_margin:g}"
+            runs["auto"] = (key, config, candidates)
         else:
             raise SystemExit(f"--descriptors: unknown {name!r}; use wks, learned and/or auto")
     if model is not None:

@@ -116,14 +116,15 @@ def _worker(argv: list[str]) -> None:
 
     from torch_fmaps.mesh import TriangleMesh
     from torch_fmaps.nn.model import DescriptorModel, load_default_model
-    from torch_fmaps.pipeline import MatchConfig, match
+    from torch_fmaps.pipeline import MatchConfig, auto_candidates, match
     from _common import peak_rss_mb
 
     x_path, y_path, descriptor, max_verts, out = argv[:5]
     model_path = argv[5] if len(argv) > 5 else ""
     load = (lambda: DescriptorModel.load(model_path)) if model_path else load_default_model
     model = None if descriptor == "wks" else load()  # read before the clock starts
-    spec = {"wks": None, "learned": model, "auto": {"learned": model, "wks": None}}[descriptor]
+    spec = {"wks": None, "learned": model,
+            "auto": auto_candidates(model if model_path else None, MatchConfig())}.get(descriptor)
     mesh_x, mesh_y = TriangleMesh.load(x_path), TriangleMesh.load(y_path)
     cpu = time.process_time()
     result = match(mesh_x, mesh_y, config=replace(MatchConfig(), max_verts=int(max_verts)), descriptor=spec)

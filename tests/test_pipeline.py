@@ -197,9 +197,13 @@ def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
     """The package carries its trained model (small, versioned, with its training recipe), and
     ``torch-fmaps match`` runs it beside WKS (``auto``, the safeguard) unless told otherwise."""
     from torch_fmaps import cli
-    from torch_fmaps.nn.model import SHIPPED_MODEL, load_default_model
+    from torch_fmaps.nn.model import RESERVE_MODEL, SHIPPED_MODEL, load_default_model, load_reserve_model
 
-    assert SHIPPED_MODEL.is_file() and SHIPPED_MODEL.stat().st_size < 5_000_000
+    # both shipped models together stay under 5 MB; the reserve is another run's (same architecture)
+    assert SHIPPED_MODEL.stat().st_size + RESERVE_MODEL.stat().st_size < 5_000_000
+    reserve = load_reserve_model()
+    assert not reserve.training and reserve.config == load_default_model().config
+    assert reserve.meta["step"] != load_default_model().meta["step"]
     model = load_default_model()
     assert not model.training
     meta = model.meta  # the recipe travels with the weights: train/configs/humans_mixed_gt.yaml, best step

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 import torch_fmaps as tf
-from torch_fmaps.pipeline import MatchConfig, match, wks_descriptor
+from torch_fmaps.pipeline import Candidates, MatchConfig, match, resolve_descriptor, wks_descriptor
 from torch_fmaps.pointwise import EdgeLengths
-from torch_fmaps.safeguard import MapScorer, MapScores, map_agreement, pick_best, rivals
+from torch_fmaps.safeguard import MapScorer, MapScores, map_agreement, pick_best, pick_reserve, rivals
 
 from layer_helpers import bumpy_sphere, rotation
 
@@ -232,6 +232,91 @@ def test_safeguard_rejects_a_candidate_whose_map_is_wrong():
         assert result.picked == "wks"
         assert result.candidates["noise"].score < result.candidates["wks"].score
         assert torch.equal(result.p2p_yx, wks_only.p2p_yx)
+
+
+def test_reserves_run_only_when_no_map_scores_above_the_threshold():
+    """Reserve candidates run only when the safeguard's pick scores below ``reserve_below``; then
+    the best map of all is kept by the same rule (here WKS's, exactly, over two structureless
+    candidates), and otherwise the result is that of the candidates alone."""
+    mesh_x = bumpy_sphere(3)
+    perm = torch.randperm(mesh_x.n_verts, generator=torch.Generator().manual_seed(3))
+    mesh_y = _moved(mesh_x, 7).permuted(perm)
+
+    def noise(seed: int):
+        def describe(mesh, basis):
+            return torch.randn(mesh.n_verts, 30, generator=torch.Generator().manual_seed(seed + mesh.n_verts),
+                               dtype=torch.float64)
+        return describe
+
+    candidates = Candidates({"noise": noise(0), "noise2": noise(1)}, reserves={"wks": None})
+    alone = match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=None), descriptor=candidates)  # never
+    assert set(alone.candidates) == set(candidates)
+    best = max(s.score for s in alone.candidates.values())
+    wks_only = match(mesh_x, mesh_y, config=SMALL, descriptor="wks")
+    rescued = match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=best + 0.01), descriptor=candidates)
+    assert set(rescued.candidates) == {"noise", "noise2", "wks"} and rescued.picked == "wks"
+    assert rescued.reserves == ["wks"] and alone.reserves == []
+    assert rescued.candidates["wks"].score > best + SMALL.reserve_margin
+    assert torch.equal(rescued.p2p_yx, wks_only.p2p_yx)
+    above = match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=best - 0.01), descriptor=candidates)
+    assert set(above.candidates) == set(candidates) and torch.equal(above.p2p_yx, alone.p2p_yx)
+    # "auto": the shipped reserve model, also once resolved (as eval's workers load it); another
+    # named descriptor has none
+    auto = match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=2.0))  # scores are at most 1
+    assert set(auto.candidates) == {"learned", "wks", "reserve"}
+    resolved = resolve_descriptor("auto", SMALL)
+    assert isinstance(resolved, Candidates) and set(resolved) == {"learned", "wks"}
+    assert set(resolved.reserves) == {"reserve"}
+    again = match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=2.0), descriptor=resolved)
+    assert again.picked == auto.picked and torch.equal(again.p2p_yx, auto.p2p_yx)
+    assert set(match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=2.0), descriptor="learned").candidates) == set()
+
+
+def test_a_reserve_replaces_the_kept_map_only_when_it_scores_higher_by_the_margin():
+    """:func:`pick_reserve`: the highest of the reserves that beat the kept score by more than the
+    margin, whatever their orientation; ``None`` when none does."""
+    def scores(score: float, orientation: float) -> MapScores:
+        return MapScores(orientation, orientation, 0.0, 1.0, score)
+
+    kept = scores(0.30, 0.9)
+    assert pick_reserve(kept, [scores(0.39, 0.95)], margin=0.1) is None
+    assert pick_reserve(kept, [scores(0.41, 0.50)], margin=0.1) == 0  # a lower orientation does not stop it
+    assert pick_reserve(kept, [scores(0.45, 0.8), scores(0.60, 0.7), scores(0.60, 0.9)], margin=0.1) == 1
+    assert pick_reserve(kept, [], margin=0.1) is None
+    with pytest.raises(tf.ShapeError, match="margin must be >= 0"):
+        pick_reserve(kept, [kept], margin=-0.1)
+
+
+def test_the_cli_says_when_the_reserve_ran_and_whether_its_map_was_kept(capsys):
+    from torch_fmaps.cli.commands import print_result
+    from torch_fmaps.pipeline import MatchResult
+
+    def result(picked: str, reserves: list[str]) -> MatchResult:
+        scores = {"learned": MapScores(0.6, 0.7, 0.2, 0.8, 0.2), "wks": MapScores(0.5, 0.6, 0.3, 0.8, -0.1),
+                  "reserve": MapScores(0.8, 0.9, 0.1, 0.9, 0.6)}
+        return MatchResult(torch.zeros(3, dtype=torch.long), torch.eye(2), torch.eye(2), lambda: None,
+                           picked=picked, candidates={n: scores[n] for n in ["learned", "wks", *reserves]},
+                           reserves=reserves)
+
+    print_result(result("reserve", ["reserve"]), MatchConfig())
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("reserve:")]
+    assert len(lines) == 1 and "below 0.5" in lines[0] and "kept reserve's map" in lines[0]
+    print_result(result("learned", ["reserve"]), MatchConfig())
+    assert "kept the pick (no reserve scored 0.1 above it)" in capsys.readouterr().out
+    print_result(result("learned", []), MatchConfig())
+    assert "reserve:" not in capsys.readouterr().out
+
+
+def test_reserve_below_flag():
+    from torch_fmaps.cli.options import match_config
+    from torch_fmaps.cli.parser import build_parser
+
+    parse = build_parser().parse_args
+    assert match_config(parse(["match", "x", "y"])).reserve_below == MatchConfig().reserve_below
+    assert match_config(parse(["match", "x", "y", "--reserve-below", "0.25"])).reserve_below == 0.25
+    assert match_config(parse(["match", "x", "y", "--reserve-below", "off"])).reserve_below is None
+    with pytest.raises(SystemExit):
+        parse(["match", "x", "y", "--reserve-below", "high"])
 
 
 def test_polished_rivals_keep_the_map_that_keeps_edge_lengths():

@@ -44,6 +44,20 @@ def check_denoise(policy: str) -> None:
 #: 1.966 -> 1.982, the dropped WKS picks all ties (WKS ahead by at most 0.0031).
 SAFEGUARD_MARGIN = 0.02
 
+#: ``descriptor="auto"`` also runs the reserve model (:func:`torch_fmaps.nn.model.load_reserve_model`)
+#: when the safeguard's pick scores below this (``MatchConfig.reserve_below``), and keeps its map
+#: when it scores higher by more than :data:`RESERVE_MARGIN`. The picks score 0.69-0.88 on 95 % of
+#: the 284 TOSCA_r pairs (0.117 on centaur2 -> centaur3, WKS's map at 25.7) and at least 0.69 on 36
+#: held-out one-person pairs, but -0.02-0.51 on TOSCA_r_nonisometric (gorilla -> human) and 0.24-0.78
+#: on 24 held-out pairs of unrelated people (sigma 1), whose correct maps are not isometries
+#: (docs/results.md, stop 44).
+RESERVE_BELOW: float | None = 0.5
+#: How much higher the reserve's map must score than the pick's to be kept (``MatchConfig.reserve_margin``).
+#: On the 24 held-out pairs of unrelated people the reserve scored up to 0.067 higher with worse maps
+#: (3.92 -> 14.6 at +0.033); 0.1 switched 35 maps of 513 pairs (TOSCA_r, TOSCA_r_nonisometric,
+#: 132 held-out synthetic humans), each to a better one.
+RESERVE_MARGIN = 0.1
+
 #: A rival whose map is this close to the safeguard's pick (mean distance between the points of x
 #: the two give y's vertices, in vertex spacings ``sqrt(area / n)`` of x) is polished beside it
 #: by default (``MatchConfig.rival_agreement``). Measured (mean over y, refined maps): the model's
@@ -155,6 +169,12 @@ class MatchConfig:
             another scores higher by more than this (:data:`SAFEGUARD_MARGIN`) and has the higher
             orientation (:func:`~torch_fmaps.safeguard.pick_best`); 0 keeps the highest score
             under that condition.
+        reserve_below: with ``descriptor="auto"`` (or :class:`~torch_fmaps.pipeline.Candidates`
+            with reserves), when the safeguard's pick scores below this (:data:`RESERVE_BELOW`),
+            the reserve model (:func:`~torch_fmaps.nn.model.load_reserve_model`) runs too;
+            ``None`` never runs it.
+        reserve_margin: a reserve's map replaces the pick when it scores higher by more than this
+            (:data:`RESERVE_MARGIN`; :func:`~torch_fmaps.safeguard.pick_reserve`).
         polish_rivals: also polish the candidates that the safeguard cannot tell from the kept
             one (within ``safeguard_margin``, the same orientation:
             :func:`~torch_fmaps.safeguard.rivals`), and keep the polished map that keeps y's edge
@@ -231,6 +251,8 @@ class MatchConfig:
     adapt_steps: int = 0
     safeguard_before_refine: bool = False
     safeguard_margin: float = SAFEGUARD_MARGIN
+    reserve_below: float | None = RESERVE_BELOW
+    reserve_margin: float = RESERVE_MARGIN
     polish_rivals: bool = False
     rival_agreement: float = RIVAL_AGREEMENT
     unit_area: bool = True
@@ -256,6 +278,8 @@ class MatchConfig:
         if not self.safeguard_margin >= 0:
             raise ShapeError(f"safeguard_margin must be >= 0 (0 keeps the highest score), "
                              f"got {self.safeguard_margin!r}.")
+        if not self.reserve_margin >= 0:
+            raise ShapeError(f"reserve_margin must be >= 0, got {self.reserve_margin!r}.")
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
         for name, zero in (("zoomout_samples", "every vertex"), ("zoomout_targets", "every vertex"),

@@ -26,14 +26,14 @@ from .errors import ShapeError
 from .fmap.functional import commutative_fmap
 from .mesh import TriangleMesh
 from .adapt import adapt
-from .nn.model import DescriptorModel, load_default_model
+from .nn.model import DescriptorModel, load_default_model, load_reserve_model
 from .metrics import MapErrors, default_geodesic_cache, evaluate_map
 from .basis_sizes import check_basis_sizes
 from .multires import check_budget, lift_map, lift_nearest, lifted_basis, make_proxy
 from .pointwise import EdgeLengths, farthest_point_sampling, fmap_to_p2p, polish, spatial_neighbours, zoomout
 from .config import MatchConfig
 from .prepare import PreparedMesh, input_map, prepare_pair
-from .safeguard import MapScorer, MapScores, map_agreement, pick_best, rivals
+from .safeguard import MapScorer, MapScores, map_agreement, pick_best, pick_reserve, rivals
 from .spectral import SpectralBasis
 from .threads import both, each, split_threads, thread_budget
 
@@ -68,7 +68,10 @@ class MatchResult:
         picked: name of the candidate descriptor whose map this is (``"learned"``, ``"wks"``, ...).
         candidates: ground-truth-free scores of each candidate that ran, by name (empty when only
             one descriptor was asked for); the picked one is the first candidate's unless another
-            scores higher by more than ``MatchConfig.safeguard_margin``.
+            scores higher by more than ``MatchConfig.safeguard_margin``, or a reserve's.
+        reserves: the reserve candidates that ran, because the pick scored below
+            ``MatchConfig.reserve_below`` (their scores are in ``candidates``; one replaced the
+            pick when it scored ``MatchConfig.reserve_margin`` higher).
         prepared: the meshes the solve saw (:class:`~torch_fmaps.prepare.PreparedMesh` of x and
             y, with their repair notes); ``C_xy`` and ``C_xy_init`` are in their bases.
         distortion: the geodesic distortion of the kept candidate's map ``{"initial": before
@@ -92,6 +95,7 @@ class MatchResult:
     errors_init: MapErrors | None = None
     picked: str = ""
     candidates: dict[str, MapScores] = field(default_factory=dict)
+    reserves: list[str] = field(default_factory=list)
     prepared: tuple[PreparedMesh, PreparedMesh] | None = None
     distortion: dict[str, float] = field(default_factory=dict)
     zoomout_kept: bool = False
@@ -209,6 +213,29 @@ def _candidates(descriptor: "DescriptorSpec", cfg: MatchConfig) -> dict[str, Des
     if descriptor is None:
         return {"wks": wks_descriptor(cfg.n_descriptors)}
     return {"model" if isinstance(descriptor, DescriptorModel) else "custom": descriptor}
+
+
+class Candidates(dict):
+    """Candidate descriptors ``{name: descriptor}`` for the safeguard (tried in order, the first
+    kept unless another scores better) with ``reserves``, candidates that run only when the pick
+    scores below ``MatchConfig.reserve_below``; then the best map of all is kept by the same rule.
+
+    ``resolve_descriptor("auto")`` is ``Candidates({"learned": model, "wks": wks},
+    reserves={"reserve": reserve model})``.
+    """
+
+    def __init__(self, candidates: Mapping[str, "DescriptorFn | DescriptorModel | None"],
+                 reserves: Mapping[str, "DescriptorFn | DescriptorModel | None"] | None = None) -> None:
+        super().__init__(candidates)
+        self.reserves = dict(reserves or {})
+
+
+def _reserves(descriptor: "DescriptorSpec", cfg: MatchConfig) -> dict[str, DescriptorFn | DescriptorModel]:
+    """The candidates ``match`` adds when no map scores above ``MatchConfig.reserve_below``:
+    a :class:`Candidates`' reserves, the shipped reserve model under ``"auto"``, none otherwise."""
+    if isinstance(descriptor, Candidates):
+        return _candidates(descriptor.reserves, cfg) if descriptor.reserves else {}
+    return {"reserve": load_reserve_model()} if isinstance(descriptor, str) and descriptor == "auto" else {}
 
 
 def _initial_map(descriptor: DescriptorFn | DescriptorModel, cfg: MatchConfig,
@@ -395,7 +422,9 @@ def match(
             ``(mesh, basis) -> (n, P)`` (called on the unit-area mesh and its basis); or a trained
             :class:`~torch_fmaps.nn.model.DescriptorModel`; or a mapping ``{name: descriptor}``
             of candidates for the safeguard, tried in order (the first is kept unless another
-            scores higher by the margin, with a higher orientation).
+            scores higher by the margin, with a higher orientation); a :class:`Candidates`
+            mapping also names reserves, which run only when the pick scores below
+            ``config.reserve_below`` (``"auto"``: the shipped reserve model).
         basis_x, basis_y: precomputed bases (of the meshes as given) with at least
             ``max(k, k_final)`` eigenpairs; not used for a mesh that needs repair.
         gt: ``(gt_x, gt_y)`` 0-based ground-truth vertex indices (row i of both is one point).
@@ -486,12 +515,29 @@ def match(
     for name in deferred:
         maps[name] = _refined(maps[name], cfg, bases, subsample, timer)
     scores: dict[str, MapScores] = {}
-    if scorer is not None:
+
+    def score(names: list[str]) -> None:
         t = time.perf_counter()
-        scores = {name: scorer.score(m.p2p_yx_init if early else m.p2p_yx) for name, m in maps.items()}
+        scores.update({name: scorer.score(maps[name].p2p_yx_init if early else maps[name].p2p_yx) for name in names})
         timer.lap("safeguard", t)
+
+    if scorer is not None:
+        score(list(maps))
     names = list(scores)
     picked = names[pick_best([scores[n] for n in names], cfg.safeguard_margin)] if scores else next(iter(maps))
+    reserves: dict[str, DescriptorFn | DescriptorModel] = {}
+    if scores and cfg.reserve_below is not None and scores[picked].score < cfg.reserve_below:
+        # no candidate's map scores well: the reserve models run too, and one replaces the pick when
+        # it scores clearly higher (torch_fmaps.safeguard.pick_reserve)
+        reserves = _reserves(descriptor, cfg)
+        if reserves:
+            check_basis_sizes(meshes, cfg, reserves)
+            candidates.update(reserves)
+            maps.update({name: run(name) for name in reserves})
+            score(list(reserves))
+            names = list(reserves)
+            better = pick_reserve(scores[picked], [scores[n] for n in names], cfg.reserve_margin)
+            picked = picked if better is None else names[better]
     if maps[picked].p2p_yx is None:
         maps[picked] = _refined(maps[picked], cfg, bases, subsample, timer)
     distortion: dict[str, float] = {}
@@ -536,7 +582,8 @@ def match(
         return input_map(p2p_init, prep_x, prep_y)
 
     result = MatchResult(input_map(p2p, prep_x, prep_y), kept.C_xy, kept.C_xy_init, initial_point_map,
-                         picked=picked, candidates=scores, prepared=(prep_x, prep_y), distortion=distortion,
+                         picked=picked, candidates=scores, reserves=list(reserves), prepared=(prep_x, prep_y),
+                         distortion=distortion,
                          zoomout_kept=zoomout_kept, rivals=stretch)
     if gt is not None:
         # on prepared x (one surface: geodesics are defined), input ground truth lifted to it
@@ -563,6 +610,7 @@ class PairEvaluation:
         eval_seconds: the ground-truth geodesic evaluation's time.
         picked: the descriptor whose map was kept.
         zoomout_kept: whether ZoomOut's map was kept (:attr:`MatchResult.zoomout_kept`).
+        scores: the safeguard's score of each candidate that ran, by name (empty for one).
     """
 
     name_x: str
@@ -574,6 +622,7 @@ class PairEvaluation:
     eval_seconds: float
     picked: str
     zoomout_kept: bool
+    scores: dict[str, float] = field(default_factory=dict)
 
 
 def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = MatchConfig(),
@@ -584,7 +633,8 @@ def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = Ma
                 sym_gt_x=pair.sym_gt_x, cache_dir=cache_dir)
     evaluate = res.timings.get("evaluate", 0.0)
     return PairEvaluation(name_x, name_y, res.errors.strict, res.errors_init.strict, res.errors.symmetric,
-                          res.timings["total"] - evaluate, evaluate, res.picked, res.zoomout_kept)
+                          res.timings["total"] - evaluate, evaluate, res.picked, res.zoomout_kept,
+                          {name: sc.score for name, sc in res.candidates.items()})
 
 
 @dataclass
@@ -626,9 +676,20 @@ class DatasetEvaluation:
         return float("nan") if values is None else 100.0 * float(values.mean())
 
 
+def auto_candidates(model: DescriptorModel | None, config: MatchConfig) -> Candidates:
+    """``"auto"``'s candidates for ``model``: ``None``, the shipped model with the reserve (as
+    ``match``'s default); another model with WKS and no reserve (as ``--model`` on the command line)."""
+    if model is None:
+        return resolve_descriptor("auto", config)
+    return Candidates({"learned": model, "wks": wks_descriptor(config.n_descriptors)})
+
+
 def resolve_descriptor(descriptor: DescriptorSpec, config: MatchConfig) -> DescriptorSpec:
-    """A named descriptor as the models and functions it stands for, loaded once for many pairs."""
-    return _candidates(descriptor, config) if isinstance(descriptor, str) or descriptor is None else descriptor
+    """A named descriptor as the models and functions it stands for (with its reserves, as
+    :class:`Candidates`), loaded once for many pairs."""
+    if not (isinstance(descriptor, str) or descriptor is None):
+        return descriptor
+    return Candidates(_candidates(descriptor, config), _reserves(descriptor, config))
 
 
 def evaluate_pairs(dataset, pairs: list[tuple[str, str]], *, config: MatchConfig = MatchConfig(),

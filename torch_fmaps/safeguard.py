@@ -21,7 +21,9 @@ Measured with ``benchmarks/safeguard.py`` (records of ``benchmarks/safeguard_col
 scores higher by more than a margin (:data:`~torch_fmaps.config.SAFEGUARD_MARGIN`) and has the
 higher orientation: two good maps of one pair differ in score by thousandths, a map and its
 mirror image by about the whole orientation term (near 1 against near 0), and a lower Laplacian
-residual alone is no sign of a mirror.
+residual alone is no sign of a mirror. When even the kept map scores low, ``match`` runs reserve
+candidates (``MatchConfig.reserve_below``) and :func:`pick_reserve` keeps one that scores clearly
+higher.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import SAFEGUARD_MARGIN
+from .config import RESERVE_MARGIN, SAFEGUARD_MARGIN
 from .errors import ShapeError
 from .geometry import vertex_normals
 from .mesh import TriangleMesh
@@ -171,6 +173,22 @@ def pick_best(scores: list[MapScores], margin: float = SAFEGUARD_MARGIN) -> int:
     eligible = [i for i, s in enumerate(scores)
                 if s.score > first.score + margin and s.orientation > first.orientation]
     return max(eligible, key=lambda i: (scores[i].score, -i), default=0)
+
+
+def pick_reserve(kept: MapScores, reserves: list[MapScores], margin: float = RESERVE_MARGIN) -> int | None:
+    """Index of the reserve candidate whose map replaces the ``kept`` one, or ``None``: the highest
+    scoring of the reserves that beat ``kept``'s :attr:`MapScores.score` by more than ``margin``.
+
+    Reserves run only when the kept map scores low (``MatchConfig.reserve_below``): on shapes far
+    from isometric, where the Laplacian term is what separates a good map from a poor one, so
+    there is no orientation condition as in :func:`pick_best`; the margin is wider instead
+    (:data:`~torch_fmaps.config.RESERVE_MARGIN`: between two people the reserve's worse maps scored
+    up to 0.067 higher).
+    """
+    if margin < 0:
+        raise ShapeError(f"pick_reserve: margin must be >= 0, got {margin}.")
+    better = [i for i, s in enumerate(reserves) if s.score > kept.score + margin]
+    return max(better, key=lambda i: (reserves[i].score, -i), default=None)
 
 
 def map_agreement(verts_x: torch.Tensor, area_x: float, p2p_a: torch.Tensor, p2p_b: torch.Tensor) -> float:

@@ -163,9 +163,10 @@ def evaluate_dataset(args: argparse.Namespace) -> int:
     rows = [[x, y, r.picked, int(r.zoomout_kept), f"{100 * float(r.strict.mean()):.6f}",
              f"{100 * float(r.strict_init.mean()):.6f}",
              "" if r.symmetric is None else f"{100 * float(r.symmetric.mean()):.6f}",
-             f"{r.match_seconds:.3f}", f"{r.eval_seconds:.3f}"] for (x, y), r in zip(pairs, results)]
+             f"{r.match_seconds:.3f}", f"{r.eval_seconds:.3f}",
+             " ".join(f"{name}:{score:.4f}" for name, score in r.scores.items())] for (x, y), r in zip(pairs, results)]
     write_table(out / "pairs.tsv", ["x", "y", "picked", "zoomout_kept", "error_x100", "error_init_x100",
-                                    "symmetric_x100", "match_s", "eval_s"], rows)
+                                    "symmetric_x100", "match_s", "eval_s", "scores"], rows)
     plot_pck({"refined": (thresholds, fractions), "layer only": (thr0, frac0)}, out / "pck.png",
              title=f"{Path(args.dataset).name}: {len(pairs)} pairs")
     print(f"wrote {out / 'pck.png'} and {out / 'pairs.tsv'}")

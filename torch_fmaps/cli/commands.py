@@ -34,6 +34,12 @@ def print_result(result: "MatchResult", config: "MatchConfig", label: str = "") 
               f"{DEFAULT_W_ISOMETRY:g} x Laplacian residual; {first} is kept unless another scores "
               f"{config.safeguard_margin:g} more with a higher orientation): {scores}; a mirror map has "
               f"orientation near 0")
+    if result.reserves:  # the pick scored low: the reserve models ran
+        kept = (f"kept {result.picked}'s map (it scored more than {config.reserve_margin:g} above the pick)"
+                if result.picked in result.reserves else
+                f"kept the pick (no reserve scored {config.reserve_margin:g} above it)")
+        print(f"{label}reserve: the pick scored below {config.reserve_below:g} (shapes unlike the model's "
+              f"training data, or far from isometric), so {' and '.join(result.reserves)} ran too; {kept}")
     if result.rivals:  # candidates were polished beside the pick
         stretches = ", ".join(f"{name} {value:.4f}" for name, value in result.rivals.items())
         why = ("close in score and orientation" if config.polish_rivals else

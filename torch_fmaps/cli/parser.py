@@ -25,6 +25,16 @@ def _guard_margin(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"expected a margin >= 0 or 'off', got {text!r}") from None
 
 
+def _score_or_off(text: str) -> float | None:
+    """``--reserve-below``: a safeguard score, or ``"off"`` (``None``)."""
+    if text == "off":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a safeguard score (e.g. 0.3) or 'off', got {text!r}") from None
+
+
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     d = MatchConfig()
     p.add_argument("--k", type=int, default=d.k, help=f"basis size of the commutativity solve (default {d.k})")
@@ -57,6 +67,10 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                    help="keep the map from before ZoomOut when its geodesic distortion is lower than ZoomOut's "
                         f"by more than M, as between shapes far from isometric (default {d.zoomout_guard}; "
                         "off: always keep ZoomOut's map)")
+    p.add_argument("--reserve-below", type=_score_or_off, default=d.reserve_below, metavar="S|off",
+                   help="with --descriptor auto: when the safeguard's pick scores below S, the shipped reserve model "
+                        "(trained on broader builds than people) runs too and the best of the three maps is kept "
+                        f"(default {'off' if d.reserve_below is None else d.reserve_below})")
     p.add_argument("--max-verts", type=int, default=d.max_verts,
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")

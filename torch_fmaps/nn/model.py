@@ -256,13 +256,25 @@ class DescriptorModel(nn.Module):
 
 #: Where the shipped model lives inside the package.
 SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "models" / "default.pt"
+#: The reserve model of ``descriptor="auto"`` (:data:`torch_fmaps.config.RESERVE_BELOW`): the
+#: sixth training run's, shipped before the eleventh; worse on people, better on other builds.
+RESERVE_MODEL = SHIPPED_MODEL.with_name("general.pt")
+
+
+def _load_shipped(path: Path) -> DescriptorModel:
+    if not path.is_file():
+        raise CheckpointError(f"{path}: a shipped model is missing from this install; reinstall torch_fmaps, "
+                              "use descriptor='wks', or train one with python -m train.unsupervised.")
+    model = DescriptorModel.load(path)
+    model.eval()
+    return model
 
 
 def load_default_model() -> DescriptorModel:
-    """The model shipped with the package (trained on procedural shapes only)."""
-    if not SHIPPED_MODEL.is_file():
-        raise CheckpointError(f"{SHIPPED_MODEL}: the shipped model is missing from this install; "
-                              "use descriptor='wks' or train one with python -m train.unsupervised.")
-    model = DescriptorModel.load(SHIPPED_MODEL)
-    model.eval()
-    return model
+    """The model shipped with the package (trained on the library's synthetic pairs alone)."""
+    return _load_shipped(SHIPPED_MODEL)
+
+
+def load_reserve_model() -> DescriptorModel:
+    """The shipped reserve model: tried by ``match(descriptor="auto")`` when no map scores well."""
+    return _load_shipped(RESERVE_MODEL)
