@@ -303,6 +303,17 @@ def test_eval_on_two_workers_and_two_torchrun_shards_equals_one_process(dataset,
     assert proc.stdout.count("mean geodesic error") == 1  # rank 0 alone prints
 
 
+def test_eval_says_how_often_the_reserve_ran_and_writes_every_score(dataset, tmp_path, capsys):
+    args = ["eval", str(dataset), "--k", "16", "--k-final", "30", "--max-pairs", "1", "--workers", "1"]
+    assert main(args + ["--reserve-below", "2", "--out", str(tmp_path / "on")]) == 0  # scores are at most 1
+    assert "reserve: ran on 1 of 1 pairs (pick scored below 2)" in capsys.readouterr().out
+    header, row = _table(tmp_path / "on")
+    scores = dict(item.split(":") for item in row[header.index("scores")].split())
+    assert set(scores) == {"learned", "wks", "reserve"} and all(-2 <= float(v) <= 1 for v in scores.values())
+    assert main(args + ["--reserve-below", "off", "--out", str(tmp_path / "off")]) == 0
+    assert "reserve:" not in capsys.readouterr().out
+
+
 def test_match_pairs_writes_the_maps_of_single_matches(dataset, tmp_path, capsys):
     off = dataset / "off"
     (tmp_path / "broken.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n")  # truncated: a bad pair among good ones

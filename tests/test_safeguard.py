@@ -269,7 +269,7 @@ def test_reserves_run_only_when_no_map_scores_above_the_threshold():
     assert set(resolved.reserves) == {"reserve"}
     again = match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=2.0), descriptor=resolved)
     assert again.picked == auto.picked and torch.equal(again.p2p_yx, auto.p2p_yx)
-    assert set(match(mesh_x, mesh_y, config=replace(SMALL, reserve_below=2.0), descriptor="learned").candidates) == set()
+    assert resolve_descriptor("learned", SMALL).reserves == {} and resolve_descriptor("wks", SMALL).reserves == {}
 
 
 def test_a_reserve_replaces_the_kept_map_only_when_it_scores_higher_by_the_margin():

@@ -611,6 +611,7 @@ class PairEvaluation:
         picked: the descriptor whose map was kept.
         zoomout_kept: whether ZoomOut's map was kept (:attr:`MatchResult.zoomout_kept`).
         scores: the safeguard's score of each candidate that ran, by name (empty for one).
+        reserves: the reserve candidates that ran (:attr:`MatchResult.reserves`).
     """
 
     name_x: str
@@ -623,6 +624,7 @@ class PairEvaluation:
     picked: str
     zoomout_kept: bool
     scores: dict[str, float] = field(default_factory=dict)
+    reserves: list[str] = field(default_factory=list)
 
 
 def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = MatchConfig(),
@@ -634,7 +636,7 @@ def evaluate_pair(dataset, name_x: str, name_y: str, *, config: MatchConfig = Ma
     evaluate = res.timings.get("evaluate", 0.0)
     return PairEvaluation(name_x, name_y, res.errors.strict, res.errors_init.strict, res.errors.symmetric,
                           res.timings["total"] - evaluate, evaluate, res.picked, res.zoomout_kept,
-                          {name: sc.score for name, sc in res.candidates.items()})
+                          {name: sc.score for name, sc in res.candidates.items()}, res.reserves)
 
 
 @dataclass

@@ -160,6 +160,11 @@ def evaluate_dataset(args: argparse.Namespace) -> int:
     guarded = sum(not r.zoomout_kept for r in results)
     if config.refines and config.zoomout_guard is not None:
         print(f"zoomout guard: kept the map before ZoomOut on {guarded} of {len(results)} pairs")
+    ran = [r for r in results if r.reserves]
+    if ran:
+        kept = sum(r.picked in r.reserves for r in ran)
+        print(f"reserve: ran on {len(ran)} of {len(results)} pairs (pick scored below {config.reserve_below:g}), "
+              f"its map kept on {kept}")
     rows = [[x, y, r.picked, int(r.zoomout_kept), f"{100 * float(r.strict.mean()):.6f}",
              f"{100 * float(r.strict_init.mean()):.6f}",
              "" if r.symmetric is None else f"{100 * float(r.symmetric.mean()):.6f}",
