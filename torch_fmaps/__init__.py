@@ -23,8 +23,8 @@ _EXPORTS = {
     "EnergyConfig": ".fmap.config", "SolverConfig": ".fmap.config", "MATCHING_ENERGY": ".fmap.config",
     "fmap_to_p2p": ".pointwise", "p2p_to_fmap": ".pointwise", "icp_refine": ".pointwise",
     "zoomout": ".pointwise",
-    "match": ".pipeline", "MatchResult": ".pipeline", "MatchConfig": ".config",
-    "DescriptorModel": ".nn.model", "load_default_model": ".nn.model",
+    "match": ".pipeline", "MatchResult": ".pipeline", "Candidates": ".pipeline", "MatchConfig": ".config",
+    "DescriptorModel": ".nn.model", "load_default_model": ".nn.model", "load_reserve_model": ".nn.model",
     "prepare_mesh": ".prepare", "PreparedMesh": ".prepare", "MeshRepairWarning": ".errors",
     "TorchFmapsError": ".errors", "MeshError": ".errors", "BasisError": ".errors",
     "ShapeError": ".errors", "CheckpointError": ".errors",
@@ -52,9 +52,9 @@ if TYPE_CHECKING:  # static type checkers and IDEs see the real names
     from .fmap import BasisBatch, CommutativeFMapLayer, ConvergenceWarning, FMapSolution, commutative_fmap, pad_features
     from .fmap.config import MATCHING_ENERGY, EnergyConfig, SolverConfig
     from .mesh import TriangleMesh
-    from .nn.model import DescriptorModel, load_default_model
+    from .nn.model import DescriptorModel, load_default_model, load_reserve_model
     from .fmap.operators import multiplicative_operators, orientation_operators
-    from .pipeline import MatchResult, match
+    from .pipeline import Candidates, MatchResult, match
     from .pointwise import fmap_to_p2p, icp_refine, p2p_to_fmap, zoomout
     from .prepare import PreparedMesh, prepare_mesh
     from .spectral import SpectralBasis, cotangent_laplacian, eigenbasis

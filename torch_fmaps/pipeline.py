@@ -218,7 +218,8 @@ def _candidates(descriptor: "DescriptorSpec", cfg: MatchConfig) -> dict[str, Des
 class Candidates(dict):
     """Candidate descriptors ``{name: descriptor}`` for the safeguard (tried in order, the first
     kept unless another scores better) with ``reserves``, candidates that run only when the pick
-    scores below ``MatchConfig.reserve_below``; then the best map of all is kept by the same rule.
+    scores below ``MatchConfig.reserve_below``; then a reserve's map replaces the pick when it
+    scores ``MatchConfig.reserve_margin`` higher (:func:`~torch_fmaps.safeguard.pick_reserve`).
 
     ``resolve_descriptor("auto")`` is ``Candidates({"learned": model, "wks": wks},
     reserves={"reserve": reserve model})``.
