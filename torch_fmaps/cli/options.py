@@ -71,7 +71,8 @@ def match_config(args: argparse.Namespace) -> MatchConfig:
                    zoomout_guard=_zoomout_guard(args.zoomout_guard, d.zoomout_guard),
                    unit_area=not args.keep_relative_scale, max_verts=args.max_verts, min_verts=args.min_verts, components=args.components,
                    nonmanifold=args.nonmanifold, holes=args.holes, handles=args.handles, laplacian=args.laplacian,
-                   denoise=args.denoise, reserve_below=args.reserve_below)
+                   denoise=args.denoise,
+                   reserve_below=None if args.reserve_below == "off" else args.reserve_below)
 
 
 def _zoomout_guard(flag: float | str | None, default: float | None) -> float | None:

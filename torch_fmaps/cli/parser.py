@@ -15,24 +15,17 @@ from .options import DEFAULT_DESCRIPTOR, DEMO_SEED
 from ..threads import available_cores
 
 
-def _guard_margin(text: str) -> float | str:
-    """``--zoomout-guard``: ``"off"`` or a number (its sign is checked with the other flags)."""
-    if text == "off":
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a margin >= 0 or 'off', got {text!r}") from None
-
-
-def _score_or_off(text: str) -> float | None:
-    """``--reserve-below``: a safeguard score, or ``"off"`` (``None``)."""
-    if text == "off":
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a safeguard score (e.g. 0.3) or 'off', got {text!r}") from None
+def _number_or_off(expected: str):
+    """An argparse type: ``"off"`` or a number, else an error saying ``expected`` (a flag's range is
+    checked with the other flags)."""
+    def parse(text: str) -> float | str:
+        if text == "off":
+            return text
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected} or 'off', got {text!r}") from None
+    return parse
 
 
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
@@ -63,11 +56,11 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                         "orientation), polish each and keep the map that keeps the edge lengths best (by default "
                         "only when their maps agree vertex by vertex, within 0.1 vertex spacings: better on "
                         "TOSCA_r, worse on held-out synthetic humans)")
-    p.add_argument("--zoomout-guard", type=_guard_margin, default=None, metavar="M|off",
+    p.add_argument("--zoomout-guard", type=_number_or_off("a margin >= 0"), default=None, metavar="M|off",
                    help="keep the map from before ZoomOut when its geodesic distortion is lower than ZoomOut's "
                         f"by more than M, as between shapes far from isometric (default {d.zoomout_guard}; "
                         "off: always keep ZoomOut's map)")
-    p.add_argument("--reserve-below", type=_score_or_off, default=d.reserve_below, metavar="S|off",
+    p.add_argument("--reserve-below", type=_number_or_off("a safeguard score (e.g. 0.3)"), default=d.reserve_below, metavar="S|off",
                    help="with --descriptor auto: when the safeguard's pick scores below S, the shipped reserve model "
                         "(trained on broader builds than people) runs too and the best of the three maps is kept "
                         f"(default {'off' if d.reserve_below is None else d.reserve_below})")
