@@ -314,6 +314,18 @@ def test_eval_says_how_often_the_reserve_ran_and_writes_every_score(dataset, tmp
     assert "reserve:" not in capsys.readouterr().out
 
 
+def test_match_pairs_writes_each_kept_maps_score_and_counts_the_low_ones(dataset, tmp_path, capsys):
+    """With ``auto`` the table has the kept map's safeguard score, to find suspect maps without ground
+    truth; the maps scoring below ``--reserve-below`` are counted."""
+    off = dataset / "off"
+    (tmp_path / "pairs.txt").write_text(f"{off / 'humanoid_a0.off'} {off / 'humanoid_a1.off'}\n")
+    args = ["match", "--pairs", str(tmp_path / "pairs.txt"), "--workers", "1", "--k", "16", "--k-final", "30"]
+    assert main(args + ["--out-dir", str(tmp_path / "a"), "--reserve-below", "2"]) == 0  # scores are at most 1
+    assert "1 of 1 maps score below 2 without ground truth" in capsys.readouterr().out
+    header, row = _table(tmp_path / "a")
+    assert row[header.index("picked")] in ("learned", "wks", "reserve") and -2 <= float(row[header.index("score")]) <= 1
+
+
 def test_match_pairs_writes_the_maps_of_single_matches(dataset, tmp_path, capsys):
     off = dataset / "off"
     (tmp_path / "broken.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n")  # truncated: a bad pair among good ones
@@ -327,6 +339,8 @@ def test_match_pairs_writes_the_maps_of_single_matches(dataset, tmp_path, capsys
     table = _table(out)
     assert [row[2] for row in table[1:]] == ["humanoid_a0__humanoid_a1.txt", "quadruped_b0__quadruped_b2.txt", ""]
     assert table[3][-1]  # the failed pair's error is in the table
+    score = table[0].index("score")  # the kept map's safeguard score: none with one descriptor
+    assert all(row[score] == "" for row in table[1:])
     for x, y in (("humanoid_a0", "humanoid_a1"), ("quadruped_b0", "quadruped_b2")):
         single = tmp_path / f"{x}.txt"
         assert main(["match", str(off / f"{x}.off"), str(off / f"{y}.off"), "--out", str(single)] + FAST) == 0

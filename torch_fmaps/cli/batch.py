@@ -187,6 +187,7 @@ class MatchedPair:
     picked: str = ""
     seconds: float = 0.0
     error: str = ""
+    score: float | None = None  # the kept map's safeguard score (None with one descriptor)
 
 
 def read_pairs_file(path: str) -> list[tuple[str, str]]:
@@ -238,7 +239,9 @@ def _match_group(group: list[tuple[int, tuple[str, str]]]) -> list[MatchedPair]:
             mesh_x, mesh_y = TriangleMesh.load(x), TriangleMesh.load(y)
             result = match(mesh_x, mesh_y, config=w["config"], descriptor=w["descriptor"], cache_dir=w["cache_dir"])
             write_map(w["out_dir"] / map_name(x, y), result.p2p_yx)
-            done.append(MatchedPair(mesh_y.n_verts, result.picked, time.perf_counter() - t0))
+            kept = result.candidates.get(result.picked)
+            done.append(MatchedPair(mesh_y.n_verts, result.picked, time.perf_counter() - t0,
+                                    score=None if kept is None else kept.score))
         except TorchFmapsError as exc:
             done.append(MatchedPair(error=str(exc)))
         except OSError as exc:  # e.g. the disk filled up writing this map: the table says so
@@ -271,9 +274,14 @@ def match_pairs(args: argparse.Namespace) -> int:
     if world()[0] != 0:
         return 0
     failed = [(p, r.error) for p, r in zip(pairs, results) if r.error]
-    rows = [[x, y, "" if r.error else map_name(x, y), r.n_y, r.picked, f"{r.seconds:.3f}", r.error]
-            for (x, y), r in zip(pairs, results)]
-    write_table(out / "pairs.tsv", ["x", "y", "map", "n_y", "picked", "seconds", "error"], rows)
+    rows = [[x, y, "" if r.error else map_name(x, y), r.n_y, r.picked, "" if r.score is None else f"{r.score:.4f}",
+             f"{r.seconds:.3f}", r.error] for (x, y), r in zip(pairs, results)]
+    write_table(out / "pairs.tsv", ["x", "y", "map", "n_y", "picked", "score", "seconds", "error"], rows)
+    low = [r for r in results if r.score is not None and config.reserve_below is not None
+           and r.score < config.reserve_below]
+    if low:  # the pairs a user should look at first
+        print(f"{len(low)} of {len(pairs)} maps score below {config.reserve_below:g} without ground truth "
+              "(the 'score' column of pairs.tsv; on benchmarks of people such maps were the worst ones)")
     print(f"matched {len(pairs) - len(failed)} of {len(pairs)} pairs into {out}; {_throughput(len(pairs), processes, wall)}")
     print(f"wrote {out / 'pairs.tsv'}")
     for (x, y), error in failed:
