@@ -114,9 +114,9 @@ def main() -> None:
 
     dataset = ShapeDataset(TOSCA)
     pairs = dataset.pairs[:: max(1, len(dataset.pairs) // args.pairs)][: args.pairs]
-    model = tf.DescriptorModel.load(args.model) if args.model else tf.load_default_model()
-    descriptors = {"wks": wks_descriptor(), "learned": model,
-                   "auto": auto_candidates(model if args.model else None, MatchConfig())}
+    # match's default with the shipped model (its reserve included), or --model beside WKS
+    auto = auto_candidates(tf.DescriptorModel.load(args.model) if args.model else None, MatchConfig())
+    descriptors = {"wks": wks_descriptor(), "learned": auto["learned"], "auto": auto}
     if args.study == "nonmanifold":
         variants = NONMANIFOLD_VARIANTS
         kinds = [k for k in args.kinds if k in ("duplicate_faces", "fins")]

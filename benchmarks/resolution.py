@@ -121,10 +121,13 @@ def _worker(argv: list[str]) -> None:
 
     x_path, y_path, descriptor, max_verts, out = argv[:5]
     model_path = argv[5] if len(argv) > 5 else ""
-    load = (lambda: DescriptorModel.load(model_path)) if model_path else load_default_model
-    model = None if descriptor == "wks" else load()  # read before the clock starts
-    spec = {"wks": None, "learned": model,
-            "auto": auto_candidates(model if model_path else None, MatchConfig())}.get(descriptor)
+    # the models are read before the clock starts; auto is match's default (the shipped model and
+    # its reserve) or --model beside WKS
+    given = DescriptorModel.load(model_path) if model_path else None
+    if descriptor == "auto":
+        spec = auto_candidates(given, MatchConfig())
+    else:
+        spec = None if descriptor == "wks" else given or load_default_model()
     mesh_x, mesh_y = TriangleMesh.load(x_path), TriangleMesh.load(y_path)
     cpu = time.process_time()
     result = match(mesh_x, mesh_y, config=replace(MatchConfig(), max_verts=int(max_verts)), descriptor=spec)

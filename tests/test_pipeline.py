@@ -204,6 +204,7 @@ def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
     reserve = load_reserve_model()
     assert not reserve.training and reserve.config == load_default_model().config
     assert reserve.meta["step"] != load_default_model().meta["step"]
+    assert RESERVE_MODEL.read_bytes() != SHIPPED_MODEL.read_bytes()
     model = load_default_model()
     assert not model.training
     meta = model.meta  # the recipe travels with the weights: train/configs/humans_mixed_gt.yaml, best step

@@ -121,6 +121,10 @@ def test_bad_input_is_refused(symmetric_pair):
         pick_best([_scores(0.5)], margin=-0.1)
     with pytest.raises(tf.ShapeError, match="safeguard_margin"):
         MatchConfig(safeguard_margin=-0.01)
+    with pytest.raises(tf.ShapeError, match="reserve_margin"):
+        MatchConfig(reserve_margin=-0.01)
+    with pytest.raises(tf.ShapeError, match="reserve_below is NaN"):
+        MatchConfig(reserve_below=float("nan"))
 
 
 def _scores(score: float, orientation: float | None = None) -> MapScores:

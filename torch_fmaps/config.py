@@ -47,7 +47,7 @@ SAFEGUARD_MARGIN = 0.02
 #: ``descriptor="auto"`` also runs the reserve model (:func:`torch_fmaps.nn.model.load_reserve_model`)
 #: when the safeguard's pick scores below this (``MatchConfig.reserve_below``), and keeps its map
 #: when it scores higher by more than :data:`RESERVE_MARGIN`. The picks score 0.69-0.88 on 95 % of
-#: the 284 TOSCA_r pairs (0.117 on centaur2 -> centaur3, WKS's map at 25.7) and at least 0.69 on 36
+#: the 284 TOSCA_r pairs (0.117 on centaur2 -> centaur3, WKS's map at 25.7) and at least 0.687 on 36
 #: held-out one-person pairs, but -0.02-0.51 on TOSCA_r_nonisometric (gorilla -> human) and 0.24-0.78
 #: on 24 held-out pairs of unrelated people (sigma 1), whose correct maps are not isometries
 #: (docs/results.md, stop 44).
@@ -280,6 +280,8 @@ class MatchConfig:
                              f"got {self.safeguard_margin!r}.")
         if not self.reserve_margin >= 0:
             raise ShapeError(f"reserve_margin must be >= 0, got {self.reserve_margin!r}.")
+        if self.reserve_below is not None and self.reserve_below != self.reserve_below:
+            raise ShapeError("reserve_below is NaN; give a score (the reserve runs below it) or None (never).")
         if self.zoomout_dtype not in ("float32", "float64"):
             raise ShapeError(f"zoomout_dtype must be 'float32' or 'float64', got {self.zoomout_dtype!r}.")
         for name, zero in (("zoomout_samples", "every vertex"), ("zoomout_targets", "every vertex"),

@@ -281,7 +281,7 @@ def match_pairs(args: argparse.Namespace) -> int:
            and r.score < config.reserve_below]
     if low:  # the pairs a user should look at first
         print(f"{len(low)} of {len(pairs)} maps score below {config.reserve_below:g} without ground truth "
-              "(the 'score' column of pairs.tsv; on benchmarks of people such maps were the worst ones)")
+              "(the 'score' column of pairs.tsv): look at these first")
     print(f"matched {len(pairs) - len(failed)} of {len(pairs)} pairs into {out}; {_throughput(len(pairs), processes, wall)}")
     print(f"wrote {out / 'pairs.tsv'}")
     for (x, y), error in failed:

@@ -62,8 +62,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
                         "off: always keep ZoomOut's map)")
     p.add_argument("--reserve-below", type=_number_or_off("a safeguard score (e.g. 0.3)"), default=d.reserve_below, metavar="S|off",
                    help="with --descriptor auto: when the safeguard's pick scores below S, the shipped reserve model "
-                        "(trained on broader builds than people) runs too and the best of the three maps is kept "
-                        f"(default {'off' if d.reserve_below is None else d.reserve_below})")
+                        "(trained on broader builds than people) runs too, and its map is kept when it scores "
+                        f"{d.reserve_margin:g} more (default {'off' if d.reserve_below is None else d.reserve_below})")
     p.add_argument("--max-verts", type=int, default=d.max_verts,
                    help="vertex budget of the spectral solve: larger meshes are simplified to this many and "
                         f"the map lifted to every vertex; 0 = full resolution always (default {d.max_verts})")
