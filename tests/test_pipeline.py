@@ -207,10 +207,12 @@ def test_shipped_model_loads_and_is_the_cli_default(permuted_pair, tmp_path):
     assert RESERVE_MODEL.read_bytes() != SHIPPED_MODEL.read_bytes()
     model = load_default_model()
     assert not model.training
-    meta = model.meta  # the recipe travels with the weights: train/configs/humans_mixed_gt.yaml, best step
+    meta = model.meta  # the recipe travels with the weights: train/configs/humans_more_gt.yaml, best step
     assert meta["config"]["data"]["train_seeds"] == [0, 204] and meta["step"] == meta["val"]["step"]
     assert "human" in meta["config"]["data"]["kinds"] and meta["config"]["loss"]["soft_correspondence"] > 0
-    assert [extra["label"] for extra in meta["config"]["data"]["also"]] == ["one", "far"]
+    also = meta["config"]["data"]["also"]  # the eleventh run's two sets, then the twelfth's three at 3k-10k vertices
+    assert [extra.get("label") for extra in also] == ["one", "far", "one", None, "far"]
+    assert [extra.get("human_n_verts") for extra in also[2:]] == [[3000, 10000]] * 3
     assert model.trained_with is not None and model.trained_with.k == meta["config"]["layer"]["k"]
     assert cli.DEFAULT_DESCRIPTOR == "auto"
     mesh_x, mesh_y, perm = permuted_pair
