@@ -55,7 +55,8 @@ RESERVE_BELOW: float | None = 0.5
 #: How much higher the reserve's map must score than the pick's to be kept (``MatchConfig.reserve_margin``).
 #: On the 24 held-out pairs of unrelated people the reserve scored up to 0.067 higher with worse maps
 #: (3.92 -> 14.6 at +0.033); 0.1 switched 35 maps of 513 pairs (TOSCA_r, TOSCA_r_nonisometric,
-#: 132 held-out synthetic humans), each to a better one.
+#: 132 held-out synthetic humans), each to a better one (stop 44, the eleventh model as the primary).
+#: With the twelfth (stop 45) it switched one map for the worse: 2.16 -> 4.81 at +0.123.
 RESERVE_MARGIN = 0.1
 
 #: A rival whose map is this close to the safeguard's pick (mean distance between the points of x
