@@ -50,7 +50,8 @@ SAFEGUARD_MARGIN = 0.02
 #: the 284 TOSCA_r pairs (0.117 on centaur2 -> centaur3, WKS's map at 25.7) and at least 0.687 on 36
 #: held-out one-person pairs, but -0.02-0.51 on TOSCA_r_nonisometric (gorilla -> human) and 0.24-0.78
 #: on 24 held-out pairs of unrelated people (sigma 1), whose correct maps are not isometries
-#: (docs/results.md, stop 44).
+#: (docs/results.md, stop 44, the eleventh model as the primary; with the twelfth the pick fell
+#: below it on 2 of the 284 TOSCA_r pairs, 94 of 95 gorilla pairs and 9 of 132 held-out people).
 RESERVE_BELOW: float | None = 0.5
 #: How much higher the reserve's map must score than the pick's to be kept (``MatchConfig.reserve_margin``).
 #: On the 24 held-out pairs of unrelated people the reserve scored up to 0.067 higher with worse maps
